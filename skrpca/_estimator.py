@@ -1,0 +1,563 @@
+"""The RegularizedPCA estimator."""
+
+from numbers import Integral, Real
+
+import numpy as np
+from sklearn.base import (
+    BaseEstimator,
+    ClassNamePrefixFeaturesOutMixin,
+    TransformerMixin,
+    _fit_context,
+)
+from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import Interval, RealNotInt, StrOptions
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from . import _solvers
+from ._laplacian import Laplacian, path_laplacian
+
+__all__ = ["RegularizedPCA"]
+
+
+class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
+    """Principal component analysis regularized by the Laplace-Beltrami operator.
+
+    Each row of ``X`` is one function sampled on the vertices of a surface
+    (a mesh or a point cloud), so ``n_features`` is the number of vertices.
+    The estimator finds the ``A``-orthonormal basis ``P`` (rows of
+    ``components_``) that maximizes
+
+        trace(P^T A (C + mu * s * W^+) A P)    subject to    P^T A P = I,
+
+    where ``C`` is the sample covariance of the rows of ``X``, ``W`` and
+    ``A = diag(mass)`` are the stiffness and lumped mass of ``laplacian``,
+    ``W^+`` is the pseudo-inverse of ``W`` in the ``A`` inner product and
+    ``s = prior_scale_`` makes ``mu`` dimensionless. ``mu = 0`` is
+    ``A``-weighted PCA; as ``mu`` grows the basis tends to the leading
+    eigenfunctions of the Laplace-Beltrami operator, which represent any
+    smooth function; in between it represents both what the samples show
+    and smooth departures from them (Aflalo & Kimmel, 2017).
+
+    Read more in the user guide (``docs/guide.md``).
+
+    Parameters
+    ----------
+    n_components : int, float or None, default=None
+        Number of components to keep.
+
+        - ``None``: ``min(n_samples, n_features)``, as in
+          :class:`sklearn.decomposition.PCA`.
+        - int in ``[1, n_features]``: may exceed ``n_samples`` when
+          ``mu > 0`` (the prior supplies the extra directions).
+        - float in ``(0, 1)``: the smallest number of components whose span
+          holds that fraction of the sample variance (the cumulative sum of
+          ``explained_variance_ratio_``). At ``mu = 0`` this is PCA's rule.
+
+    mu : float, default=1.0
+        Weight of the smoothness prior, dimensionless (see ``prior_scale_``):
+        at ``mu = 1`` the smoothest prior direction weighs as much as the
+        strongest data direction. Typical grids span ``1e-3`` to ``1e3``.
+
+    laplacian : Laplacian or None, default=None
+        The operator of the surface the rows of ``X`` live on, with
+        ``n_vertices == n_features``. ``None`` uses
+        ``path_laplacian(n_features)``, the chain over ordered features,
+        built at fit time (so a default instance fits any ``X``).
+
+    center : bool, default=True
+        Subtract the column mean before computing the covariance. For
+        coordinate functions of shapes (rows x, y, z of each pose), use
+        ``center=False``: a column mean would mix x with y.
+
+    keep_constants : bool, default=True
+        For ``mu > 0``, put the locally constant functions (one per
+        connected component, the null space of ``W``) first in the basis
+        and solve for the remaining components on their ``A``-orthogonal
+        complement. This is the limit of the proper prior ``(W + eps A)^-1``
+        as ``eps -> 0``; it makes large ``mu`` give exactly the leading
+        Laplace-Beltrami eigenfunctions, constant included. ``False`` uses
+        the pseudo-inverse as written in the paper: the constants get zero
+        prior variance, and at large ``mu`` translations of the samples can
+        no longer be represented.
+
+    whiten : bool, default=False
+        Divide the transformed coordinates by ``sqrt(explained_variance_)``
+        (and multiply back in ``inverse_transform``). Components with zero
+        explained variance are left unscaled.
+
+    solver : {"auto", "dense", "arpack"}, default="auto"
+        - ``"dense"``: a symmetric dense eigendecomposition
+          (:func:`scipy.linalg.eigh`) in the ``A^(1/2)`` frame; exact, but
+          ``O(n_features^3)`` time and ``O(n_features^2)`` memory.
+        - ``"arpack"``: implicitly restarted Lanczos on the operator
+          ``G G^T + t L^+`` applied matrix-free, with one cached sparse
+          factorization of the stiffness; memory ``O(nnz(factor) +
+          n_features * n_components)``.
+        - ``"auto"``: ``"dense"`` up to 1000 vertices or when
+          ``n_components`` is at least a third of ``n_features``,
+          ``"arpack"`` otherwise.
+
+    tol : float, default=0.0
+        Relative tolerance of the iterative solver (``0`` means machine
+        precision). Ignored by ``"dense"``.
+
+    random_state : int, RandomState instance or None, default=None
+        Seeds the start vector of the iterative solver. Pass an int for
+        reproducible output across calls.
+
+    Attributes
+    ----------
+    components_ : ndarray of shape (n_components_, n_features)
+        The basis, one function per row, ``A``-orthonormal:
+        ``components_ @ (mass[:, None] * components_.T)`` is the identity.
+        The entry of largest magnitude of each row is positive.
+
+    explained_variance_ : ndarray of shape (n_components_,)
+        For the kept constants (first, when ``keep_constants`` and
+        ``mu > 0``): the sample variance along them (their prior variance
+        is unbounded). For the others: the eigenvalues ``sigma`` of the
+        problem, in decreasing order, i.e. the sample variance plus
+        ``mu * s`` times the prior variance along each component.
+
+    explained_variance_ratio_ : ndarray of shape (n_components_,)
+        Fraction of the total sample variance (``trace(A C)``) that lies
+        along each component; at ``mu = 0`` it is PCA's ratio. Zero if the
+        samples have no variance.
+
+    mean_ : ndarray of shape (n_features,)
+        Column mean of the training data, zeros if ``center=False``.
+
+    prior_scale_ : float
+        The scale ``s = sigma_1 * lambda_1``, with ``sigma_1`` the largest
+        eigenvalue of ``A^(1/2) C A^(1/2)`` and ``lambda_1`` the smallest
+        nonzero eigenvalue of ``W v = lambda A v``. When the samples have no
+        variance (one sample with ``center=True``, or identical samples)
+        ``sigma_1`` is taken as 1, so the prior alone shapes the basis; when
+        ``W`` is zero (every vertex its own component) ``lambda_1`` is taken
+        as 1 and the prior is zero.
+
+    n_components_ : int
+        Number of components.
+
+    n_samples_ : int
+        Number of training samples.
+
+    laplacian_ : Laplacian
+        The operator used (``laplacian``, or the path Laplacian built at fit
+        time).
+
+    solver_ : str
+        The solver that ran (``"dense"`` or ``"arpack"``).
+
+    n_features_in_ : int
+        Number of features seen during fit.
+
+    feature_names_in_ : ndarray of shape (n_features_in_,)
+        Names of features seen during fit, when ``X`` has string column
+        names.
+
+    See Also
+    --------
+    sklearn.decomposition.PCA : The unregularized Euclidean case.
+    Laplacian : The operator type.
+    cotangent_laplacian : Build ``laplacian`` from a triangle mesh.
+    knn_laplacian : Build ``laplacian`` from a point cloud.
+
+    Notes
+    -----
+    **Exact problem.** With ``Xc = X - mean_``,
+    ``C = Xc^T Xc / max(n_samples - 1, 1)`` and
+    ``W^+ = A^(-1/2) (A^(-1/2) W A^(-1/2))^+ A^(-1/2)``, the components solve
+    ``A (C + mu s W^+) A p = sigma A p``. In the frame ``q = A^(1/2) p`` this
+    is the symmetric problem ``(A^(1/2) C A^(1/2) + mu s L^+) q = sigma q``
+    with ``L = A^(-1/2) W A^(-1/2)``, which both solvers solve.
+
+    **mu = 0.** The prior vanishes and the estimator is ``A``-weighted PCA;
+    with unit mass (``path_laplacian``) it equals
+    :class:`sklearn.decomposition.PCA` up to the signs of the components.
+    Components past the rank ``r`` of the data have no sample variance, so
+    any completion would be optimal; the estimator takes the limit
+    ``mu -> 0+``: the leading eigenfunctions of the prior restricted to the
+    ``A``-orthogonal complement of the data span (for ``keep_constants``,
+    the constants' part outside the data span first). Their
+    ``explained_variance_`` is 0.
+
+    **Transform.** ``transform(X) = (X - mean_) @ (mass[:, None] *
+    components_.T)`` gives the coordinates ``P^T A (x - mean)``;
+    ``inverse_transform(Z) = Z @ components_ + mean_`` maps back, so their
+    composition is the ``A``-orthogonal projection ``P P^T A``.
+    ``score(X)`` is minus the mean ``A``-weighted squared reconstruction
+    error, ``-mean_i sum_v mass_v (x_iv - x_hat_iv)^2``, so that grid
+    searches maximize it with no scorer.
+
+    **dtypes.** The eigenproblem is solved in float64; float32 input gives
+    float32 output from ``transform`` and ``inverse_transform``.
+
+    References
+    ----------
+    Y. Aflalo and R. Kimmel, "Regularized principal component analysis",
+    Chinese Annals of Mathematics, Series B, 38(1), 2017, pp. 1-12.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import RegularizedPCA
+    >>> rng = np.random.default_rng(0)
+    >>> t = np.linspace(0, 1, 50)
+    >>> X = np.array([np.sin(2 * np.pi * (t - s)) for s in rng.uniform(size=6)])
+    >>> rpca = RegularizedPCA(n_components=10, mu=0.1, random_state=0).fit(X)
+    >>> rpca.components_.shape
+    (10, 50)
+    >>> bool(np.allclose(rpca.components_ @ rpca.components_.T, np.eye(10)))
+    True
+    >>> Z = rpca.transform(X)
+    >>> bool(np.allclose(rpca.inverse_transform(Z), X))
+    True
+    """
+
+    _parameter_constraints: dict = {
+        "n_components": [
+            Interval(Integral, 1, None, closed="left"),
+            Interval(RealNotInt, 0, 1, closed="neither"),
+            None,
+        ],
+        "mu": [Interval(Real, 0, None, closed="left")],
+        "laplacian": [Laplacian, None],
+        "center": ["boolean"],
+        "keep_constants": ["boolean"],
+        "whiten": ["boolean"],
+        "solver": [StrOptions({"auto", "dense", "arpack"})],
+        "tol": [Interval(Real, 0, None, closed="left")],
+        "random_state": ["random_state"],
+    }
+
+    def __init__(
+        self,
+        n_components=None,
+        *,
+        mu=1.0,
+        laplacian=None,
+        center=True,
+        keep_constants=True,
+        whiten=False,
+        solver="auto",
+        tol=0.0,
+        random_state=None,
+    ):
+        self.n_components = n_components
+        self.mu = mu
+        self.laplacian = laplacian
+        self.center = center
+        self.keep_constants = keep_constants
+        self.whiten = whiten
+        self.solver = solver
+        self.tol = tol
+        self.random_state = random_state
+
+    # --- fitting -----------------------------------------------------------------
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X, y=None):
+        """Fit the basis to the samples in ``X``.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            One function on the vertices per row.
+        y : None
+            Ignored.
+
+        Returns
+        -------
+        self : RegularizedPCA
+            The fitted estimator.
+        """
+        self._fit(X)
+        return self
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit_transform(self, X, y=None):
+        """Fit to ``X`` and return its coordinates in the basis.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            One function on the vertices per row.
+        y : None
+            Ignored.
+
+        Returns
+        -------
+        X_new : ndarray of shape (n_samples, n_components_)
+            Coordinates ``P^T A (x - mean_)`` of each row.
+        """
+        X = self._fit(X)
+        return self._coordinates(X)
+
+    def _fit(self, X):
+        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=True)
+        n_samples, n_features = X.shape
+        laplacian = self.laplacian if self.laplacian is not None else path_laplacian(n_features)
+        if laplacian.n_vertices != n_features:
+            raise ValueError(
+                f"X has n_features={n_features} columns but the laplacian has "
+                f"{laplacian.n_vertices} vertices; expected one column per vertex."
+            )
+        n_wanted = self._check_n_components(n_samples, n_features)
+
+        X64 = X.astype(np.float64, copy=False)
+        mean = X64.mean(axis=0) if self.center else np.zeros(n_features)
+        sqrt_mass = np.sqrt(laplacian.mass)
+        G = ((X64 - mean) * sqrt_mass).T / np.sqrt(max(n_samples - 1, 1))
+        data_values = _gram_eigenvalues(G)
+        total_variance = float(data_values.sum())
+        sigma_1 = float(data_values[0]) if data_values.size else 0.0
+
+        solver = self._choose_solver(n_features, n_wanted)
+        lambda_1 = _solvers.smallest_nonzero_eigenvalue(
+            laplacian, dense=(solver == "dense"), random_state=self.random_state
+        )
+        scale = (sigma_1 if sigma_1 > 0 else 1.0) * (lambda_1 if lambda_1 is not None else 1.0)
+        if lambda_1 is None:
+            scale = 0.0
+
+        rng = check_random_state(self.random_state)
+        v0 = rng.uniform(-1, 1, n_features)
+        values, Q = self._solve(
+            laplacian, G, self.mu * scale, n_wanted, data_values, total_variance, solver, v0
+        )
+        captured = np.einsum("ij,ij->j", Q, G @ (G.T @ Q))
+        ratio = captured / total_variance if total_variance > 0 else np.zeros_like(captured)
+        if isinstance(self.n_components, float):
+            n_keep = int(np.searchsorted(np.cumsum(ratio), self.n_components, side="right") + 1)
+            n_keep = min(n_keep, len(values))
+            values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]
+
+        components = (Q / sqrt_mass[:, None]).T
+        # Deterministic signs: the entry of largest magnitude of each row is positive.
+        rows = np.arange(components.shape[0])
+        signs = np.sign(components[rows, np.argmax(np.abs(components), axis=1)])
+        signs[signs == 0] = 1.0
+        components *= signs[:, None]
+
+        self.components_ = components
+        self.explained_variance_ = np.maximum(values, 0.0)
+        self.explained_variance_ratio_ = np.clip(ratio, 0.0, None)
+        self.mean_ = mean
+        self.prior_scale_ = float(scale)
+        self.n_components_ = components.shape[0]
+        self.n_samples_ = n_samples
+        self.laplacian_ = laplacian
+        self.solver_ = solver
+        return X
+
+    def _check_n_components(self, n_samples, n_features):
+        """The number of eigenpairs to compute."""
+        if self.n_components is None:
+            return min(n_samples, n_features)
+        if isinstance(self.n_components, float):
+            # A fraction of the variance: solve for as many as the data could need.
+            if self.mu == 0:
+                return min(n_samples, n_features)
+            return n_features if n_features <= _solvers.DENSE_MAX_VERTICES else min(
+                n_features, max(4 * n_samples, 100)
+            )
+        if self.n_components > n_features:
+            raise ValueError(
+                f"n_components={self.n_components} must be between 1 and "
+                f"n_features={n_features}."
+            )
+        return self.n_components
+
+    def _choose_solver(self, n_features, n_wanted):
+        if self.solver != "auto":
+            return self.solver
+        if n_features <= _solvers.DENSE_MAX_VERTICES or 3 * n_wanted >= n_features:
+            return "dense"
+        return "arpack"
+
+    def _eig(self, solver, laplacian, G, t, n, forced, v0):
+        if n == 0:
+            return np.zeros(0), np.zeros((laplacian.n_vertices, 0))
+        if solver == "dense":
+            return _solvers.solve_dense(laplacian, G, t, n, forced)
+        return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
+
+    def _solve(self, laplacian, G, t, n_wanted, data_values, total_variance, solver, v0):
+        """Leading eigenpairs (values, symmetric-frame vectors) of the problem."""
+        null = _solvers.null_basis(laplacian)
+        if self.mu > 0:
+            if not self.keep_constants:
+                return self._eig(solver, laplacian, G, t, n_wanted, None, v0)
+            n_const = min(null.shape[1], n_wanted)
+            kept = null[:, :n_const]
+            kept_values = np.einsum("ij,ij->j", kept, G @ (G.T @ kept))
+            values, vectors = self._eig(solver, laplacian, G, t, n_wanted - n_const, null, v0)
+            return np.concatenate([kept_values, values]), np.hstack([kept, vectors])
+
+        # mu = 0: A-weighted PCA from the thin SVD of G, then the mu -> 0+ limit.
+        U, singular, _ = np.linalg.svd(G, full_matrices=False)
+        values = singular**2
+        rank = int(np.sum(singular > singular[0] * max(G.shape) * np.finfo(float).eps)) if (
+            singular.size and singular[0] > 0
+        ) else 0
+        n_data = min(rank, n_wanted)
+        vectors = U[:, :n_data]
+        values = values[:n_data]
+        n_rest = n_wanted - n_data
+        if n_rest == 0:
+            return values, vectors
+        data_span = U[:, :rank]
+        forced = data_span
+        extra = np.zeros((laplacian.n_vertices, 0))
+        if self.keep_constants:
+            remainder = null - data_span @ (data_span.T @ null)
+            extra = _orthonormal_columns(remainder)[:, :n_rest]
+            forced = np.hstack([data_span, _orthonormal_columns(remainder)])
+        n_prior = n_rest - extra.shape[1]
+        lambda_1 = _solvers.smallest_nonzero_eigenvalue(laplacian, dense=(solver == "dense"))
+        t_prior = 1.0 if lambda_1 is not None else 0.0
+        rest_values, rest_vectors = self._eig(
+            "dense" if solver == "dense" or n_prior >= laplacian.n_vertices - forced.shape[1]
+            else solver,
+            laplacian, None, t_prior, n_prior, forced, v0,
+        )
+        return (
+            np.concatenate([values, np.zeros(extra.shape[1] + n_prior)]),
+            np.hstack([vectors, extra, rest_vectors]),
+        )
+
+    # --- transforming --------------------------------------------------------------
+    def _coordinates(self, X):
+        """Coordinates of validated ``X`` (float64 math, X's dtype out)."""
+        weights = self.laplacian_.mass[:, None] * self.components_.T
+        Z = (X.astype(np.float64, copy=False) - self.mean_) @ weights
+        if self.whiten:
+            Z /= self._whitening_scale()
+        return Z.astype(X.dtype, copy=False)
+
+    def _whitening_scale(self):
+        scale = np.sqrt(self.explained_variance_)
+        scale[scale == 0] = 1.0
+        return scale
+
+    def transform(self, X):
+        """Coordinates of ``X`` in the basis: ``(X - mean_) @ (mass[:, None] * components_.T)``.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Functions on the vertices, one per row.
+
+        Returns
+        -------
+        X_new : ndarray of shape (n_samples, n_components_)
+            Coordinates ``P^T A (x - mean_)``, divided by
+            ``sqrt(explained_variance_)`` if ``whiten``.
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False)
+        return self._coordinates(X)
+
+    def inverse_transform(self, X):
+        """Functions with the given coordinates: ``X @ components_ + mean_``.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_components_)
+            Coordinates, as returned by :meth:`transform`.
+
+        Returns
+        -------
+        X_original : ndarray of shape (n_samples, n_features)
+            The functions. ``inverse_transform(transform(X))`` is the
+            ``A``-orthogonal projection of ``X - mean_`` onto the span of the
+            components, plus ``mean_``.
+        """
+        check_is_fitted(self)
+        from sklearn.utils.validation import check_array
+
+        Z = check_array(X, dtype=[np.float64, np.float32])
+        if Z.shape[1] != self.n_components_:
+            raise ValueError(
+                f"X has {Z.shape[1]} columns but the model has n_components_="
+                f"{self.n_components_}; expected coordinates from transform."
+            )
+        coordinates = Z.astype(np.float64, copy=False)
+        if self.whiten:
+            coordinates = coordinates * self._whitening_scale()
+        return (coordinates @ self.components_ + self.mean_).astype(Z.dtype, copy=False)
+
+    def score_samples(self, X):
+        """Minus the ``A``-weighted squared reconstruction error of each sample.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Functions on the vertices.
+
+        Returns
+        -------
+        scores : ndarray of shape (n_samples,)
+            ``-sum_v mass_v (x_v - x_hat_v)^2`` per row, where ``x_hat`` is
+            the reconstruction ``inverse_transform(transform(x))``.
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False)
+        residual = _reconstruction_residual(self, X)
+        return -(residual**2) @ self.laplacian_.mass
+
+    def score(self, X, y=None):
+        """Minus the mean ``A``-weighted squared reconstruction error.
+
+        Higher is better, so :class:`~sklearn.model_selection.GridSearchCV`
+        can tune ``mu`` and ``n_components`` with no scorer.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Functions on the vertices.
+        y : None
+            Ignored.
+
+        Returns
+        -------
+        score : float
+            ``mean(score_samples(X))``.
+        """
+        return float(np.mean(self.score_samples(X)))
+
+    @property
+    def _n_features_out(self):
+        return self.components_.shape[0]
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.transformer_tags.preserves_dtype = ["float64", "float32"]
+        return tags
+
+
+def _reconstruction_residual(estimator, X):
+    """``Xc - Xc A P P^T`` in float64, for validated ``X``."""
+    Xc = X.astype(np.float64, copy=False) - estimator.mean_
+    components = estimator.components_
+    coordinates = (Xc * estimator.laplacian_.mass) @ components.T
+    return Xc - coordinates @ components
+
+
+def _gram_eigenvalues(G):
+    """Eigenvalues of ``G G^T`` (nonzero part), descending, via the smaller Gram."""
+    if G.shape[0] >= G.shape[1]:
+        values = np.linalg.eigvalsh(G.T @ G)
+    else:
+        values = np.linalg.eigvalsh(G @ G.T)
+    return np.clip(values[::-1], 0.0, None)
+
+
+def _orthonormal_columns(matrix, rtol=1e-10):
+    """Orthonormal basis of the column span of ``matrix`` (numerically nonzero part)."""
+    if matrix.shape[1] == 0:
+        return matrix
+    U, singular, _ = np.linalg.svd(matrix, full_matrices=False)
+    if singular.size == 0 or singular[0] == 0:
+        return U[:, :0]
+    return U[:, singular > rtol * max(1.0, singular[0])]

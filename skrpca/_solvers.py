@@ -1,0 +1,320 @@
+"""Eigen solvers for the regularized PCA problem.
+
+Everything here works in the symmetric frame ``q = A^(1/2) p``, where the
+generalized problem ``A (C + t W^+) A p = sigma A p`` with ``P^T A P = I``
+becomes the ordinary symmetric problem
+
+    (G G^T + t L^+) q = sigma q,     Q^T Q = I,
+
+with ``G = A^(1/2) Xc^T / sqrt(n_samples - 1)`` (so ``G G^T = A^(1/2) C
+A^(1/2)``), ``L = A^(-1/2) W A^(-1/2)`` and ``L^+`` its Moore-Penrose
+pseudo-inverse, which is zero on the null space of ``L`` (spanned by
+``A^(1/2)`` times the locally constant functions) and the inverse of ``L`` on
+its orthogonal complement.
+
+Every solver returns the leading eigenpairs of that operator compressed to
+the orthogonal complement of an optional *forced* subspace (orthonormal
+columns ``F``), i.e. of ``Pi (G G^T + t L^+) Pi`` with ``Pi = I - F F^T``,
+restricted to ``range(Pi)``. The estimator places the forced functions (the
+constants, or the data span at ``mu = 0``) first and these after them.
+
+``L^+`` is applied exactly, never formed densely past small problems: one
+vertex per connected component is pinned (its row and column removed), which
+leaves a symmetric positive definite matrix that is factored once and cached
+on the :class:`~skrpca.Laplacian`. For a right-hand side that is
+``A``-orthogonal to the constants, the pinned solution solves the singular
+system exactly; projecting it back onto the complement of the constants gives
+the pseudo-inverse.
+"""
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse as sp
+from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh, splu
+
+__all__ = [
+    "ConvergenceError",
+    "DENSE_MAX_VERTICES",
+    "apply_pinv",
+    "smallest_nonzero_eigenvalue",
+    "solve_dense",
+    "solve_arpack",
+]
+
+# Past this many vertices the dense solver (O(n^3) time, O(n^2) memory) is
+# never chosen by ``solver="auto"``.
+DENSE_MAX_VERTICES = 1000
+
+
+class ConvergenceError(RuntimeError):
+    """An iterative eigensolver did not converge to the requested tolerance."""
+
+
+# --- the pinned factorization ------------------------------------------------
+class _PinnedFactor:
+    """Factorization of ``W`` with one vertex per connected component removed.
+
+    ``solve(B)`` returns ``Z`` with ``W Z = B`` for every column of ``B`` that
+    sums to zero on each connected component, and ``Z = 0`` at the pinned
+    vertices.
+    """
+
+    def __init__(self, laplacian):
+        stiffness = laplacian.stiffness
+        n_vertices = laplacian.n_vertices
+        count, labels = laplacian._components()
+        # Pin, in each component, its vertex of largest diagonal entry: the
+        # most strongly coupled one, which keeps the reduced matrix well
+        # conditioned.
+        diagonal = stiffness.diagonal()
+        order = np.lexsort((-diagonal, labels))
+        first = np.searchsorted(labels[order], np.arange(count))
+        pinned = order[first]
+        keep = np.ones(n_vertices, dtype=bool)
+        keep[pinned] = False
+        self.n_vertices = n_vertices
+        self.keep = keep
+        self.n_free = int(keep.sum())
+        reduced = stiffness[keep][:, keep].tocsr()
+        self.backend = None
+        if self.n_free:
+            self._factor(reduced)
+
+    def _factor(self, reduced):
+        try:
+            from cholespy import CholeskySolverD, MatrixType
+        except ImportError:
+            CholeskySolverD = None
+        if CholeskySolverD is not None:
+            coo = reduced.tocoo()
+            try:
+                self._cholesky = CholeskySolverD(
+                    reduced.shape[0],
+                    np.ascontiguousarray(coo.row, dtype=np.int32),
+                    np.ascontiguousarray(coo.col, dtype=np.int32),
+                    np.ascontiguousarray(coo.data, dtype=np.float64),
+                    MatrixType.COO,
+                )
+            except ValueError:
+                raise ValueError(
+                    "stiffness is not positive semidefinite with the locally constant "
+                    "functions as its only null space: the matrix left after pinning one "
+                    "vertex per connected component has no Cholesky factorization."
+                ) from None
+            self.backend = "cholmod"
+            return
+        self._lu = splu(sp.csc_matrix(reduced))
+        self.backend = "superlu"
+
+    def solve(self, rhs):
+        rhs = np.asarray(rhs, dtype=np.float64)
+        out = np.zeros_like(rhs)
+        if not self.n_free:
+            return out
+        reduced_rhs = np.ascontiguousarray(rhs[self.keep])
+        if self.backend == "cholmod":
+            solution = np.empty_like(reduced_rhs)
+            self._cholesky.solve(reduced_rhs, solution)
+        else:
+            solution = self._lu.solve(reduced_rhs)
+        out[self.keep] = solution
+        return out
+
+
+def pinned_factor(laplacian):
+    """The cached pinned factorization of ``laplacian``'s stiffness."""
+    return laplacian._cached("pinned_factor", lambda: _PinnedFactor(laplacian))
+
+
+def null_basis(laplacian):
+    """Orthonormal basis of the null space of ``L`` in the symmetric frame."""
+
+    def compute():
+        return np.sqrt(laplacian.mass)[:, None] * laplacian.constant_functions()
+
+    return laplacian._cached("null_basis", compute)
+
+
+def _project_out(basis, vectors):
+    """``vectors - basis (basis^T vectors)``: remove the span of orthonormal ``basis``."""
+    if basis is None or basis.shape[1] == 0:
+        return vectors
+    return vectors - basis @ (basis.T @ vectors)
+
+
+def apply_pinv(laplacian, vectors):
+    """Apply ``L^+`` (symmetric frame) to the columns of ``vectors`` exactly.
+
+    Parameters
+    ----------
+    laplacian : Laplacian
+    vectors : ndarray of shape (n_vertices,) or (n_vertices, k)
+
+    Returns
+    -------
+    ndarray of the same shape
+    """
+    null = null_basis(laplacian)
+    sqrt_mass = np.sqrt(laplacian.mass)
+    one_dim = vectors.ndim == 1
+    y = vectors[:, None] if one_dim else vectors
+    y = _project_out(null, y)
+    z = pinned_factor(laplacian).solve(sqrt_mass[:, None] * y)
+    x = _project_out(null, sqrt_mass[:, None] * z)
+    return x[:, 0] if one_dim else x
+
+
+# --- dense spectrum (small problems) -------------------------------------------
+def _dense_spectrum(laplacian):
+    """Eigenvalues and the dense pseudo-inverse of ``L``, cached."""
+
+    def compute():
+        n_vertices = laplacian.n_vertices
+        count = laplacian.n_connected_components
+        inv_sqrt = 1.0 / np.sqrt(laplacian.mass)
+        L = laplacian.stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+        eigenvalues, eigenvectors = scipy.linalg.eigh(L)
+        # The ``count`` smallest eigenvalues belong to the null space, which
+        # is known exactly; the rest define the pseudo-inverse.
+        values = eigenvalues[count:]
+        vectors = eigenvectors[:, count:]
+        pinv = (vectors / values) @ vectors.T
+        null = null_basis(laplacian)
+        pinv = _project_out(null, _project_out(null, pinv).T)
+        pinv = 0.5 * (pinv + pinv.T)
+        lambda_1 = float(values[0]) if count < n_vertices else None
+        return lambda_1, pinv
+
+    return laplacian._cached("dense_spectrum", compute)
+
+
+def smallest_nonzero_eigenvalue(laplacian, *, dense=None, random_state=None):
+    """Smallest nonzero eigenvalue of ``W v = lambda A v``, or None if W = 0.
+
+    Cached on the Laplacian. ``dense`` forces (True) or forbids (False) the
+    dense computation; by default it is used up to ``DENSE_MAX_VERTICES``.
+    """
+    if dense is None:
+        dense = laplacian.n_vertices <= DENSE_MAX_VERTICES
+    if laplacian.n_connected_components == laplacian.n_vertices:
+        return None
+    if dense or "dense_spectrum" in laplacian._cache:
+        return _dense_spectrum(laplacian)[0]
+
+    def compute():
+        n_vertices = laplacian.n_vertices
+        null = null_basis(laplacian)
+        op = LinearOperator(
+            (n_vertices, n_vertices),
+            matvec=lambda v: apply_pinv(laplacian, v),
+            matmat=lambda v: apply_pinv(laplacian, v),
+            dtype=np.float64,
+        )
+        rng = np.random.default_rng(0)
+        v0 = _project_out(null, rng.uniform(-1, 1, n_vertices)[:, None])[:, 0]
+        try:
+            value = eigsh(op, k=1, which="LA", v0=v0, return_eigenvectors=False)[0]
+        except ArpackNoConvergence as exc:  # pragma: no cover - never seen
+            raise ConvergenceError(
+                "the smallest nonzero Laplacian eigenvalue did not converge"
+            ) from exc
+        return float(1.0 / value)
+
+    return laplacian._cached("lambda_1", compute)
+
+
+# --- solvers ---------------------------------------------------------------------
+def _descending(values, vectors):
+    order = np.argsort(values)[::-1]
+    return values[order], vectors[:, order]
+
+
+def solve_dense(laplacian, G, t, n_components, forced=None):
+    """Leading eigenpairs by a dense symmetric eigendecomposition.
+
+    Parameters
+    ----------
+    laplacian : Laplacian
+    G : ndarray of shape (n_vertices, k) or None
+        Data factor, ``G G^T = A^(1/2) C A^(1/2)``.
+    t : float
+        Weight of the prior ``L^+`` (``mu * prior_scale``); 0 drops it.
+    n_components : int
+        Number of eigenpairs wanted.
+    forced : ndarray of shape (n_vertices, f) or None
+        Orthonormal columns whose span is excluded.
+
+    Returns
+    -------
+    values : ndarray of shape (n_components,), descending
+    vectors : ndarray of shape (n_vertices, n_components), orthonormal
+    """
+    n_vertices = laplacian.n_vertices
+    matrix = np.zeros((n_vertices, n_vertices))
+    if t > 0:
+        matrix += t * _dense_spectrum(laplacian)[1]
+    if G is not None:
+        matrix += G @ G.T
+    n_forced = 0 if forced is None else forced.shape[1]
+    if n_forced:
+        full, _ = scipy.linalg.qr(forced, mode="full")
+        basis = full[:, n_forced:]
+        matrix = basis.T @ matrix @ basis
+    size = matrix.shape[0]
+    values, vectors = scipy.linalg.eigh(
+        matrix, subset_by_index=[size - n_components, size - 1]
+    )
+    if n_forced:
+        vectors = basis @ vectors
+    return _descending(values, vectors)
+
+
+def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None):
+    """Leading eigenpairs by implicitly restarted Lanczos (ARPACK).
+
+    The operator ``v -> Pi (G (G^T v) + t L^+ v)`` is applied matrix-free:
+    one solve with the cached pinned factorization and two thin products
+    per iteration. Same parameters and returns as :func:`solve_dense`, plus
+    the ARPACK tolerance ``tol`` (0 means machine precision) and start
+    vector ``v0``.
+
+    Raises
+    ------
+    ConvergenceError
+        If ARPACK does not converge.
+    """
+    n_vertices = laplacian.n_vertices
+    n_forced = 0 if forced is None else forced.shape[1]
+    if n_components >= n_vertices - n_forced:
+        raise ValueError(
+            f"solver='arpack' needs n_components < {n_vertices - n_forced} (the dimension of "
+            f"the problem), got {n_components}; use solver='dense'."
+        )
+    if t > 0:
+        pinned_factor(laplacian)  # factor before the iteration starts
+
+    def apply(v):
+        v = _project_out(forced, v)
+        out = t * apply_pinv(laplacian, v) if t > 0 else np.zeros_like(v)
+        if G is not None:
+            out += G @ (G.T @ v)
+        return _project_out(forced, out)
+
+    op = LinearOperator(
+        (n_vertices, n_vertices),
+        matvec=lambda v: apply(v.reshape(-1, 1))[:, 0],
+        matmat=apply,
+        dtype=np.float64,
+    )
+    if v0 is not None:
+        v0 = _project_out(forced, v0[:, None])[:, 0]
+    ncv = min(n_vertices - n_forced, max(2 * n_components + 1, 20))
+    try:
+        values, vectors = eigsh(op, k=n_components, which="LA", v0=v0, tol=tol, ncv=ncv)
+    except ArpackNoConvergence as exc:
+        raise ConvergenceError(
+            f"ARPACK did not converge for {n_components} eigenpairs "
+            f"({len(exc.eigenvalues)} converged); raise tol or use solver='dense'."
+        ) from exc
+    vectors = _project_out(forced, vectors)
+    return _descending(values, vectors)

@@ -1,0 +1,161 @@
+"""Input checks for operators and geometry.
+
+Every public entry point validates here, before any compiled code (LAPACK,
+ARPACK, a sparse factorization, a KD-tree) sees its input, so that bad input
+raises a ``TypeError`` or ``ValueError`` that names the argument and what was
+expected.
+"""
+
+import numbers
+
+import numpy as np
+import scipy.sparse as sp
+
+__all__ = [
+    "check_stiffness",
+    "check_mass",
+    "check_int",
+]
+
+# Relative tolerances of the operator checks. A stiffness matrix assembled in
+# double precision is symmetric and has zero row sums to rounding; float32
+# input (or a matrix assembled in single precision) needs the looser bound.
+_SYMMETRY_RTOL = 1e-6
+_ROW_SUM_RTOL = 1e-6
+
+
+def check_int(value, name, *, minimum=None, maximum=None):
+    """Return ``value`` as a Python int, or raise naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {type(value).__name__}: {value!r}.")
+    value = int(value)
+    if minimum is not None and value < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {value}.")
+    if maximum is not None and value > maximum:
+        raise ValueError(f"{name} must be <= {maximum}, got {value}.")
+    return value
+
+
+def _as_float_array(value, name):
+    """Convert to a float64 ndarray, raising TypeError for non-numeric input."""
+    if sp.issparse(value):
+        raise TypeError(f"{name} must be a dense array, got a sparse matrix.")
+    try:
+        array = np.asarray(value)
+    except Exception as exc:  # ragged lists and the like
+        raise TypeError(f"{name} must be array-like of numbers: {exc}") from None
+    if array.dtype == object or not (
+        np.issubdtype(array.dtype, np.number) or array.dtype == bool
+    ):
+        raise TypeError(f"{name} must hold real numbers, got dtype {array.dtype}.")
+    if np.iscomplexobj(array):
+        raise TypeError(f"{name} must be real, got complex dtype {array.dtype}.")
+    return array.astype(np.float64, copy=False)
+
+
+def check_stiffness(stiffness):
+    """Validate a stiffness matrix and return it as float64 CSR.
+
+    Checks: a square 2-D matrix (sparse or dense) of finite real numbers,
+    symmetric, with a nonnegative diagonal and zero row sums (so the constant
+    functions are in its null space). Explicit zeros are removed, so the
+    sparsity pattern is the graph of the operator.
+    """
+    if sp.issparse(stiffness):
+        if np.iscomplexobj(stiffness.data if hasattr(stiffness, "data") else stiffness):
+            raise TypeError("stiffness must be real, got a complex sparse matrix.")
+        if not np.issubdtype(stiffness.dtype, np.number) and stiffness.dtype != bool:
+            raise TypeError(f"stiffness must hold real numbers, got dtype {stiffness.dtype}.")
+        matrix = sp.csr_matrix(stiffness, dtype=np.float64, copy=True)
+    else:
+        array = _as_float_array(stiffness, "stiffness")
+        if array.ndim != 2:
+            raise ValueError(
+                f"stiffness must be a 2-D (n_vertices, n_vertices) matrix, got {array.ndim}-D "
+                f"with shape {array.shape}."
+            )
+        matrix = sp.csr_matrix(array)
+    n_rows, n_cols = matrix.shape
+    if n_rows != n_cols:
+        raise ValueError(f"stiffness must be square, got shape {matrix.shape}.")
+    if n_rows == 0:
+        raise ValueError("stiffness must have at least one row, got shape (0, 0).")
+    matrix.sum_duplicates()
+    if not np.all(np.isfinite(matrix.data)):
+        raise ValueError("stiffness has NaN or infinite entries; expected finite values.")
+    matrix.eliminate_zeros()
+    matrix.sort_indices()
+    scale = np.abs(matrix.data).max() if matrix.nnz else 0.0
+    if scale > 0:
+        asymmetry = abs(matrix - matrix.T)
+        worst = asymmetry.data.max() if asymmetry.nnz else 0.0
+        if worst > _SYMMETRY_RTOL * scale:
+            raise ValueError(
+                f"stiffness must be symmetric: max |W - W.T| = {worst:.3g} exceeds "
+                f"{_SYMMETRY_RTOL:g} x max |W| = {scale:.3g}."
+            )
+        # Symmetrize exactly, so that every later computation sees a symmetric W.
+        matrix = ((matrix + matrix.T) * 0.5).tocsr()
+        matrix.sort_indices()
+    diagonal = matrix.diagonal()
+    if np.any(diagonal < 0):
+        i = int(np.flatnonzero(diagonal < 0)[0])
+        raise ValueError(
+            f"stiffness must be positive semidefinite with a nonnegative diagonal "
+            f"(the PSD sign convention: -L for libigl's cotmatrix); W[{i}, {i}] = "
+            f"{diagonal[i]:.3g} < 0."
+        )
+    row_sums = np.asarray(matrix.sum(axis=1)).ravel()
+    row_abs = np.asarray(abs(matrix).sum(axis=1)).ravel()
+    bad = np.abs(row_sums) > _ROW_SUM_RTOL * row_abs + 1e-300
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"stiffness rows must sum to zero (constant functions in the null space); row {i} "
+            f"sums to {row_sums[i]:.3g} against a row magnitude of {row_abs[i]:.3g}."
+        )
+    return matrix
+
+
+def check_mass(mass, n_vertices):
+    """Validate a lumped mass and return it as a float64 (n_vertices,) array.
+
+    Accepts a 1-D array, or a diagonal 2-D matrix (sparse or dense, as libigl's
+    ``massmatrix`` returns), whose diagonal is taken.
+    """
+    if sp.issparse(mass) or (hasattr(mass, "ndim") and getattr(mass, "ndim", 1) == 2):
+        matrix = sp.csr_matrix(mass) if sp.issparse(mass) else sp.csr_matrix(
+            _as_float_array(mass, "mass")
+        )
+        if matrix.shape != (n_vertices, n_vertices):
+            raise ValueError(
+                f"mass given as a matrix must have shape ({n_vertices}, {n_vertices}) to match "
+                f"stiffness, got {matrix.shape}."
+            )
+        off_diagonal = matrix - sp.diags(matrix.diagonal())
+        off_diagonal.eliminate_zeros()
+        if off_diagonal.nnz:
+            raise ValueError(
+                "mass must be a lumped (diagonal) mass; the matrix given has "
+                f"{off_diagonal.nnz} off-diagonal nonzeros."
+            )
+        mass = np.asarray(matrix.diagonal(), dtype=np.float64)
+    array = _as_float_array(mass, "mass")
+    if array.ndim != 1:
+        raise ValueError(
+            f"mass must be a 1-D array of shape ({n_vertices},), got shape {array.shape}."
+        )
+    if array.shape[0] != n_vertices:
+        raise ValueError(
+            f"mass must have one entry per vertex: stiffness is {n_vertices} x {n_vertices} "
+            f"but mass has {array.shape[0]} entries."
+        )
+    if not np.all(np.isfinite(array)):
+        raise ValueError("mass has NaN or infinite entries; expected finite positive values.")
+    if np.any(array <= 0):
+        i = int(np.flatnonzero(array <= 0)[0])
+        raise ValueError(
+            f"mass must be strictly positive (an area per vertex); mass[{i}] = {array[i]:.3g}. "
+            "A vertex with no area is usually unreferenced by any face."
+        )
+    return np.array(array, dtype=np.float64, copy=True)

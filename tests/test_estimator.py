@@ -1,0 +1,307 @@
+"""RegularizedPCA against independent dense computations."""
+
+import pickle
+
+import numpy as np
+import pytest
+import scipy.linalg
+from conftest import igl_laplacian
+from sklearn.base import clone
+from sklearn.decomposition import PCA
+
+from skrpca import Laplacian, RegularizedPCA, path_laplacian
+
+
+# --- an independent reference, in the generalized (p) frame -------------------------
+def reference(laplacian, X, mu, n_components, *, center, keep_constants):
+    """Solve ``A (C + mu s W^+) A p = sigma A p`` with generalized dense eigh.
+
+    Built from the definitions in the issue, not from the package: ``W^+`` by
+    ``np.linalg.pinv`` in the A inner product, the constants' complement by
+    ``scipy.linalg.null_space``, the generalized problem by ``eigh(a, b)``.
+    """
+    W = laplacian.stiffness.toarray()
+    mass = laplacian.mass
+    A = np.diag(mass)
+    Xc = X - X.mean(axis=0) if center else X
+    C = Xc.T @ Xc / max(len(X) - 1, 1)
+    inv_sqrt = np.diag(1 / np.sqrt(mass))
+    W_pinv = inv_sqrt @ np.linalg.pinv(inv_sqrt @ W @ inv_sqrt, rcond=1e-10, hermitian=True) @ inv_sqrt
+    lbo = scipy.linalg.eigh(W, A, eigvals_only=True)
+    n_null = laplacian.n_connected_components
+    lambda_1 = lbo[n_null]
+    sigma_1 = np.linalg.eigvalsh(np.sqrt(A) @ C @ np.sqrt(A))[-1]
+    s = sigma_1 * lambda_1
+    K = A @ (C + mu * s * W_pinv) @ A
+    if keep_constants:
+        labels = laplacian.component_labels
+        indicators = np.stack([(labels == c).astype(float) for c in range(n_null)], axis=1)
+        B = scipy.linalg.null_space(indicators.T @ A)  # A-orthogonal to the constants
+        sigma, Y = scipy.linalg.eigh(B.T @ K @ B, B.T @ A @ B)
+        P = B @ Y[:, ::-1][:, : n_components - n_null]
+        sigma = sigma[::-1][: n_components - n_null]
+    else:
+        sigma, P = scipy.linalg.eigh(K, A)
+        sigma, P = sigma[::-1][:n_components], P[:, ::-1][:, :n_components]
+    return sigma, P, s, K
+
+
+@pytest.fixture(scope="module")
+def mesh_problem(small_mesh):
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    rng = np.random.default_rng(0)
+    # Six "poses": smooth deformations of the coordinate functions.
+    X = np.vstack([(V * (1 + 0.1 * rng.normal(size=3))).T + 0.05 * np.sin(3 * V[:, [1]]).T
+                   for _ in range(2)])
+    return laplacian, X
+
+
+@pytest.mark.parametrize("center", [True, False])
+@pytest.mark.parametrize("keep_constants", [True, False])
+@pytest.mark.parametrize("mu", [0.01, 1.0, 100.0])
+@pytest.mark.parametrize("solver", ["dense", "arpack"])
+def test_matches_dense_reference(mesh_problem, center, keep_constants, mu, solver):
+    laplacian, X = mesh_problem
+    n_components = 20
+    model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, center=center,
+                           keep_constants=keep_constants, solver=solver, random_state=0).fit(X)
+    sigma, P_ref, s, K = reference(laplacian, X, mu, n_components, center=center,
+                                   keep_constants=keep_constants)
+    mass = laplacian.mass
+    P = model.components_.T
+    assert model.prior_scale_ == pytest.approx(s, rel=1e-10)
+    # A-orthonormal.
+    np.testing.assert_allclose(P.T @ (mass[:, None] * P), np.eye(n_components), atol=1e-10)
+    n_const = laplacian.n_connected_components if keep_constants else 0
+    values = model.explained_variance_[n_const:]
+    np.testing.assert_allclose(values, sigma, rtol=1e-8)
+    # The objective on the non-constant part equals the optimum.
+    objective = np.trace(P[:, n_const:].T @ K @ P[:, n_const:])
+    assert objective == pytest.approx(sigma.sum(), rel=1e-9)
+    # Each component is an eigenvector: the A-projection of P_ref's span matches.
+    overlap = P_ref.T @ (mass[:, None] * P[:, n_const:])
+    assert np.linalg.svd(overlap, compute_uv=False).min() > 1 - 1e-7
+    if keep_constants:
+        ones = np.ones(len(mass))
+        coefficients = P.T @ (mass * ones)
+        np.testing.assert_allclose(P @ coefficients, ones, atol=1e-10)
+        # The constants' explained variance is the sample variance along them.
+        Xc = X - X.mean(axis=0) if center else X
+        C = Xc.T @ Xc / (len(X) - 1)
+        q = P[:, 0]
+        assert model.explained_variance_[0] == pytest.approx(
+            (mass * q) @ C @ (mass * q), rel=1e-10, abs=1e-14)
+
+
+def test_several_components_keep_one_constant_each(two_spheres):
+    V, F = two_spheres
+    laplacian = igl_laplacian(V, F)
+    assert laplacian.n_connected_components == 2
+    rng = np.random.default_rng(1)
+    X = np.vstack([V.T * (1 + 0.1 * rng.normal()) for _ in range(2)])
+    for solver in ["dense", "arpack"]:
+        model = RegularizedPCA(15, mu=1.0, laplacian=laplacian, center=False,
+                               solver=solver, random_state=0).fit(X)
+        labels = laplacian.component_labels
+        for c in range(2):
+            indicator = (labels == c).astype(float)
+            P = model.components_.T
+            projection = P @ (P.T @ (laplacian.mass * indicator))
+            np.testing.assert_allclose(projection, indicator, atol=1e-10)
+        sigma, *_ = reference(laplacian, X, 1.0, 15, center=False, keep_constants=True)
+        np.testing.assert_allclose(model.explained_variance_[2:], sigma, rtol=1e-8)
+
+
+def test_mu_zero_equals_sklearn_pca():
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(12, 40)) @ rng.normal(size=(40, 40))
+    for solver in ["dense", "arpack"]:
+        ours = RegularizedPCA(8, mu=0.0, solver=solver).fit(X)
+        theirs = PCA(8).fit(X)
+        np.testing.assert_allclose(ours.explained_variance_, theirs.explained_variance_, rtol=1e-10)
+        np.testing.assert_allclose(ours.explained_variance_ratio_,
+                                   theirs.explained_variance_ratio_, rtol=1e-10)
+        signs = np.sign(np.sum(ours.components_ * theirs.components_, axis=1))
+        np.testing.assert_allclose(ours.components_ * signs[:, None], theirs.components_,
+                                   atol=1e-10)
+        np.testing.assert_allclose(np.abs(ours.transform(X)), np.abs(theirs.transform(X)),
+                                   atol=1e-8)
+
+
+def test_mu_zero_past_the_data_rank_is_the_prior_on_the_complement(mesh_problem):
+    laplacian, X = mesh_problem
+    n_components = 15  # 6 samples, rank 5 after centering
+    model = RegularizedPCA(n_components, mu=0.0, laplacian=laplacian,
+                           keep_constants=False).fit(X)
+    mass = laplacian.mass
+    P = model.components_.T
+    np.testing.assert_allclose(P.T @ (mass[:, None] * P), np.eye(n_components), atol=1e-10)
+    rank = np.linalg.matrix_rank(X - X.mean(0))
+    assert np.all(model.explained_variance_[:rank] > 0)
+    np.testing.assert_allclose(model.explained_variance_[rank:], 0.0)
+    # The completion: leading eigenvectors of W^+ restricted to the A-complement of
+    # the data span (and of nothing else, since keep_constants=False).
+    W = laplacian.stiffness.toarray()
+    inv_sqrt = np.diag(1 / np.sqrt(mass))
+    W_pinv = inv_sqrt @ np.linalg.pinv(inv_sqrt @ W @ inv_sqrt, rcond=1e-10, hermitian=True) @ inv_sqrt
+    A = np.diag(mass)
+    B = scipy.linalg.null_space(P[:, :rank].T @ A)
+    values = scipy.linalg.eigh(B.T @ A @ W_pinv @ A @ B, B.T @ A @ B, eigvals_only=True)[::-1]
+    rest = P[:, rank:]
+    np.testing.assert_allclose(np.diag(rest.T @ A @ W_pinv @ A @ rest),
+                               values[: n_components - rank], rtol=1e-8)
+
+
+def test_large_mu_gives_the_laplace_beltrami_eigenbasis(mesh_problem):
+    laplacian, X = mesh_problem
+    W = laplacian.stiffness.toarray()
+    A = np.diag(laplacian.mass)
+    _, Phi = scipy.linalg.eigh(W, A)
+    for m in [10, 25]:
+        model = RegularizedPCA(m, mu=1e9, laplacian=laplacian, random_state=0).fit(X)
+        overlap = Phi[:, :m].T @ A @ model.components_.T
+        cosines = np.linalg.svd(overlap, compute_uv=False)
+        assert cosines.min() > 1 - 1e-6
+    # Without the constants, large mu loses them: the basis is A-orthogonal to 1.
+    model = RegularizedPCA(10, mu=1e9, laplacian=laplacian, keep_constants=False).fit(X)
+    ones = np.ones(laplacian.n_vertices)
+    assert np.abs(model.components_ @ (laplacian.mass * ones)).max() < 1e-6
+
+
+def test_transform_and_inverse_follow_the_formulas(mesh_problem):
+    laplacian, X = mesh_problem
+    model = RegularizedPCA(12, mu=0.3, laplacian=laplacian).fit(X)
+    mass = laplacian.mass
+    Y = X + 0.01 * np.random.default_rng(3).normal(size=X.shape)
+    Z = model.transform(Y)
+    np.testing.assert_allclose(Z, (Y - model.mean_) @ (mass[:, None] * model.components_.T))
+    np.testing.assert_allclose(model.inverse_transform(Z), Z @ model.components_ + model.mean_)
+    np.testing.assert_allclose(model.fit_transform(X), model.transform(X), atol=1e-12)
+    # The projection is idempotent, and the score is minus the A-weighted error.
+    R = model.inverse_transform(model.transform(Y))
+    np.testing.assert_allclose(model.inverse_transform(model.transform(R)), R, atol=1e-10)
+    errors = ((Y - R) ** 2) @ mass
+    np.testing.assert_allclose(model.score_samples(Y), -errors)
+    assert model.score(Y) == pytest.approx(-errors.mean())
+
+
+def test_whiten_scales_coordinates_to_unit_variance():
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(50, 20)) * np.linspace(1, 5, 20)
+    model = RegularizedPCA(5, mu=0.0, whiten=True).fit(X)
+    Z = model.transform(X)
+    np.testing.assert_allclose(Z.var(axis=0, ddof=1), 1.0, rtol=1e-10)
+    plain = RegularizedPCA(5, mu=0.0).fit(X)
+    np.testing.assert_allclose(model.inverse_transform(Z), plain.inverse_transform(plain.transform(X)))
+
+
+def test_float_n_components_is_a_variance_fraction():
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(30, 25)) * np.linspace(5, 0.1, 25)
+    for fraction in [0.5, 0.8, 0.95]:
+        ours = RegularizedPCA(fraction, mu=0.0).fit(X)
+        assert ours.n_components_ == PCA(fraction).fit(X).n_components_
+        hybrid = RegularizedPCA(fraction, mu=1.0).fit(X)
+        assert hybrid.explained_variance_ratio_.sum() >= fraction
+        assert hybrid.explained_variance_ratio_[:-1].sum() < fraction
+
+
+def test_float32_output_and_float64_solve():
+    rng = np.random.default_rng(6)
+    X = rng.normal(size=(10, 30))
+    model32 = RegularizedPCA(6, mu=0.5).fit(X.astype(np.float32))
+    model64 = RegularizedPCA(6, mu=0.5).fit(X)
+    assert model32.transform(X.astype(np.float32)).dtype == np.float32
+    assert model32.components_.dtype == np.float64
+    np.testing.assert_allclose(model32.explained_variance_, model64.explained_variance_, rtol=1e-5)
+
+
+def test_pickle_round_trip_and_determinism(mesh_problem):
+    laplacian, X = mesh_problem
+    model = RegularizedPCA(20, mu=1.0, laplacian=laplacian, solver="arpack", random_state=7).fit(X)
+    again = pickle.loads(pickle.dumps(model))
+    np.testing.assert_array_equal(again.transform(X), model.transform(X))
+    assert isinstance(again.laplacian, Laplacian)
+    refit = RegularizedPCA(20, mu=1.0, laplacian=laplacian, solver="arpack", random_state=7).fit(X)
+    np.testing.assert_array_equal(refit.components_, model.components_)
+
+
+def test_signs_are_deterministic(mesh_problem):
+    laplacian, X = mesh_problem
+    model = RegularizedPCA(10, mu=1.0, laplacian=laplacian).fit(X)
+    rows = np.arange(10)
+    largest = model.components_[rows, np.argmax(np.abs(model.components_), axis=1)]
+    assert np.all(largest > 0)
+
+
+def test_clone_shares_the_laplacian(mesh_problem):
+    laplacian, _ = mesh_problem
+    model = RegularizedPCA(5, laplacian=laplacian)
+    assert clone(model).laplacian is laplacian
+
+
+def test_default_laplacian_is_the_path():
+    X = np.random.default_rng(8).normal(size=(5, 12))
+    model = RegularizedPCA(4).fit(X)
+    explicit = RegularizedPCA(4, laplacian=path_laplacian(12)).fit(X)
+    np.testing.assert_allclose(model.components_, explicit.components_)
+    assert model.laplacian_.n_vertices == 12
+
+
+def test_one_sample_uses_the_prior_alone():
+    X = np.random.default_rng(9).normal(size=(1, 16))
+    model = RegularizedPCA(4, mu=1.0).fit(X)
+    lap = path_laplacian(16)
+    # No sample variance: s = lambda_1 and the basis is the LBO eigenbasis (DCT-II).
+    assert model.prior_scale_ == pytest.approx(4 * np.sin(np.pi / 32) ** 2)
+    _, Phi = scipy.linalg.eigh(lap.stiffness.toarray())
+    cosines = np.linalg.svd(Phi[:, :4].T @ model.components_.T, compute_uv=False)
+    np.testing.assert_allclose(cosines, 1.0, atol=1e-10)
+
+
+# --- invalid input -------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "params, error, match",
+    [
+        ({"n_components": 0}, ValueError, "n_components"),
+        ({"n_components": 1.5}, ValueError, "n_components"),
+        ({"n_components": "3"}, ValueError, "n_components"),
+        ({"mu": -1.0}, ValueError, "mu"),
+        ({"mu": "big"}, ValueError, "mu"),
+        ({"mu": np.inf}, ValueError, r"mu.*range \[0.0, inf\)"),
+        ({"laplacian": "mesh"}, ValueError, "laplacian"),
+        ({"center": "yes"}, ValueError, "center"),
+        ({"keep_constants": 2}, ValueError, "keep_constants"),
+        ({"whiten": None}, ValueError, "whiten"),
+        ({"solver": "lapack"}, ValueError, "solver"),
+        ({"tol": -1e-3}, ValueError, "tol"),
+        ({"random_state": "seed"}, ValueError, "random_state"),
+        ({"n_components": 31}, ValueError, r"n_components=31 must be between 1 and n_features=30"),
+        ({"laplacian": path_laplacian(29)}, ValueError, "n_features=30 columns but the laplacian has 29"),
+    ],
+)
+def test_invalid_parameters(params, error, match):
+    X = np.random.default_rng(10).normal(size=(5, 30))
+    with pytest.raises(error, match=match):
+        RegularizedPCA(**params).fit(X)
+
+
+def test_invalid_data():
+    model = RegularizedPCA(2)
+    with pytest.raises(ValueError, match="NaN"):
+        model.fit(np.full((3, 4), np.nan))
+    with pytest.raises(ValueError, match="2D array"):
+        model.fit(np.ones(4))
+    X = np.random.default_rng(11).normal(size=(5, 6))
+    model.fit(X)
+    with pytest.raises(ValueError, match="features"):
+        model.transform(np.ones((2, 5)))
+    with pytest.raises(ValueError, match="n_components_=2"):
+        model.inverse_transform(np.ones((2, 3)))
+
+
+def test_arpack_needs_fewer_components_than_vertices():
+    X = np.random.default_rng(12).normal(size=(5, 6))
+    with pytest.raises(ValueError, match="solver='arpack' needs n_components < 5"):
+        RegularizedPCA(6, mu=1.0, solver="arpack").fit(X)
