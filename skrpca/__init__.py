@@ -9,10 +9,12 @@ or a point cloud.
 
 from ._estimator import RegularizedPCA
 from ._laplacian import Laplacian, path_laplacian
+from ._solvers import ConvergenceError
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "ConvergenceError",
     "Laplacian",
     "RegularizedPCA",
     "path_laplacian",

@@ -1,5 +1,7 @@
 """The RegularizedPCA estimator."""
 
+import collections
+import hashlib
 from numbers import Integral, Real
 
 import numpy as np
@@ -85,24 +87,36 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         (and multiply back in ``inverse_transform``). Components with zero
         explained variance are left unscaled.
 
-    solver : {"auto", "dense", "arpack"}, default="auto"
+    solver : {"auto", "dense", "block", "arpack"}, default="auto"
         - ``"dense"``: a symmetric dense eigendecomposition
           (:func:`scipy.linalg.eigh`) in the ``A^(1/2)`` frame; exact, but
           ``O(n_features^3)`` time and ``O(n_features^2)`` memory.
-        - ``"arpack"``: implicitly restarted Lanczos on the operator
-          ``G G^T + t L^+`` applied matrix-free, with one cached sparse
-          factorization of the stiffness; memory ``O(nnz(factor) +
-          n_features * n_components)``.
+        - ``"block"``: thick-restarted block Lanczos on the operator
+          ``G G^T + t L^+``, applied matrix-free to blocks of vectors with
+          one cached sparse Cholesky factorization of the stiffness (so the
+          solves take many right-hand sides at once and the
+          orthogonalizations are matrix-matrix products). Memory
+          ``O(nnz(factor) + n_features * (n_components + n_samples))``.
+        - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the same
+          operator, one vector at a time.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
           ``n_components`` is at least a third of ``n_features``,
-          ``"arpack"`` otherwise.
+          ``"block"`` otherwise (it measured faster than ``"arpack"`` from
+          a few tens of thousands of vertices up; see
+          ``docs/performance.md``).
+
+        The iterative solvers check their residuals and raise
+        :class:`~skrpca.ConvergenceError` rather than return unconverged
+        vectors.
 
     tol : float, default=0.0
-        Relative tolerance of the iterative solver (``0`` means machine
+        Tolerance of the iterative solvers: ``"block"`` stops when every
+        residual ``||M q - sigma q||`` is below ``tol * sigma`` (``0`` means
+        ``1e-10``); ``"arpack"`` passes it to ARPACK (``0`` means machine
         precision). Ignored by ``"dense"``.
 
     random_state : int, RandomState instance or None, default=None
-        Seeds the start vector of the iterative solver. Pass an int for
+        Seeds the start vectors of the iterative solvers. Pass an int for
         reproducible output across calls.
 
     Attributes
@@ -226,7 +240,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         "center": ["boolean"],
         "keep_constants": ["boolean"],
         "whiten": ["boolean"],
-        "solver": [StrOptions({"auto", "dense", "arpack"})],
+        "solver": [StrOptions({"auto", "dense", "arpack", "block"})],
         "tol": [Interval(Real, 0, None, closed="left")],
         "random_state": ["random_state"],
     }
@@ -313,18 +327,13 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         sigma_1 = float(data_values[0]) if data_values.size else 0.0
 
         solver = self._choose_solver(n_features, n_wanted)
-        lambda_1 = _solvers.smallest_nonzero_eigenvalue(
-            laplacian, dense=(solver == "dense"), random_state=self.random_state
-        )
+        lambda_1 = _solvers.smallest_nonzero_eigenvalue(laplacian, dense=(solver == "dense"))
         scale = (sigma_1 if sigma_1 > 0 else 1.0) * (lambda_1 if lambda_1 is not None else 1.0)
         if lambda_1 is None:
             scale = 0.0
 
         rng = check_random_state(self.random_state)
-        v0 = rng.uniform(-1, 1, n_features)
-        values, Q = self._solve(
-            laplacian, G, self.mu * scale, n_wanted, data_values, total_variance, solver, v0
-        )
+        values, Q = self._solve(laplacian, G, self.mu * scale, n_wanted, solver, rng)
         captured = np.einsum("ij,ij->j", Q, G @ (G.T @ Q))
         ratio = captured / total_variance if total_variance > 0 else np.zeros_like(captured)
         if isinstance(self.n_components, float):
@@ -373,25 +382,37 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             return self.solver
         if n_features <= _solvers.DENSE_MAX_VERTICES or 3 * n_wanted >= n_features:
             return "dense"
-        return "arpack"
+        return "block"
 
-    def _eig(self, solver, laplacian, G, t, n, forced, v0):
+    def _eig(self, solver, laplacian, G, t, n, forced, rng, *, reuse=False):
         if n == 0:
             return np.zeros(0), np.zeros((laplacian.n_vertices, 0))
+        if reuse:
+            return _nested_solutions(laplacian).solve(
+                (solver, self.tol, t, _fingerprint(G), _fingerprint(forced)),
+                n,
+                lambda size: self._eig(solver, laplacian, G, t, size, forced, rng),
+                limit=_solvers.max_components(laplacian, forced, solver),
+            )
         if solver == "dense":
             return _solvers.solve_dense(laplacian, G, t, n, forced)
+        if solver == "block":
+            return _solvers.solve_block(laplacian, G, t, n, forced, tol=self.tol, rng=rng)
+        v0 = rng.uniform(-1, 1, laplacian.n_vertices)
         return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
 
-    def _solve(self, laplacian, G, t, n_wanted, data_values, total_variance, solver, v0):
+    def _solve(self, laplacian, G, t, n_wanted, solver, rng):
         """Leading eigenpairs (values, symmetric-frame vectors) of the problem."""
         null = _solvers.null_basis(laplacian)
         if self.mu > 0:
             if not self.keep_constants:
-                return self._eig(solver, laplacian, G, t, n_wanted, None, v0)
+                return self._eig(solver, laplacian, G, t, n_wanted, None, rng, reuse=True)
             n_const = min(null.shape[1], n_wanted)
             kept = null[:, :n_const]
             kept_values = np.einsum("ij,ij->j", kept, G @ (G.T @ kept))
-            values, vectors = self._eig(solver, laplacian, G, t, n_wanted - n_const, null, v0)
+            values, vectors = self._eig(
+                solver, laplacian, G, t, n_wanted - n_const, null, rng, reuse=True
+            )
             return np.concatenate([kept_values, values]), np.hstack([kept, vectors])
 
         # mu = 0: A-weighted PCA from the thin SVD of G, then the mu -> 0+ limit.
@@ -419,7 +440,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         rest_values, rest_vectors = self._eig(
             "dense" if solver == "dense" or n_prior >= laplacian.n_vertices - forced.shape[1]
             else solver,
-            laplacian, None, t_prior, n_prior, forced, v0,
+            laplacian, None, t_prior, n_prior, forced, rng,
         )
         return (
             np.concatenate([values, np.zeros(extra.shape[1] + n_prior)]),
@@ -534,6 +555,51 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         tags = super().__sklearn_tags__()
         tags.transformer_tags.preserves_dtype = ["float64", "float32"]
         return tags
+
+
+class _NestedSolutions:
+    """Leading eigenpairs of recent problems on one Laplacian, reused when nested.
+
+    The leading ``n`` eigenpairs of a problem are the first ``n`` of any
+    larger set, so a fit asking for fewer components than a previous fit of
+    the same problem (same data, ``mu``, constants and solver) takes them
+    from here. A fit also computes as many components as the largest of
+    the last ``window`` requests on this Laplacian, so a grid search that
+    tries small ``n_components`` first still solves each problem once.
+    """
+
+    capacity = 8
+    window = 16
+
+    def __init__(self):
+        self.entries = {}  # key -> (values, vectors), most recent last
+        self.requests = collections.deque(maxlen=self.window)
+
+    def solve(self, key, n, compute, limit):
+        self.requests.append(n)
+        hit = self.entries.pop(key, None)
+        if hit is None or hit[0].size < n:
+            size = max(n, min(max(self.requests), limit))
+            hit = compute(size)
+        self.entries[key] = hit
+        while len(self.entries) > self.capacity:
+            self.entries.pop(next(iter(self.entries)))
+        values, vectors = hit
+        return values[:n], vectors[:, :n]
+
+
+def _nested_solutions(laplacian):
+    return laplacian._cached("nested_solutions", _NestedSolutions)
+
+
+def _fingerprint(array):
+    """A digest of an array's shape and bytes (None for None)."""
+    if array is None:
+        return None
+    array = np.ascontiguousarray(array)
+    digest = hashlib.blake2b(array.tobytes(), digest_size=16)
+    digest.update(str(array.shape).encode())
+    return digest.hexdigest()
 
 
 def _reconstruction_residual(estimator, X):

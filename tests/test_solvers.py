@@ -1,0 +1,180 @@
+"""The eigen solvers and the pseudo-inverse, against dense linear algebra."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.sparse as sp
+from conftest import igl_laplacian
+
+from skrpca import ConvergenceError, Laplacian, RegularizedPCA, path_laplacian
+from skrpca import _solvers
+
+
+@pytest.fixture(scope="module")
+def mesh_laplacian(small_mesh):
+    return igl_laplacian(*small_mesh)
+
+
+@pytest.fixture(scope="module")
+def problem(mesh_laplacian, small_mesh):
+    V, _ = small_mesh
+    rng = np.random.default_rng(0)
+    X = np.vstack([V.T * (1 + 0.1 * rng.normal()) for _ in range(3)])
+    G = (X * np.sqrt(mesh_laplacian.mass)).T / np.sqrt(len(X) - 1)
+    return mesh_laplacian, G
+
+
+def dense_operator(laplacian, G, t, forced):
+    """``Pi (G G^T + t L^+) Pi`` from numpy's pinv, independently of the package."""
+    inv_sqrt = 1 / np.sqrt(laplacian.mass)
+    L = laplacian.stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+    M = G @ G.T + t * np.linalg.pinv(L, rcond=1e-10, hermitian=True)
+    if forced is not None:
+        Pi = np.eye(len(M)) - forced @ forced.T
+        M = Pi @ M @ Pi
+    return M
+
+
+def test_apply_pinv_is_the_pseudo_inverse(mesh_laplacian):
+    rng = np.random.default_rng(1)
+    Y = rng.normal(size=(mesh_laplacian.n_vertices, 4))
+    inv_sqrt = 1 / np.sqrt(mesh_laplacian.mass)
+    L = mesh_laplacian.stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+    expected = np.linalg.pinv(L, rcond=1e-10, hermitian=True) @ Y
+    np.testing.assert_allclose(_solvers.apply_pinv(mesh_laplacian, Y), expected, atol=1e-9)
+    np.testing.assert_allclose(_solvers.apply_pinv(mesh_laplacian, Y[:, 0]), expected[:, 0],
+                               atol=1e-9)
+
+
+def test_apply_pinv_with_several_components():
+    # Two chains, one with an isolated vertex: three components.
+    W = sp.block_diag([path_laplacian(5).stiffness, path_laplacian(7).stiffness,
+                       sp.csr_matrix((1, 1))]).tocsr()
+    mass = np.linspace(0.5, 2.0, 13)
+    laplacian = Laplacian(W, mass)
+    assert laplacian.n_connected_components == 3
+    Y = np.random.default_rng(2).normal(size=(13, 3))
+    inv_sqrt = 1 / np.sqrt(mass)
+    L = W.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+    np.testing.assert_allclose(_solvers.apply_pinv(laplacian, Y),
+                               np.linalg.pinv(L, rcond=1e-10, hermitian=True) @ Y, atol=1e-10)
+
+
+def test_smallest_nonzero_eigenvalue(mesh_laplacian):
+    W = mesh_laplacian.stiffness.toarray()
+    expected = scipy.linalg.eigh(W, np.diag(mesh_laplacian.mass), eigvals_only=True)[1]
+    fresh = Laplacian(mesh_laplacian.stiffness, mesh_laplacian.mass)
+    assert _solvers.smallest_nonzero_eigenvalue(fresh, dense=False) == pytest.approx(
+        expected, rel=1e-10)
+    assert _solvers.smallest_nonzero_eigenvalue(mesh_laplacian, dense=True) == pytest.approx(
+        expected, rel=1e-10)
+    assert _solvers.smallest_nonzero_eigenvalue(Laplacian(sp.csr_matrix((3, 3)),
+                                                          np.ones(3))) is None
+
+
+@pytest.mark.parametrize("solver", ["arpack", "block"])
+@pytest.mark.parametrize("use_forced", [True, False])
+@pytest.mark.parametrize("t", [0.0, 1e-3, 1.0])
+def test_iterative_solvers_match_dense(problem, solver, use_forced, t):
+    laplacian, G = problem
+    forced = _solvers.null_basis(laplacian) if use_forced else None
+    n = 30
+    reference = np.linalg.eigvalsh(dense_operator(laplacian, G, t, forced))[::-1][:n]
+    if t == 0.0:
+        n = 2  # only the data rank is nonzero; ask for well-separated pairs
+        reference = reference[:n]
+    rng = np.random.RandomState(0)
+    if solver == "arpack":
+        values, vectors = _solvers.solve_arpack(laplacian, G, t, n, forced,
+                                                v0=rng.uniform(-1, 1, laplacian.n_vertices))
+    else:
+        values, vectors = _solvers.solve_block(laplacian, G, t, n, forced, rng=rng)
+    np.testing.assert_allclose(values, reference, rtol=1e-8, atol=1e-12 * reference[0])
+    np.testing.assert_allclose(vectors.T @ vectors, np.eye(n), atol=1e-10)
+    dense_values, _ = _solvers.solve_dense(laplacian, G, t, n, forced)
+    np.testing.assert_allclose(dense_values, reference, rtol=1e-8, atol=1e-12 * reference[0])
+    if forced is not None:
+        assert np.abs(forced.T @ vectors).max() < 1e-10
+
+
+def test_block_solver_start_and_block_size_do_not_change_the_answer(problem):
+    laplacian, G = problem
+    forced = _solvers.null_basis(laplacian)
+    base, _ = _solvers.solve_block(laplacian, G, 1.0, 25, forced)
+    _, start = _solvers.solve_block(laplacian, G, 0.3, 25, forced)
+    for kwargs in [{"start": start}, {"block_size": 3}, {"block_size": 40}, {"tol": 1e-12}]:
+        values, _ = _solvers.solve_block(laplacian, G, 1.0, 25, forced, **kwargs)
+        np.testing.assert_allclose(values, base, rtol=1e-9)
+
+
+def test_block_solver_raises_when_it_cannot_converge(problem):
+    laplacian, G = problem
+    with pytest.raises(ConvergenceError, match="did not converge in 2 block steps"):
+        _solvers.solve_block(laplacian, G, 1.0, 30, None, block_size=4, max_iter=2)
+
+
+def test_solvers_reject_too_many_components(problem):
+    laplacian, G = problem
+    n = laplacian.n_vertices
+    with pytest.raises(ValueError, match="solver='block' needs n_components <="):
+        _solvers.solve_block(laplacian, G, 1.0, n // 2 + 1, None)
+    with pytest.raises(ValueError, match="solver='arpack' needs n_components <"):
+        _solvers.solve_arpack(laplacian, G, 1.0, n, None)
+
+
+def test_superlu_fallback_matches_cholesky(mesh_laplacian, monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_cholespy(name, *args, **kwargs):
+        if name == "cholespy":
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    fresh = Laplacian(mesh_laplacian.stiffness, mesh_laplacian.mass)
+    monkeypatch.setattr(builtins, "__import__", no_cholespy)
+    factor = _solvers.pinned_factor(fresh)
+    monkeypatch.undo()
+    assert factor.backend == "superlu"
+    Y = np.random.default_rng(3).normal(size=(fresh.n_vertices, 2))
+    np.testing.assert_allclose(_solvers.apply_pinv(fresh, Y),
+                               _solvers.apply_pinv(mesh_laplacian, Y), atol=1e-9)
+
+
+def test_indefinite_stiffness_is_reported():
+    pytest.importorskip("cholespy")
+    # Edge weights a, b, c of a triangle graph: symmetric, zero row sums and a
+    # nonnegative diagonal, but indefinite: x = (0, 1, -1) gives a + b + 4c < 0.
+    a, b, c = 1.0, 1.0, -0.9
+    W = np.array([[a + b, -a, -b], [-a, a + c, -c], [-b, -c, b + c]])
+    laplacian = Laplacian(W, np.ones(3))
+    with pytest.raises(ValueError, match="not positive semidefinite"):
+        _solvers.pinned_factor(laplacian)
+
+
+def test_auto_picks_dense_for_small_and_block_for_large():
+    X = np.random.default_rng(4).normal(size=(4, 30))
+    assert RegularizedPCA(3).fit(X).solver_ == "dense"
+    lap = path_laplacian(1500)
+    X = np.random.default_rng(5).normal(size=(4, 1500))
+    model = RegularizedPCA(10, laplacian=lap, random_state=0).fit(X)
+    assert model.solver_ == "block"
+    dense = RegularizedPCA(10, laplacian=lap, solver="dense").fit(X)
+    np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_, rtol=1e-8)
+    assert RegularizedPCA(600, laplacian=lap).fit(X).solver_ == "dense"
+
+
+def test_nested_components_are_reused(problem):
+    laplacian, _ = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    X = np.random.default_rng(6).normal(size=(5, fresh.n_vertices))
+    large = RegularizedPCA(40, mu=0.5, laplacian=fresh, solver="block", random_state=0).fit(X)
+    small = RegularizedPCA(10, mu=0.5, laplacian=fresh, solver="block", random_state=0).fit(X)
+    np.testing.assert_array_equal(small.components_, large.components_[:10])
+    # A Laplacian without caches solves the small problem directly: same to tolerance.
+    direct = RegularizedPCA(10, mu=0.5, laplacian=Laplacian(fresh.stiffness, fresh.mass),
+                            solver="block", random_state=0).fit(X)
+    np.testing.assert_allclose(direct.explained_variance_, small.explained_variance_, rtol=1e-9)
+    overlap = direct.components_ @ (fresh.mass[:, None] * small.components_.T)
+    np.testing.assert_allclose(np.abs(np.diag(overlap)), 1.0, atol=1e-6)
