@@ -4,12 +4,27 @@
 few sample functions on a surface while staying smooth under its
 Laplace-Beltrami operator (Aflalo & Kimmel, 2017). ``Laplacian`` holds the
 operator; ``cotangent_laplacian`` and ``knn_laplacian`` build it from a mesh
-or a point cloud.
+or a point cloud. The shape helpers turn poses of one surface into samples
+and back, and ``skrpca.datasets`` holds pose sets to try it on.
 """
 
+from ._cotangent import cotangent_laplacian
 from ._estimator import RegularizedPCA
+from ._knn import knn_laplacian
 from ._laplacian import Laplacian, path_laplacian
+from ._scoring import explained_variance_score, generalization_score, specificity_score
 from ._solvers import ConvergenceError
+from ._plotting import plot_mesh
+from ._shapes import (
+    pose_groups,
+    poses_to_samples,
+    procrustes_align,
+    read_mesh,
+    read_meshes,
+    relative_rms_error,
+    samples_to_poses,
+)
+from . import datasets
 
 __version__ = "0.1.0"
 
@@ -18,5 +33,19 @@ __all__ = [
     "Laplacian",
     "RegularizedPCA",
     "path_laplacian",
+    "cotangent_laplacian",
+    "knn_laplacian",
+    "poses_to_samples",
+    "samples_to_poses",
+    "pose_groups",
+    "procrustes_align",
+    "relative_rms_error",
+    "read_mesh",
+    "read_meshes",
+    "plot_mesh",
+    "datasets",
+    "generalization_score",
+    "explained_variance_score",
+    "specificity_score",
     "__version__",
 ]

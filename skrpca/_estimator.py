@@ -87,33 +87,45 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         (and multiply back in ``inverse_transform``). Components with zero
         explained variance are left unscaled.
 
-    solver : {"auto", "dense", "block", "arpack"}, default="auto"
+    solver : {"auto", "dense", "block", "subspace", "arpack"}, default="auto"
         - ``"dense"``: a symmetric dense eigendecomposition
           (:func:`scipy.linalg.eigh`) in the ``A^(1/2)`` frame; exact, but
           ``O(n_features^3)`` time and ``O(n_features^2)`` memory.
         - ``"block"``: thick-restarted block Lanczos on the operator
           ``G G^T + t L^+``, applied matrix-free to blocks of vectors with
-          one cached sparse Cholesky factorization of the stiffness (so the
-          solves take many right-hand sides at once and the
-          orthogonalizations are matrix-matrix products). Memory
-          ``O(nnz(factor) + n_features * (n_components + n_samples))``.
+          one sparse Cholesky factorization of the stiffness, cached on the
+          Laplacian (so the solves take many right-hand sides at once and
+          the orthogonalizations are matrix-matrix products). Memory
+          ``O(nnz(factor) + n_features * n_components)``.
+        - ``"subspace"``: Rayleigh-Ritz on the ``2 * n_components``
+          leading Laplace-Beltrami eigenfunctions (computed once and cached
+          on the Laplacian) plus a block Krylov space of the data, one
+          sparse solve with ``n_samples`` right-hand sides per step. The
+          first fit pays for the eigenfunctions (about two ``"block"``
+          solves); every later fit on the same Laplacian, with any data,
+          ``mu`` or fewer components, is several times cheaper than
+          ``"block"``.
         - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the same
-          operator, one vector at a time.
+          operator as ``"block"``, one vector at a time.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
-          ``n_components`` is at least a third of ``n_features``,
-          ``"block"`` otherwise (it measured faster than ``"arpack"`` from
-          a few tens of thousands of vertices up; see
-          ``docs/performance.md``).
+          ``n_components`` is at least a third of ``n_features``. Otherwise
+          ``"arpack"`` below 50,000 vertices and ``"block"`` from there on
+          (what measured faster), for the first two sparse fits on a
+          Laplacian, and ``"subspace"`` from the third on (a grid search)
+          or as soon as a large enough eigenbasis is cached. See
+          ``docs/performance.md``.
 
+        All solvers agree to the tolerance; ``solver_`` tells which ran.
         The iterative solvers check their residuals and raise
         :class:`~skrpca.ConvergenceError` rather than return unconverged
         vectors.
 
     tol : float, default=0.0
-        Tolerance of the iterative solvers: ``"block"`` stops when every
-        residual ``||M q - sigma q||`` is below ``tol * sigma`` (``0`` means
-        ``1e-10``); ``"arpack"`` passes it to ARPACK (``0`` means machine
-        precision). Ignored by ``"dense"``.
+        Tolerance of the iterative solvers: ``"block"`` and ``"subspace"``
+        stop when every residual ``||M q - sigma q||`` is below
+        ``tol * sigma`` (``0`` means ``1e-10``), which bounds the relative
+        error of each eigenvalue by ``tol``; ``"arpack"`` passes it to
+        ARPACK (``0`` means machine precision). Ignored by ``"dense"``.
 
     random_state : int, RandomState instance or None, default=None
         Seeds the start vectors of the iterative solvers. Pass an int for
@@ -161,7 +173,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         time).
 
     solver_ : str
-        The solver that ran (``"dense"`` or ``"arpack"``).
+        The solver that ran: ``"dense"``, ``"block"``, ``"subspace"`` or
+        ``"arpack"``.
 
     n_features_in_ : int
         Number of features seen during fit.
@@ -240,7 +253,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         "center": ["boolean"],
         "keep_constants": ["boolean"],
         "whiten": ["boolean"],
-        "solver": [StrOptions({"auto", "dense", "arpack", "block"})],
+        "solver": [StrOptions({"auto", "dense", "arpack", "block", "subspace"})],
         "tol": [Interval(Real, 0, None, closed="left")],
         "random_state": ["random_state"],
     }
@@ -333,6 +346,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             scale = 0.0
 
         rng = check_random_state(self.random_state)
+        self._solver_ran = solver
         values, Q = self._solve(laplacian, G, self.mu * scale, n_wanted, solver, rng)
         captured = np.einsum("ij,ij->j", Q, G @ (G.T @ Q))
         ratio = captured / total_variance if total_variance > 0 else np.zeros_like(captured)
@@ -356,7 +370,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         self.n_components_ = components.shape[0]
         self.n_samples_ = n_samples
         self.laplacian_ = laplacian
-        self.solver_ = solver
+        self.solver_ = getattr(self, "_solver_ran", solver)
         return X
 
     def _check_n_components(self, n_samples, n_features):
@@ -382,24 +396,42 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             return self.solver
         if n_features <= _solvers.DENSE_MAX_VERTICES or 3 * n_wanted >= n_features:
             return "dense"
-        return "block"
+        return "iterative"
 
     def _eig(self, solver, laplacian, G, t, n, forced, rng, *, reuse=False):
         if n == 0:
             return np.zeros(0), np.zeros((laplacian.n_vertices, 0))
         if reuse:
+            # The iterative solvers solve the same problem to the same tolerance.
+            family = solver if solver in ("dense", "arpack") else "iterative"
             return _nested_solutions(laplacian).solve(
-                (solver, self.tol, t, _fingerprint(G), _fingerprint(forced)),
+                (family, self.tol, t, _fingerprint(G), _fingerprint(forced)),
                 n,
                 lambda size: self._eig(solver, laplacian, G, t, size, forced, rng),
                 limit=_solvers.max_components(laplacian, forced, solver),
             )
+        self._solver_ran = solver
         if solver == "dense":
             return _solvers.solve_dense(laplacian, G, t, n, forced)
+        use_subspace = solver == "subspace" or (
+            self.solver == "auto" and G is not None
+            and _solvers.subspace_pays(laplacian, n, forced)
+        )
+        _solvers.count_sparse_solve(laplacian)
+        if solver == "arpack":
+            v0 = rng.uniform(-1, 1, laplacian.n_vertices)
+            return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
+        if use_subspace:
+            result = _solvers.solve_subspace(laplacian, G, t, n, forced, tol=self.tol, rng=rng)
+            if result is not None:
+                self._solver_ran = "subspace"
+                return result
         if solver == "block":
             return _solvers.solve_block(laplacian, G, t, n, forced, tol=self.tol, rng=rng)
-        v0 = rng.uniform(-1, 1, laplacian.n_vertices)
-        return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
+        self._solver_ran = (
+            "arpack" if laplacian.n_vertices < _solvers.BLOCK_MIN_VERTICES else "block"
+        )
+        return _solvers.solve_iterative(laplacian, G, t, n, forced, tol=self.tol, rng=rng)
 
     def _solve(self, laplacian, G, t, n_wanted, solver, rng):
         """Leading eigenpairs (values, symmetric-frame vectors) of the problem."""

@@ -86,9 +86,10 @@ class Laplacian:
     def _cached(self, key, compute):
         """Return ``self._cache[key]``, computing it once with ``compute()``."""
         with self._lock:
-            if key not in self._cache:
-                self._cache[key] = compute()
-            return self._cache[key]
+            cache = self._cache
+            if key not in cache:
+                cache[key] = compute()
+            return cache[key]
 
     def clear_cache(self):
         """Drop cached factorizations and spectra (they are rebuilt on demand)."""

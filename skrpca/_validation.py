@@ -15,6 +15,8 @@ __all__ = [
     "check_stiffness",
     "check_mass",
     "check_int",
+    "check_vertices_faces",
+    "check_points",
 ]
 
 # Relative tolerances of the operator checks. A stiffness matrix assembled in
@@ -159,3 +161,82 @@ def check_mass(mass, n_vertices):
             "A vertex with no area is usually unreferenced by any face."
         )
     return np.array(array, dtype=np.float64, copy=True)
+
+
+# --- geometry -----------------------------------------------------------------
+
+
+def _check_positions(positions, name, item, count, widths):
+    """A finite float64 (count, width) array of positions, or raise naming ``name``."""
+    array = _as_float_array(positions, name)
+    if array.ndim != 2 or array.shape[1] not in widths:
+        raise ValueError(
+            f"{name} must be a 2-D ({count}, 3) array of {item} positions, got shape "
+            f"{array.shape}."
+        )
+    if array.shape[0] == 0:
+        raise ValueError(f"{name} must hold at least one {item}, got shape {array.shape}.")
+    if not np.all(np.isfinite(array)):
+        row = int(np.flatnonzero(~np.all(np.isfinite(array), axis=1))[0])
+        raise ValueError(f"{name} has NaN or infinite coordinates (first at {item} {row}).")
+    return array
+
+
+def check_vertices_faces(V, F):
+    """Validate a triangle mesh and return ``(V, F)`` as float64 and intp arrays.
+
+    Checks: ``V`` is a finite real (n_vertices, 3) array (an (n_vertices, 2)
+    planar array is taken as ``z = 0``); ``F`` is an integer (n_faces, 3)
+    array with at least one face whose indices lie in ``[0, n_vertices)``;
+    and every vertex is used by some face (an unused vertex has no area, so
+    no lumped mass). The index range is checked here, before any compiled
+    code sees ``F``.
+    """
+    V = _check_positions(V, "V", "vertex", "n_vertices", widths=(2, 3))
+    if V.shape[1] == 2:
+        V = np.column_stack([V, np.zeros(len(V))])
+    V = np.ascontiguousarray(V)
+
+    if sp.issparse(F):
+        raise TypeError("F must be a dense integer array, got a sparse matrix.")
+    F = np.asarray(F)
+    if F.dtype == bool or not np.issubdtype(F.dtype, np.integer):
+        raise TypeError(
+            f"F must be an integer array of vertex indices, got dtype {F.dtype}; "
+            "convert it with F.astype(int) if it holds whole numbers."
+        )
+    if F.ndim != 2 or F.shape[1] != 3:
+        raise ValueError(
+            f"F must be a 2-D (n_faces, 3) array of triangle vertex indices, got shape "
+            f"{F.shape}; split polygons into triangles first."
+        )
+    if F.shape[0] == 0:
+        raise ValueError("F must have at least one face, got shape (0, 3).")
+    n_vertices = V.shape[0]
+    low, high = F.min(), F.max()
+    if low < 0 or high >= n_vertices:
+        bad = low if low < 0 else high
+        raise ValueError(
+            f"F has vertex index {bad} outside [0, {n_vertices}): face indices must refer to "
+            f"rows of V, which has {n_vertices} vertices."
+        )
+    F = np.ascontiguousarray(F, dtype=np.intp)
+    used = np.bincount(F.ravel(), minlength=n_vertices) > 0
+    if not used.all():
+        unused = np.flatnonzero(~used)
+        raise ValueError(
+            f"{unused.size} of the {n_vertices} vertices are used by no face (first: vertex "
+            f"{unused[0]}); such a vertex has no area and so no mass. Remove them first, e.g. "
+            "used = np.unique(F); V, F = V[used], np.searchsorted(used, F)."
+        )
+    return V, F
+
+
+def check_points(P):
+    """Validate a point cloud and return it as a float64 (n_points, 3) array.
+
+    Checks: a 2-D (n_points, 3) array of finite real numbers with at least
+    one point.
+    """
+    P = _check_positions(P, "points", "point", "n_points", widths=(3,))
+    return np.ascontiguousarray(P)

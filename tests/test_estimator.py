@@ -305,3 +305,107 @@ def test_arpack_needs_fewer_components_than_vertices():
     X = np.random.default_rng(12).normal(size=(5, 6))
     with pytest.raises(ValueError, match="solver='arpack' needs n_components < 5"):
         RegularizedPCA(6, mu=1.0, solver="arpack").fit(X)
+
+
+# --- scikit-learn integration ----------------------------------------------------------
+def pose_data(mesh_problem, n_poses=6, seed=13):
+    laplacian, X = mesh_problem
+    rng = np.random.default_rng(seed)
+    base = X[:3]
+    poses = [base * (1 + 0.05 * rng.normal(size=(3, 1))) + 0.02 * rng.normal(size=(3, 1))
+             for _ in range(n_poses)]
+    return laplacian, np.vstack(poses), np.repeat(np.arange(n_poses), 3)
+
+
+def test_pipeline_with_preprocessing_and_a_regressor(mesh_problem):
+    from sklearn.linear_model import Ridge
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import FunctionTransformer, StandardScaler
+
+    laplacian, X, groups = pose_data(mesh_problem)
+    y = groups.astype(float)
+    pipe = make_pipeline(FunctionTransformer(np.negative), StandardScaler(with_std=False),
+                         RegularizedPCA(8, mu=0.1, laplacian=laplacian), Ridge(alpha=1e-3))
+    pipe.fit(X, y)
+    model = pipe[2]
+    expected = RegularizedPCA(8, mu=0.1, laplacian=laplacian).fit(-X - (-X).mean(0))
+    np.testing.assert_allclose(model.explained_variance_, expected.explained_variance_,
+                               rtol=1e-10)
+    Z = pipe[:3].transform(X)
+    np.testing.assert_allclose(pipe.predict(X), pipe[-1].predict(Z))
+
+
+def test_grid_search_over_mu_and_n_components_with_pose_groups(mesh_problem):
+    from sklearn.model_selection import GridSearchCV, GroupKFold, cross_val_score
+
+    laplacian, X, groups = pose_data(mesh_problem)
+    grid = {"mu": [0.01, 1.0, 100.0], "n_components": [5, 10]}
+    search = GridSearchCV(RegularizedPCA(laplacian=laplacian, center=False), grid,
+                          cv=GroupKFold(3)).fit(X, groups=groups)
+    # Each candidate's score equals a direct cross-validation with the same folds.
+    for params, score in zip(search.cv_results_["params"], search.cv_results_["mean_test_score"]):
+        direct = cross_val_score(RegularizedPCA(laplacian=laplacian, center=False, **params), X,
+                                 groups=groups, cv=GroupKFold(3))
+        assert score == pytest.approx(direct.mean(), rel=1e-8)
+    # More components never represent held-out poses worse at the same mu.
+    scores = search.cv_results_["mean_test_score"].reshape(3, 2)
+    assert np.all(scores[:, 1] >= scores[:, 0] - 1e-12)
+
+
+def test_grid_search_in_two_processes(mesh_problem):
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+
+    laplacian, X, groups = pose_data(mesh_problem)
+    grid = {"mu": [0.01, 1.0], "n_components": [6, 12]}
+    serial = GridSearchCV(RegularizedPCA(laplacian=laplacian), grid, cv=GroupKFold(3))
+    parallel = GridSearchCV(RegularizedPCA(laplacian=laplacian), grid, cv=GroupKFold(3),
+                            n_jobs=2)
+    serial.fit(X, groups=groups)
+    parallel.fit(X, groups=groups)
+    np.testing.assert_allclose(parallel.cv_results_["mean_test_score"],
+                               serial.cv_results_["mean_test_score"], rtol=1e-8)
+    assert parallel.best_params_ == serial.best_params_
+
+
+@pytest.mark.slow
+def test_grid_search_on_a_dask_cluster(mesh_problem):
+    distributed = pytest.importorskip("distributed")
+    import joblib
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+
+    laplacian, X, groups = pose_data(mesh_problem)
+    grid = {"mu": [0.01, 1.0], "n_components": [6, 12]}
+    serial = GridSearchCV(RegularizedPCA(laplacian=laplacian), grid, cv=GroupKFold(3))
+    serial.fit(X, groups=groups)
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  host="127.0.0.1", dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        with joblib.parallel_backend("dask"):
+            on_dask = GridSearchCV(RegularizedPCA(laplacian=laplacian), grid,
+                                   cv=GroupKFold(3), n_jobs=-1).fit(X, groups=groups)
+        assert len(client.scheduler_info()["workers"]) == 2
+    np.testing.assert_allclose(on_dask.cv_results_["mean_test_score"],
+                               serial.cv_results_["mean_test_score"], rtol=1e-8)
+
+
+@pytest.mark.parametrize("library", ["pandas", "polars"])
+def test_set_output_names_the_columns(library):
+    module = pytest.importorskip(library)
+    X = np.random.default_rng(14).normal(size=(6, 20))
+    model = RegularizedPCA(4).set_output(transform=library).fit(X)
+    Z = model.transform(X)
+    assert isinstance(Z, module.DataFrame)
+    assert list(Z.columns) == [f"regularizedpca{i}" for i in range(4)]
+    np.testing.assert_allclose(np.asarray(Z), RegularizedPCA(4).fit(X).transform(X))
+
+
+def test_fit_transform_solves_once(mesh_problem, monkeypatch):
+    laplacian, X = mesh_problem
+    model = RegularizedPCA(8, laplacian=laplacian, solver="dense")
+    calls = []
+    original = RegularizedPCA._solve
+    monkeypatch.setattr(RegularizedPCA, "_solve",
+                        lambda self, *a: calls.append(1) or original(self, *a))
+    Z = model.fit_transform(X)
+    assert len(calls) == 1
+    np.testing.assert_allclose(Z, model.transform(X))

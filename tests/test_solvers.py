@@ -72,7 +72,7 @@ def test_smallest_nonzero_eigenvalue(mesh_laplacian):
                                                           np.ones(3))) is None
 
 
-@pytest.mark.parametrize("solver", ["arpack", "block"])
+@pytest.mark.parametrize("solver", ["arpack", "block", "subspace"])
 @pytest.mark.parametrize("use_forced", [True, False])
 @pytest.mark.parametrize("t", [0.0, 1e-3, 1.0])
 def test_iterative_solvers_match_dense(problem, solver, use_forced, t):
@@ -87,8 +87,10 @@ def test_iterative_solvers_match_dense(problem, solver, use_forced, t):
     if solver == "arpack":
         values, vectors = _solvers.solve_arpack(laplacian, G, t, n, forced,
                                                 v0=rng.uniform(-1, 1, laplacian.n_vertices))
-    else:
+    elif solver == "block":
         values, vectors = _solvers.solve_block(laplacian, G, t, n, forced, rng=rng)
+    else:
+        values, vectors = _solvers.solve_subspace(laplacian, G, t, n, forced, rng=rng)
     np.testing.assert_allclose(values, reference, rtol=1e-8, atol=1e-12 * reference[0])
     np.testing.assert_allclose(vectors.T @ vectors, np.eye(n), atol=1e-10)
     dense_values, _ = _solvers.solve_dense(laplacian, G, t, n, forced)
@@ -153,13 +155,21 @@ def test_indefinite_stiffness_is_reported():
         _solvers.pinned_factor(laplacian)
 
 
-def test_auto_picks_dense_for_small_and_block_for_large():
+def test_auto_picks_dense_for_small_and_iterative_for_large(monkeypatch):
     X = np.random.default_rng(4).normal(size=(4, 30))
     assert RegularizedPCA(3).fit(X).solver_ == "dense"
     lap = path_laplacian(1500)
     X = np.random.default_rng(5).normal(size=(4, 1500))
     model = RegularizedPCA(10, laplacian=lap, random_state=0).fit(X)
-    assert model.solver_ == "block"
+    assert model.solver_ == "arpack"
+    monkeypatch.setattr(_solvers, "BLOCK_MIN_VERTICES", 1000)
+    blocked = RegularizedPCA(10, mu=0.7, laplacian=lap, random_state=0).fit(X)
+    assert blocked.solver_ == "block"
+    monkeypatch.undo()
+    np.testing.assert_allclose(
+        blocked.explained_variance_,
+        RegularizedPCA(10, mu=0.7, laplacian=lap, solver="dense").fit(X).explained_variance_,
+        rtol=1e-8)
     dense = RegularizedPCA(10, laplacian=lap, solver="dense").fit(X)
     np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_, rtol=1e-8)
     assert RegularizedPCA(600, laplacian=lap).fit(X).solver_ == "dense"
@@ -178,3 +188,33 @@ def test_nested_components_are_reused(problem):
     np.testing.assert_allclose(direct.explained_variance_, small.explained_variance_, rtol=1e-9)
     overlap = direct.components_ @ (fresh.mass[:, None] * small.components_.T)
     np.testing.assert_allclose(np.abs(np.diag(overlap)), 1.0, atol=1e-6)
+
+
+def test_subspace_declines_what_it_cannot_serve(problem):
+    laplacian, G = problem
+    n = laplacian.n_vertices
+    assert _solvers.solve_subspace(laplacian, None, 1.0, 10) is None
+    assert _solvers.solve_subspace(laplacian, G, 1.0, n // 3 + 1) is None
+    # Too few Krylov steps to converge: it says so rather than return inexact pairs.
+    assert _solvers.solve_subspace(laplacian, G, 1.0, 20, basis_factor=1, max_steps=1) is None
+
+
+def test_auto_moves_to_the_subspace_solver_on_the_third_fit(problem, monkeypatch):
+    laplacian, _ = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    rng = np.random.default_rng(7)
+    X = rng.normal(size=(6, fresh.n_vertices))
+    first = RegularizedPCA(20, mu=1.0, laplacian=fresh, solver="block", random_state=0)
+    # solver="block" on a small mesh, to exercise the sparse path.
+    first.fit(X)
+    assert first.solver_ == "block"
+    # "auto" on small meshes is dense; lower the threshold to reach the sparse dispatch.
+    monkeypatch.setattr(_solvers, "DENSE_MAX_VERTICES", 10)
+    models = [RegularizedPCA(20, mu=mu, laplacian=fresh, random_state=0).fit(X)
+              for mu in (0.5, 2.0, 3.0)]
+    monkeypatch.undo()
+    assert [m.solver_ for m in models] == ["arpack", "subspace", "subspace"]
+    for model in models:
+        dense = RegularizedPCA(20, mu=model.mu, laplacian=fresh, solver="dense").fit(X)
+        np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
+                                   rtol=1e-8)

@@ -1,0 +1,186 @@
+"""Fit time of RegularizedPCA against the plain LBO eigenbasis, by mesh size.
+
+For bumpy icospheres of 10k, 40k, 160k and 650k vertices and 30 samples
+(x, y, z of 10 smooth deformations), prints one row per size:
+
+- ``fit``: first ``RegularizedPCA(n_components=100, mu=1).fit`` (the
+  automatic solver; includes the sparse factorization and lambda_1);
+- ``refit``: a second fit with another mu on the same Laplacian (the
+  factorization is cached on it);
+- ``arpack``: the same first fit with ``solver="arpack"``;
+- ``lbo``: ``scipy.sparse.linalg.eigsh(W, 100, M=A, sigma=-1e-8)``, the LBO
+  basis alone, as spectral-geometry code computes it today (SuperLU);
+- ``alg1``: the paper's Algorithm 1, ARPACK on the sparse + low-rank
+  operator with an exact pseudo-inverse by a factor-once SuperLU solve;
+
+with the ratios against ``lbo`` and each run's peak resident memory. Every
+measurement runs in its own process (so peak memory is its own), with a
+time limit; ``-`` marks a run that did not finish within it.
+
+Usage::
+
+    python benchmarks/solver.py                      # all four sizes
+    python benchmarks/solver.py --levels 5 6         # 10k and 40k only
+    python benchmarks/solver.py --plot docs/images/solver_scaling.png
+"""
+
+import argparse
+import json
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+METHODS = ["fit", "refit", "arpack", "lbo", "alg1"]
+
+
+def make_problem(level, n_samples):
+    from skrpca import cotangent_laplacian
+    from skrpca.datasets import make_icosphere
+
+    V, F = make_icosphere(level, bumps=0.15, random_state=0)
+    laplacian = cotangent_laplacian((V, F))
+    rng = np.random.default_rng(0)
+    rows = []
+    for _ in range(n_samples // 3):
+        bend = rng.normal(size=(3, 3)) * 0.2
+        rows.append((V + np.sin(V @ bend) * 0.1).T)
+    return laplacian, np.vstack(rows)[:n_samples]
+
+
+def run_child(method, level, n_components, n_samples):
+    """One measurement, in this process; returns seconds."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import LinearOperator, eigsh, splu
+
+    from skrpca import RegularizedPCA
+
+    laplacian, X = make_problem(level, n_samples)
+    W, mass = laplacian.stiffness, laplacian.mass
+    start = time.perf_counter()
+    if method in ("fit", "refit", "arpack"):
+        solver = "arpack" if method == "arpack" else "auto"
+        model = RegularizedPCA(n_components, mu=1.0, laplacian=laplacian, center=False,
+                               solver=solver, random_state=0).fit(X)
+        if method == "refit":
+            start = time.perf_counter()
+            model.set_params(mu=0.1).fit(X)
+    elif method == "lbo":
+        eigsh(W.tocsc(), n_components, M=sp.diags(mass).tocsc(), sigma=-1e-8)
+    elif method == "alg1":
+        # Algorithm 1 of the paper: a + b with a = U D^2 U^T y (low rank) and
+        # b = W^+ y, here exact in the A inner product by pinning a vertex and
+        # one SuperLU factorization, inside ARPACK.
+        n = laplacian.n_vertices
+        sqrt_mass = np.sqrt(mass)
+        G = (X * sqrt_mass).T / np.sqrt(len(X) - 1)
+        keep = np.ones(n, dtype=bool)
+        keep[0] = False
+        lu = splu(W[keep][:, keep].tocsc())
+        null = sqrt_mass / np.linalg.norm(sqrt_mass)
+
+        def pinv(y):
+            y = y - null * (null @ y)
+            z = np.zeros(n)
+            z[keep] = lu.solve((sqrt_mass * y)[keep])
+            x = sqrt_mass * z
+            return x - null * (null @ x)
+
+        op = LinearOperator((n, n), matvec=pinv, dtype=float)
+        lambda_1 = 1 / eigsh(op, 1, which="LA", return_eigenvectors=False)[0]
+        sigma_1 = np.linalg.eigvalsh(G.T @ G)[-1]
+        t = sigma_1 * lambda_1
+        hybrid = LinearOperator((n, n), matvec=lambda y: G @ (G.T @ y) + t * pinv(y),
+                                dtype=float)
+        eigsh(hybrid, n_components, which="LA")
+    else:
+        raise ValueError(method)
+    return time.perf_counter() - start
+
+
+def measure(method, level, args):
+    command = [sys.executable, __file__, "--child", method, str(level),
+               "--n-components", str(args.n_components), "--n-samples", str(args.n_samples)]
+    try:
+        out = subprocess.run(command, capture_output=True, text=True, timeout=args.timeout,
+                             check=True)
+    except subprocess.TimeoutExpired:
+        return None
+    except subprocess.CalledProcessError as exc:
+        print(exc.stderr, file=sys.stderr)
+        return None
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--levels", type=int, nargs="+", default=[5, 6, 7, 8])
+    parser.add_argument("--n-components", type=int, default=100)
+    parser.add_argument("--n-samples", type=int, default=30)
+    parser.add_argument("--timeout", type=float, default=600.0)
+    parser.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
+    parser.add_argument("--plot", help="save a log-log plot of time against n here")
+    parser.add_argument("--child", nargs=2, metavar=("METHOD", "LEVEL"), help=argparse.SUPPRESS)
+    args = parser.parse_args()
+
+    if args.child:
+        seconds = run_child(args.child[0], int(args.child[1]), args.n_components,
+                            args.n_samples)
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # KiB -> GiB
+        print(json.dumps({"seconds": seconds, "peak_gib": peak}))
+        return
+
+    rows = []
+    header = (f"{'n':>8} | " + " | ".join(f"{m + ' s':>9}" for m in args.methods)
+              + " | fit/lbo | refit/lbo | arpack/lbo | alg1/lbo | peak GiB (fit, lbo, alg1)")
+    print(f"RegularizedPCA(n_components={args.n_components}, mu=1), {args.n_samples} samples, "
+          "bumpy icospheres")
+    print(header)
+    print("-" * len(header))
+    for level in args.levels:
+        n = 10 * 4**level + 2
+        results = {m: measure(m, level, args) for m in args.methods}
+        seconds = {m: (r["seconds"] if r else None) for m, r in results.items()}
+        peaks = {m: (r["peak_gib"] if r else None) for m, r in results.items()}
+        rows.append({"n": n, "seconds": seconds, "peak_gib": peaks})
+
+        def fmt(x, spec=".2f"):
+            return "-" if x is None else format(x, spec)
+
+        def ratio(m):
+            a, b = seconds.get(m), seconds.get("lbo")
+            return None if a is None or b is None else a / b
+
+        print(f"{n:>8} | " + " | ".join(f"{fmt(seconds[m]):>9}" for m in args.methods)
+              + f" | {fmt(ratio('fit')):>7} | {fmt(ratio('refit')):>9} | "
+              f"{fmt(ratio('arpack')):>10} | {fmt(ratio('alg1')):>8} | "
+              f"{fmt(peaks.get('fit'))}, {fmt(peaks.get('lbo'))}, {fmt(peaks.get('alg1'))}",
+              flush=True)
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        labels = {"fit": "RegularizedPCA fit (auto)", "refit": "refit, new mu",
+                  "arpack": "RegularizedPCA fit (arpack)", "lbo": "LBO only: eigsh, sigma",
+                  "alg1": "Algorithm 1 (ARPACK + SuperLU)"}
+        for m in args.methods:
+            points = [(r["n"], r["seconds"][m]) for r in rows if r["seconds"][m] is not None]
+            if points:
+                ax.loglog(*zip(*points), "o-", label=labels[m])
+        ax.set_xlabel("vertices")
+        ax.set_ylabel("seconds")
+        ax.set_title(f"{args.n_components} components, {args.n_samples} samples (2 cores)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=120)
+        print(f"saved {args.plot}")
+
+
+if __name__ == "__main__":
+    main()

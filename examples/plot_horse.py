@@ -1,0 +1,148 @@
+"""Regularized PCA of a horse in new poses (the paper's Figures 1 and 4).
+
+Two poses of the TOSCA horse are the training set. The other six poses are
+projected onto 100 basis functions of
+
+(a) the Laplace-Beltrami (LBO) eigenbasis of the first training pose: smooth
+    functions on the surface, which follow any pose but lose the details;
+(b) PCA of the training poses (their 6 coordinate functions): the details,
+    but only the poses that are combinations of the training ones;
+(c) the regularized (hybrid) basis of ``RegularizedPCA``, with ``mu`` chosen
+    by leave-one-pose-out cross-validation on the two training poses
+    (``GridSearchCV`` with ``LeaveOneGroupOut`` and the estimator's own
+    ``score``).
+
+The example writes ``horse_reconstructions.png`` (one test pose in the three
+bases, coloured by the distance to the true pose) and ``horse_error_vs_mu.png``
+into the folder given as the first argument (default: the current folder).
+Without the TOSCA data file it runs on the synthetic shape of
+``make_articulated``.
+"""
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
+from scipy.sparse.linalg import eigsh
+from sklearn.model_selection import GridSearchCV, LeaveOneGroupOut
+
+from skrpca import (
+    RegularizedPCA,
+    cotangent_laplacian,
+    plot_mesh,
+    pose_groups,
+    poses_to_samples,
+    relative_rms_error,
+    samples_to_poses,
+)
+from skrpca.datasets import load_tosca_horse, make_articulated
+
+output = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
+output.mkdir(parents=True, exist_ok=True)
+started = time.perf_counter()
+
+try:
+    data = load_tosca_horse()
+    view = ((0, 1, 0), (0, 0, 1))  # side view: y to the right, z up
+except FileNotFoundError:
+    data = make_articulated(n_poses=8, resolution=6, random_state=0)
+    view = ((1, 0, 0), (0, 0, 1))
+vertices, faces, names = data.vertices, data.faces, list(data.names)
+train, test = [0, 1], list(range(2, len(names)))
+n_components = 100
+
+# The operator of the first training pose; its mass weighs every error below.
+laplacian = cotangent_laplacian((vertices[train[0]], faces))
+mass = laplacian.mass
+
+# Rows of X are the x, y and z coordinate functions of each pose. They are not
+# centred: a mean over rows would average x with y and z.
+X_train = poses_to_samples(vertices[train])
+X_test = poses_to_samples(vertices[test])
+
+
+def errors(reconstructed):
+    """Per test pose: area-weighted RMS error over the bounding-box diagonal."""
+    return relative_rms_error(vertices[test], samples_to_poses(reconstructed), mass)
+
+
+# (a) LBO eigenbasis: W v = lambda A v, A-orthonormal.
+_, eigenvectors = eigsh(laplacian.stiffness, n_components, M=sp.diags(mass), sigma=-1e-8,
+                        v0=np.ones(len(mass)))
+lbo = eigenvectors.T
+lbo_reconstructed = (X_test @ (mass[:, None] * lbo.T)) @ lbo
+
+# (b) PCA of the training poses: mu = 0, as many components as training rows.
+pca = RegularizedPCA(len(X_train), mu=0.0, laplacian=laplacian, center=False).fit(X_train)
+pca_reconstructed = pca.inverse_transform(pca.transform(X_test))
+
+# (c) mu by leave-one-pose-out CV: the three rows of a pose stay in one fold.
+search = GridSearchCV(
+    RegularizedPCA(n_components, laplacian=laplacian, center=False),
+    {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0]},
+    cv=LeaveOneGroupOut(),
+)
+search.fit(X_train, groups=pose_groups(len(train)))
+hybrid = search.best_estimator_
+hybrid_reconstructed = hybrid.inverse_transform(hybrid.transform(X_test))
+
+results = {
+    "LBO": errors(lbo_reconstructed),
+    "PCA": errors(pca_reconstructed),
+    f"hybrid (mu={hybrid.mu:g})": errors(hybrid_reconstructed),
+}
+print(f"{'pose':<10}" + "".join(f"{label:>18}" for label in results))
+for i, p in enumerate(test):
+    print(f"{names[p]:<10}" + "".join(f"{100 * e[i]:>17.3f}%" for e in results.values()))
+print(f"{'mean':<10}" + "".join(f"{100 * e.mean():>17.3f}%" for e in results.values()))
+
+# Figure: one test pose, true and in the three bases, coloured by vertex error.
+shown = 0
+diagonal = np.linalg.norm(np.ptp(vertices[test[shown]], axis=0))
+panels = [("true pose", vertices[test[shown]], None)]
+for label, reconstructed in zip(results, (lbo_reconstructed, pca_reconstructed,
+                                          hybrid_reconstructed)):
+    pose = samples_to_poses(reconstructed)[shown]
+    distance = 100 * np.linalg.norm(pose - vertices[test[shown]], axis=1) / diagonal
+    panels.append((f"{label}: {100 * results[label][shown]:.2f}%", pose, distance))
+vmax = np.percentile(panels[1][2], 99)
+figure = Figure(figsize=(14, 4))
+axes = figure.subplots(1, 4)
+for ax, (title, pose, distance) in zip(axes, panels):
+    plot_mesh(pose, faces, distance, ax=ax, view=view, vmin=0, vmax=vmax)
+    ax.set_title(title, fontsize=10)
+figure.suptitle(f"{names[test[shown]]}: colour = distance to the true pose "
+                f"(0 to {vmax:.1f}% of the bounding-box diagonal)")
+figure.savefig(output / "horse_reconstructions.png", dpi=90)
+
+# Figure: the test error against mu (shown, not used to choose mu).
+mus = np.array(search.cv_results_["param_mu"], dtype=float)
+
+
+def hybrid_test_error(mu):
+    model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, center=False)
+    model.fit(X_train)
+    return errors(model.inverse_transform(model.transform(X_test))).mean()
+
+
+test_curve = [hybrid_test_error(mu) for mu in mus]
+figure = Figure(figsize=(6.4, 4.2))
+ax = figure.subplots()
+ax.semilogx(mus, 100 * np.array(test_curve), "o-", label="hybrid, test poses")
+ax.axhline(100 * results["LBO"].mean(), color="tab:green", ls=":", label="LBO basis")
+ax.axhline(100 * results["PCA"].mean(), color="tab:red", ls=":", label="PCA")
+ax.axvline(hybrid.mu, color="0.5", lw=0.8, label="chosen by CV")
+ax.set_yscale("log")
+ax.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+ax.yaxis.set_minor_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+ax.set_xlabel("mu")
+ax.set_ylabel("mean relative RMS error (%)")
+ax.legend(fontsize=8)
+figure.tight_layout()
+figure.savefig(output / "horse_error_vs_mu.png", dpi=110)
+print(f"wrote {output / 'horse_reconstructions.png'} and {output / 'horse_error_vs_mu.png'} "
+      f"in {time.perf_counter() - started:.0f} s")

@@ -1,0 +1,246 @@
+"""The cotangent Laplacian of a triangle mesh."""
+
+import os
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+
+from ._laplacian import Laplacian
+from ._shapes import read_mesh
+from ._validation import check_vertices_faces
+
+__all__ = ["cotangent_laplacian"]
+
+# Bound on |cot| of any triangle corner. The doubled area of a triangle is
+# floored at (l0^2 + l1^2 + l2^2) / (2 * _MAX_COT), which keeps every cotangent
+# within +-_MAX_COT (since 2 l_a l_b <= l0^2 + l1^2 + l2^2) and leaves a
+# triangle's contribution positive semidefinite; only triangles with an angle
+# below about 1e-8 radians are affected.
+_MAX_COT = 1e8
+
+_MASS_TYPES = ("voronoi", "barycentric")
+
+
+def _is_open3d(mesh, attributes):
+    """True for an open3d object with ``attributes``, without importing open3d."""
+    module = type(mesh).__module__ or ""
+    return module.split(".")[0] == "open3d" and all(hasattr(mesh, a) for a in attributes)
+
+
+def _read_geometry(mesh):
+    """Return ``(V, F)`` as given (unvalidated) from any accepted mesh input."""
+    if isinstance(mesh, (str, os.PathLike)):
+        return read_mesh(mesh)
+    if _is_open3d(mesh, ("vertices", "triangles")):  # open3d.geometry.TriangleMesh
+        return np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    if _is_open3d(mesh, ("vertex", "triangle")):  # open3d.t.geometry.TriangleMesh
+        return mesh.vertex.positions.numpy(), mesh.triangle.indices.numpy()
+    if isinstance(mesh, (tuple, list)) and len(mesh) == 2:
+        return mesh
+    raise TypeError(
+        "mesh must be a (V, F) pair of arrays, an open3d TriangleMesh or a path to an "
+        f".obj, .off or .ply file, got {type(mesh).__name__}."
+    )
+
+
+def _warn_coincident(V):
+    """Warn when two vertices have exactly the same position."""
+    order = np.lexsort(V.T)
+    sorted_V = V[order]
+    same = np.all(sorted_V[1:] == sorted_V[:-1], axis=1)
+    if same.any():
+        k = int(np.flatnonzero(same)[0])
+        first, second = sorted(order[k : k + 2])
+        warnings.warn(
+            f"{int(same.sum())} vertices share their position with another vertex (first: "
+            f"vertices {first} and {second}). They are kept as distinct vertices, so the "
+            "surface is cut where they are unless they share a face; merge them first if "
+            "they are one point of the surface.",
+            UserWarning,
+            stacklevel=3,
+        )
+
+
+def _corner_geometry(V, F):
+    """Per-corner cotangents, squared opposite edge lengths and triangle areas.
+
+    Corner ``c`` of face ``f`` is vertex ``F[f, c]``; its opposite edge joins
+    ``F[f, c + 1]`` and ``F[f, c + 2]`` (indices mod 3). Returns arrays of
+    shape (n_faces, 3) for the cotangents, the squared lengths and the
+    obtuse-corner flags, and of shape (n_faces,) for the areas.
+    """
+    P0, P1, P2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    # e[c] is the edge opposite corner c.
+    e = (P2 - P1, P0 - P2, P1 - P0)
+    squared = np.column_stack([np.einsum("fi,fi->f", x, x) for x in e])
+    # -(e[c + 1] . e[c + 2]) = |a| |b| cos(angle at corner c), a and b its two edges.
+    dots = -np.column_stack(
+        [np.einsum("fi,fi->f", e[(c + 1) % 3], e[(c + 2) % 3]) for c in range(3)]
+    )
+    cross = np.cross(e[1], e[2])
+    double_area = np.sqrt(np.einsum("fi,fi->f", cross, cross))
+    floor = squared.sum(axis=1) * (0.5 / _MAX_COT)
+    safe = np.maximum(double_area, floor)
+    safe[safe == 0] = 1.0  # all three corners at one point: every dot product is 0
+    cot = dots / safe[:, None]
+    return cot, squared, 0.5 * double_area, dots < 0
+
+
+def _voronoi_mass_corners(cot, squared, area, obtuse):
+    """Mixed Voronoi area of each corner (Meyer et al. 2003, Fig. 4)."""
+    # Non-obtuse triangle: (|e_ab|^2 cot c + |e_ac|^2 cot b) / 8 at corner a,
+    # where e_ab is the edge opposite corner c and e_ac the one opposite b.
+    weighted = squared * cot
+    voronoi = (weighted[:, [2, 0, 1]] + weighted[:, [1, 2, 0]]) / 8.0
+    has_obtuse = obtuse.any(axis=1)
+    fallback = np.where(obtuse, 0.5, 0.25) * area[:, None]
+    return np.where(has_obtuse[:, None], fallback, voronoi)
+
+
+def _assemble(V, F, mass):
+    """Stiffness (CSR) and lumped mass of a validated mesh."""
+    n_vertices = V.shape[0]
+    cot, squared, area, obtuse = _corner_geometry(V, F)
+    if mass == "voronoi":
+        corner_mass = _voronoi_mass_corners(cot, squared, area, obtuse)
+    else:
+        corner_mass = np.repeat(area[:, None] / 3.0, 3, axis=1)
+    lumped = np.bincount(F.ravel(), weights=corner_mass.ravel(), minlength=n_vertices)
+
+    # Edge opposite corner c joins F[:, c + 1] and F[:, c + 2], weight cot / 2.
+    index = np.int32 if n_vertices < np.iinfo(np.int32).max else np.intp
+    heads = F[:, [1, 2, 0]].ravel().astype(index)
+    tails = F[:, [2, 0, 1]].ravel().astype(index)
+    weights = 0.5 * cot.ravel()
+    diagonal = np.bincount(heads, weights, n_vertices) + np.bincount(tails, weights, n_vertices)
+    diagonal_index = np.arange(n_vertices, dtype=index)
+    rows = np.concatenate([heads, tails, diagonal_index])
+    cols = np.concatenate([tails, heads, diagonal_index])
+    data = np.concatenate([-weights, -weights, diagonal])
+    stiffness = sp.csr_matrix((data, (rows, cols)), shape=(n_vertices, n_vertices))
+    return stiffness, lumped
+
+
+def cotangent_laplacian(mesh, *, mass="voronoi"):
+    """The cotangent Laplacian of a triangle mesh.
+
+    Builds the weak-form Laplace-Beltrami operator of the piecewise-linear
+    finite element method: the cotangent stiffness matrix ``W`` (positive
+    semidefinite) and a lumped mass, as used by Aflalo and Kimmel (eq. 5.5).
+
+    Parameters
+    ----------
+    mesh : (V, F) tuple, open3d TriangleMesh, str or path-like
+        The surface. Either a pair of arrays ``V`` of shape (n_vertices, 3)
+        (float) and ``F`` of shape (n_faces, 3) (integer vertex indices); an
+        ``open3d.geometry.TriangleMesh`` (or ``open3d.t.geometry.TriangleMesh``);
+        or the path of an ``.obj``, ``.off`` or ``.ply`` file, read with
+        :func:`skrpca.read_mesh` in the file's vertex order (PLY needs
+        open3d). open3d is never imported unless needed.
+    mass : {"voronoi", "barycentric"}, default="voronoi"
+        The lumped mass. ``"voronoi"`` is the mixed Voronoi area of Meyer et
+        al. (2003): the Voronoi area of each corner of a non-obtuse triangle,
+        and half the triangle's area at an obtuse corner and a quarter at the
+        other two corners of an obtuse triangle (libigl's
+        ``MASSMATRIX_TYPE_VORONOI``). ``"barycentric"`` gives each vertex a
+        third of the area of every triangle around it. Either way the masses
+        sum to the surface area.
+
+    Returns
+    -------
+    laplacian : Laplacian
+        ``Laplacian(W, mass)`` with one vertex per row of ``V``.
+
+    Raises
+    ------
+    TypeError
+        If ``mesh`` is of an unsupported type, or ``F`` is not integer.
+    ValueError
+        If ``V`` or ``F`` have the wrong shape, ``V`` is not finite, a face
+        index is out of range, or a vertex has no area (it is used by no face,
+        or only by triangles of zero area). Also if a mesh file has an
+        unsupported extension or cannot be parsed.
+    FileNotFoundError
+        If ``mesh`` is a path to no file.
+    ImportError
+        If ``mesh`` is a ``.ply`` file and open3d is not installed.
+
+    See Also
+    --------
+    knn_laplacian : An operator for point clouds.
+    Laplacian : The (stiffness, mass) pair.
+
+    Notes
+    -----
+    For an edge ``ij`` with opposite angles ``alpha`` and ``beta`` (one of
+    them on a boundary edge),
+
+    ``W[i, j] = -(cot(alpha) + cot(beta)) / 2`` and
+    ``W[i, i] = -sum_{j != i} W[i, j]``,
+
+    so ``W`` is symmetric with zero row sums, ``u @ W @ u`` is the Dirichlet
+    energy of the piecewise-linear interpolant of ``u``, and ``W`` equals
+    ``-igl.cotmatrix(V, F)``. ``W`` is positive semidefinite on any mesh;
+    its entries are nonnegative off the diagonal only where the mesh is
+    Delaunay. The eigenpairs of ``W v = lambda diag(mass) v`` approximate
+    those of the Laplace-Beltrami operator.
+
+    The matrix is assembled in one vectorized pass over the three corners of
+    every triangle. Real geometry is accepted as it is:
+
+    - Triangles of zero or nearly zero area give finite weights: the
+      doubled area is floored at ``(l0**2 + l1**2 + l2**2) / 2e8`` (the
+      ``l`` are its edge lengths), which clamps every cotangent to
+      ``[-1e8, 1e8]`` and keeps the triangle's contribution positive
+      semidefinite. Only angles below about ``1e-8`` radians are affected.
+    - Vertices used by no face have no area and raise a ``ValueError`` (they
+      are not dropped, since vertex ``i`` must stay column ``i`` of the
+      data); so do vertices used only by triangles of zero area.
+    - Vertices at the same position are kept as distinct vertices, with a
+      warning: unless they share a face, the surface is cut there.
+    - Non-manifold edges, open boundaries (natural, Neumann, boundary
+      conditions) and several connected components need nothing special;
+      each component adds one constant function to the null space of ``W``.
+    - The orientation of the faces does not matter.
+
+    References
+    ----------
+    .. [1] U. Pinkall and K. Polthier, "Computing discrete minimal surfaces
+       and their conjugates", Experimental Mathematics 2(1), 1993.
+    .. [2] M. Meyer, M. Desbrun, P. Schroeder and A. H. Barr, "Discrete
+       differential-geometry operators for triangulated 2-manifolds",
+       Visualization and Mathematics III, 2003.
+    .. [3] Y. Aflalo and R. Kimmel, "Regularized principal component
+       analysis", Chinese Annals of Mathematics, Series B 38(1), 2017.
+
+    Examples
+    --------
+    A right isosceles triangle: the cotangent of its 45 degree angles is 1,
+    of its right angle 0.
+
+    >>> import numpy as np
+    >>> from skrpca import cotangent_laplacian
+    >>> V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    >>> F = np.array([[0, 1, 2]])
+    >>> lap = cotangent_laplacian((V, F))
+    >>> lap.stiffness.toarray()
+    array([[ 1. , -0.5, -0.5],
+           [-0.5,  0.5,  0. ],
+           [-0.5,  0. ,  0.5]])
+    >>> lap.mass
+    array([0.25 , 0.125, 0.125])
+    """
+    if not isinstance(mass, str) or mass not in _MASS_TYPES:
+        raise ValueError(f"mass must be one of {_MASS_TYPES}, got {mass!r}.")
+    V, F = check_vertices_faces(*_read_geometry(mesh))
+    _warn_coincident(V)
+    stiffness, lumped = _assemble(V, F, mass)
+    if np.any(lumped <= 0):
+        empty = np.flatnonzero(lumped <= 0)
+        raise ValueError(
+            f"{empty.size} vertices have zero area (first: vertex {empty[0]}): every triangle "
+            "around them is degenerate (zero area). Remove those triangles and vertices, or "
+            "merge the coincident vertices."
+        )
+    return Laplacian(stiffness, lumped)

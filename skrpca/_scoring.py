@@ -1,0 +1,171 @@
+"""Scorers for shape models, usable as ``scoring=`` in model selection.
+
+Each takes ``(estimator, X, y=None)`` like a scikit-learn scorer, where
+``estimator`` is a fitted :class:`~skrpca.RegularizedPCA` (or a pipeline
+ending in one, for the scorers that only need ``transform`` and
+``inverse_transform``), and returns a number where higher is better. The
+three measures are those used to compare statistical shape models (Davies,
+Twining & Taylor, 2008): how well the model represents unseen shapes
+(generalization), how much of their variance it holds (compactness), and
+how much what it generates looks like real shapes (specificity).
+"""
+
+import numpy as np
+from sklearn.utils import check_random_state
+from sklearn.utils.validation import check_is_fitted
+
+from ._estimator import RegularizedPCA
+from ._validation import check_int
+
+__all__ = ["generalization_score", "explained_variance_score", "specificity_score"]
+
+
+def _final_step(estimator, X):
+    """The RegularizedPCA at the end of a pipeline, and ``X`` as it reaches it."""
+    final = estimator
+    if hasattr(estimator, "steps"):
+        final = estimator[-1]
+        if len(estimator.steps) > 1:
+            X = estimator[:-1].transform(X)
+    if not isinstance(final, RegularizedPCA):
+        raise TypeError(
+            f"expected a fitted RegularizedPCA (or a pipeline ending in one), got "
+            f"{type(final).__name__}."
+        )
+    check_is_fitted(final)
+    return final, X
+
+
+def _weighted_squared_norms(rows, mass):
+    return (rows**2) @ mass
+
+
+def generalization_score(estimator, X, y=None):
+    """Minus the mean A-weighted RMS reconstruction error of ``X``.
+
+    For each row ``x`` the error is ``sqrt(sum_v mass_v (x_v - x_hat_v)^2 /
+    area)``, in the units of ``X`` (for coordinate functions, a length), where
+    ``x_hat = inverse_transform(transform(x))``. Unlike
+    :meth:`RegularizedPCA.score` (minus the mean squared error, not
+    normalized by the area), it can be compared across surfaces.
+
+    Parameters
+    ----------
+    estimator : RegularizedPCA or Pipeline ending in one
+        Fitted.
+    X : array-like of shape (n_samples, n_features)
+        Held-out functions.
+    y : None
+        Ignored.
+
+    Returns
+    -------
+    score : float
+        ``-mean(rms_error)``; 0 is a perfect reconstruction.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import RegularizedPCA, generalization_score
+    >>> X = np.random.default_rng(0).normal(size=(6, 20))
+    >>> model = RegularizedPCA(6, mu=0.0, center=False).fit(X)
+    >>> abs(generalization_score(model, X)) < 1e-12
+    True
+    """
+    model, X = _final_step(estimator, X)
+    squared = -model.score_samples(X)
+    return float(-np.mean(np.sqrt(np.maximum(squared, 0.0) / model.laplacian_.mass.sum())))
+
+
+def explained_variance_score(estimator, X, y=None):
+    """Fraction of the A-weighted variance of ``X`` about the model mean that the basis holds.
+
+    ``1 - sum_i ||x_i - x_hat_i||_A^2 / sum_i ||x_i - mean_||_A^2`` (the
+    compactness of the model, measured on ``X``): 1 when every row lies in
+    the span of the components, 0 when the model explains nothing beyond its
+    mean.
+
+    Parameters
+    ----------
+    estimator : RegularizedPCA or Pipeline ending in one
+        Fitted.
+    X : array-like of shape (n_samples, n_features)
+        Functions, held out or not.
+    y : None
+        Ignored.
+
+    Returns
+    -------
+    score : float
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import RegularizedPCA, explained_variance_score
+    >>> X = np.random.default_rng(0).normal(size=(6, 20))
+    >>> model = RegularizedPCA(3, mu=0.0).fit(X)
+    >>> 0 < explained_variance_score(model, X) < 1
+    True
+    """
+    model, X = _final_step(estimator, X)
+    residual = -model.score_samples(X).sum()
+    X = np.asarray(X, dtype=np.float64)
+    total = _weighted_squared_norms(X - model.mean_, model.laplacian_.mass).sum()
+    if total == 0:
+        return 1.0 if residual == 0 else 0.0
+    return float(1.0 - residual / total)
+
+
+def specificity_score(estimator, X, y=None, *, n_draws=200, random_state=0):
+    """Minus the mean A-weighted RMS distance from model draws to the nearest row of ``X``.
+
+    Draws ``n_draws`` functions ``mean_ + z @ components_`` with
+    ``z ~ N(0, diag(explained_variance_))`` and averages, over the draws,
+    the RMS distance (as in :func:`generalization_score`) to the closest row
+    of ``X``. A specific model generates only functions like the real ones.
+    Pass it to model selection with :func:`functools.partial` to change
+    ``n_draws`` or ``random_state``.
+
+    Parameters
+    ----------
+    estimator : RegularizedPCA or Pipeline ending in one
+        Fitted.
+    X : array-like of shape (n_samples, n_features)
+        Real functions (training or held out).
+    y : None
+        Ignored.
+    n_draws : int, default=200
+        Number of functions drawn from the model.
+    random_state : int, RandomState instance or None, default=0
+        Seeds the draws.
+
+    Returns
+    -------
+    score : float
+        ``-mean(distance)``; higher is more specific.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import RegularizedPCA, specificity_score
+    >>> X = np.random.default_rng(0).normal(size=(8, 20))
+    >>> model = RegularizedPCA(3, mu=0.0).fit(X)
+    >>> specificity_score(model, X) < 0
+    True
+    """
+    model, X = _final_step(estimator, X)
+    n_draws = check_int(n_draws, "n_draws", minimum=1)
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != model.n_features_in_:
+        raise ValueError(
+            f"X must have shape (n_samples, {model.n_features_in_}), got {X.shape}."
+        )
+    rng = check_random_state(random_state)
+    z = rng.standard_normal((n_draws, model.n_components_)) * np.sqrt(model.explained_variance_)
+    draws = model.mean_ + z @ model.components_
+    mass = model.laplacian_.mass
+    # ||d - x||_A^2 = ||d||_A^2 - 2 d^T A x + ||x||_A^2, for all pairs at once.
+    squared = (_weighted_squared_norms(draws, mass)[:, None] - 2 * (draws * mass) @ X.T
+               + _weighted_squared_norms(X, mass)[None, :])
+    nearest = np.sqrt(np.maximum(squared.min(axis=1), 0.0) / mass.sum())
+    return float(-nearest.mean())

@@ -1,0 +1,519 @@
+"""Shapes in many poses: stacking, grouping, reading and rigid alignment.
+
+A *pose set* is one surface in several poses with one connectivity: an array
+``vertices`` of shape ``(n_poses, n_vertices, 3)`` in which vertex ``i`` is the
+same point of the body in every pose, and one ``faces`` array shared by all.
+The estimator sees each coordinate of each pose as one function on the
+vertices, as the paper does: ``poses_to_samples`` stacks the ``x``, ``y`` and
+``z`` functions of every pose into the rows of ``X``.
+"""
+
+import os
+from pathlib import Path
+
+import numpy as np
+from sklearn.utils import Bunch
+
+from ._validation import check_int
+
+__all__ = [
+    "poses_to_samples",
+    "samples_to_poses",
+    "pose_groups",
+    "procrustes_align",
+    "relative_rms_error",
+    "read_mesh",
+    "read_meshes",
+]
+
+
+def _check_poses(vertices, name="vertices"):
+    """Return ``vertices`` as a finite float (n_poses, n_vertices, 3) array."""
+    array = np.asarray(vertices)
+    if array.dtype == object or not np.issubdtype(array.dtype, np.number):
+        raise TypeError(f"{name} must hold real numbers, got dtype {array.dtype}.")
+    if np.iscomplexobj(array):
+        raise TypeError(f"{name} must be real, got complex dtype {array.dtype}.")
+    if array.ndim != 3 or array.shape[2] != 3:
+        hint = " (for a single pose use vertices[np.newaxis])" if array.ndim == 2 else ""
+        raise ValueError(
+            f"{name} must have shape (n_poses, n_vertices, 3), got {array.shape}{hint}."
+        )
+    if array.shape[0] == 0 or array.shape[1] == 0:
+        raise ValueError(f"{name} must hold at least one pose and one vertex, got {array.shape}.")
+    if not np.issubdtype(array.dtype, np.floating):
+        array = array.astype(np.float64)
+    if not np.all(np.isfinite(array)):
+        raise ValueError(f"{name} has NaN or infinite coordinates.")
+    return array
+
+
+def _check_weights(weights, n_vertices):
+    """Return nonnegative per-vertex weights with a positive sum (ones if None)."""
+    if weights is None:
+        return np.ones(n_vertices)
+    weights = np.asarray(weights, dtype=np.float64)
+    if weights.shape != (n_vertices,):
+        raise ValueError(
+            f"weights must have shape ({n_vertices},), one per vertex, got {weights.shape}."
+        )
+    if not np.all(np.isfinite(weights)) or np.any(weights < 0) or weights.sum() <= 0:
+        raise ValueError("weights must be finite, nonnegative and not all zero.")
+    return weights
+
+
+def poses_to_samples(vertices):
+    """Stack the coordinate functions of each pose into the rows of ``X``.
+
+    Row ``3 * p + c`` of ``X`` is coordinate ``c`` (``x``, ``y``, ``z``) of
+    pose ``p`` as a function on the vertices, so that ``X`` has the layout
+    ``(n_samples, n_features) == (3 * n_poses, n_vertices)`` that
+    :class:`RegularizedPCA` expects: the paper's set-up, where the ``X``,
+    ``Y`` and ``Z`` coordinates of the shapes are the training vectors.
+
+    Parameters
+    ----------
+    vertices : array-like of shape (n_poses, n_vertices, 3)
+        One surface in several poses, with one connectivity.
+
+    Returns
+    -------
+    X : ndarray of shape (3 * n_poses, n_vertices)
+        The coordinate functions, pose by pose: ``x``, ``y``, ``z`` of pose 0,
+        then of pose 1, and so on.
+
+    See Also
+    --------
+    samples_to_poses : The inverse.
+    pose_groups : The pose of each row, for cross-validation by pose.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import poses_to_samples
+    >>> vertices = np.arange(12.0).reshape(2, 2, 3)  # 2 poses, 2 vertices
+    >>> poses_to_samples(vertices)
+    array([[ 0.,  3.],
+           [ 1.,  4.],
+           [ 2.,  5.],
+           [ 6.,  9.],
+           [ 7., 10.],
+           [ 8., 11.]])
+    """
+    vertices = _check_poses(vertices)
+    n_poses, n_vertices, _ = vertices.shape
+    return np.ascontiguousarray(vertices.transpose(0, 2, 1)).reshape(3 * n_poses, n_vertices)
+
+
+def samples_to_poses(X):
+    """Turn rows of coordinate functions back into poses.
+
+    The inverse of :func:`poses_to_samples`: rows ``3 p``, ``3 p + 1`` and
+    ``3 p + 2`` of ``X`` become the ``x``, ``y`` and ``z`` coordinates of pose
+    ``p``. Use it on the output of ``inverse_transform`` to get reconstructed
+    shapes.
+
+    Parameters
+    ----------
+    X : array-like of shape (3 * n_poses, n_vertices)
+        Coordinate functions, three rows a pose.
+
+    Returns
+    -------
+    vertices : ndarray of shape (n_poses, n_vertices, 3)
+        The poses.
+
+    See Also
+    --------
+    poses_to_samples : The inverse.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import poses_to_samples, samples_to_poses
+    >>> vertices = np.random.default_rng(0).normal(size=(4, 10, 3))
+    >>> np.array_equal(samples_to_poses(poses_to_samples(vertices)), vertices)
+    True
+    """
+    X = np.asarray(X)
+    if X.dtype == object or not np.issubdtype(X.dtype, np.number):
+        raise TypeError(f"X must hold real numbers, got dtype {X.dtype}.")
+    if X.ndim != 2:
+        raise ValueError(f"X must be 2-D of shape (3 * n_poses, n_vertices), got {X.shape}.")
+    if X.shape[0] == 0 or X.shape[0] % 3 != 0:
+        raise ValueError(
+            f"X must have a positive multiple of 3 rows (x, y and z of each pose), "
+            f"got {X.shape[0]}."
+        )
+    n_rows, n_vertices = X.shape
+    return np.ascontiguousarray(X.reshape(n_rows // 3, 3, n_vertices).transpose(0, 2, 1))
+
+
+def pose_groups(n_poses):
+    """The pose of each row of ``poses_to_samples``, for cross-validation.
+
+    The three rows of one pose are not independent samples: a fold that
+    trains on the ``x`` and ``y`` of a pose and tests on its ``z`` leaks the
+    pose. Pass this vector as ``groups`` to
+    :class:`~sklearn.model_selection.GroupKFold` or
+    :class:`~sklearn.model_selection.LeaveOneGroupOut` so that all rows of a
+    pose stay in one fold.
+
+    Parameters
+    ----------
+    n_poses : int
+        Number of poses (``X.shape[0] // 3``).
+
+    Returns
+    -------
+    groups : ndarray of shape (3 * n_poses,)
+        ``groups[3 * p + c] == p``.
+
+    Examples
+    --------
+    >>> from skrpca import pose_groups
+    >>> pose_groups(3)
+    array([0, 0, 0, 1, 1, 1, 2, 2, 2])
+
+    Leave one pose out of a grid search over ``mu``:
+
+    >>> import numpy as np
+    >>> from sklearn.model_selection import LeaveOneGroupOut
+    >>> X = np.zeros((9, 5))
+    >>> [test.tolist() for _, test in LeaveOneGroupOut().split(X, groups=pose_groups(3))]
+    [[0, 1, 2], [3, 4, 5], [6, 7, 8]]
+    """
+    n_poses = check_int(n_poses, "n_poses", minimum=1)
+    return np.repeat(np.arange(n_poses), 3)
+
+
+def procrustes_align(vertices, reference=0, *, weights=None, return_transforms=False):
+    """Rigidly align each pose to a reference pose (orthogonal Procrustes).
+
+    Each pose is moved by the rotation and translation that minimize the
+    weighted sum of squared distances to the reference,
+    ``sum_i w_i ||R v_i + t - r_i||^2`` (Kabsch's solution: the SVD of the
+    weighted cross-covariance, with the sign of the last singular vector
+    flipped when needed so that ``R`` is a proper rotation, never a
+    reflection). No scaling. Vertex ``i`` must be the same point in all poses.
+
+    Parameters
+    ----------
+    vertices : array-like of shape (n_poses, n_vertices, 3)
+        The poses to align.
+    reference : int or array-like of shape (n_vertices, 3), default=0
+        The index of the pose to align to, or the target coordinates.
+    weights : array-like of shape (n_vertices,), default=None
+        Nonnegative weights of the vertices, such as the lumped mass of a
+        Laplacian (then the alignment minimizes the ``A``-weighted error).
+        ``None`` weighs all vertices equally.
+    return_transforms : bool, default=False
+        Also return the rotations and translations.
+
+    Returns
+    -------
+    aligned : ndarray of shape (n_poses, n_vertices, 3)
+        ``aligned[p] = vertices[p] @ rotations[p].T + translations[p]``.
+    rotations : ndarray of shape (n_poses, 3, 3)
+        Proper rotations (determinant +1); only if ``return_transforms``.
+    translations : ndarray of shape (n_poses, 3)
+        Only if ``return_transforms``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from scipy.spatial.transform import Rotation
+    >>> from skrpca import procrustes_align
+    >>> pose = np.random.default_rng(0).normal(size=(50, 3))
+    >>> moved = pose @ Rotation.from_euler("z", 30, degrees=True).as_matrix().T + 5.0
+    >>> aligned = procrustes_align(np.stack([pose, moved]))
+    >>> bool(np.allclose(aligned[1], pose))
+    True
+    """
+    vertices = _check_poses(vertices).astype(np.float64, copy=False)
+    n_poses, n_vertices, _ = vertices.shape
+    if isinstance(reference, (int, np.integer)) and not isinstance(reference, bool):
+        if not -n_poses <= reference < n_poses:
+            raise ValueError(
+                f"reference index {reference} is out of range for {n_poses} poses."
+            )
+        target = vertices[reference]
+    else:
+        target = _check_poses(np.asarray(reference)[np.newaxis], "reference")[0]
+        if target.shape[0] != n_vertices:
+            raise ValueError(
+                f"reference must have shape ({n_vertices}, 3) like each pose, "
+                f"got {target.shape}."
+            )
+    weights = _check_weights(weights, n_vertices)
+    weights = weights / weights.sum()
+
+    target_centroid = weights @ target
+    centroids = np.einsum("v,pvc->pc", weights, vertices)
+    centered = vertices - centroids[:, np.newaxis, :]
+    # Cross-covariance H_p = sum_i w_i (v_i - c_p) (r_i - c_r)^T, one per pose.
+    cross = np.einsum("pvi,vj->pij", centered * weights[:, None], target - target_centroid)
+    u, _, vt = np.linalg.svd(cross)
+    signs = np.sign(np.linalg.det(np.matmul(vt.transpose(0, 2, 1), u.transpose(0, 2, 1))))
+    signs[signs == 0] = 1.0
+    correction = np.ones((n_poses, 3))
+    correction[:, 2] = signs
+    rotations = np.matmul(vt.transpose(0, 2, 1) * correction[:, None, :], u.transpose(0, 2, 1))
+    translations = target_centroid - np.einsum("pij,pj->pi", rotations, centroids)
+    aligned = np.matmul(vertices, rotations.transpose(0, 2, 1)) + translations[:, None, :]
+    if return_transforms:
+        return aligned, rotations, translations
+    return aligned
+
+
+def relative_rms_error(vertices, reconstruction, mass=None):
+    """Area-weighted RMS distance between poses, relative to their size.
+
+    For each pose, ``sqrt(sum_i m_i ||v_i - r_i||^2 / sum_i m_i) / d``, where
+    ``m`` is the lumped mass (area per vertex) and ``d`` the length of the
+    diagonal of the pose's axis-aligned bounding box. This is the error of the
+    demo's table: with ``m`` the mass of the Laplacian, it is the square root
+    of the ``A``-weighted reconstruction error per unit area, in units of the
+    shape's size, so that numbers compare across data sets.
+
+    Parameters
+    ----------
+    vertices : array-like of shape (n_poses, n_vertices, 3) or (n_vertices, 3)
+        The true poses.
+    reconstruction : array-like of the same shape
+        Their approximations.
+    mass : array-like of shape (n_vertices,), default=None
+        Vertex weights; ``None`` weighs all vertices equally.
+
+    Returns
+    -------
+    error : ndarray of shape (n_poses,) or float
+        The relative RMS error of each pose (a float for a single pose).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import relative_rms_error
+    >>> cube = np.array([[0, 0, 0], [1, 1, 1.0]])  # bounding-box diagonal sqrt(3)
+    >>> round(relative_rms_error(cube, cube + [0.0, 0.0, np.sqrt(3) / 100]), 6)
+    0.01
+    """
+    single = np.ndim(vertices) == 2
+    truth = _check_poses(np.asarray(vertices)[np.newaxis] if single else vertices)
+    approx = _check_poses(
+        np.asarray(reconstruction)[np.newaxis] if single else reconstruction, "reconstruction"
+    )
+    if approx.shape != truth.shape:
+        raise ValueError(
+            f"reconstruction has shape {approx.shape[int(single):]}, "
+            f"expected {truth.shape[int(single):]} like vertices."
+        )
+    weights = _check_weights(mass, truth.shape[1])
+    squared = np.sum((truth.astype(np.float64) - approx) ** 2, axis=2)
+    rms = np.sqrt(squared @ weights / weights.sum())
+    diagonal = np.linalg.norm(truth.max(axis=1) - truth.min(axis=1), axis=1)
+    if np.any(diagonal == 0):
+        raise ValueError("a pose has a bounding box of zero size (all vertices coincide).")
+    error = rms / diagonal
+    return float(error[0]) if single else error
+
+
+# --- reading meshes ------------------------------------------------------------
+
+
+def _fan(polygon):
+    """Triangles of a convex polygon given by its vertex indices."""
+    return [(polygon[0], polygon[k], polygon[k + 1]) for k in range(1, len(polygon) - 1)]
+
+
+def _read_obj(path):
+    vertices, faces = [], []
+    with open(path, encoding="utf-8", errors="replace") as stream:
+        for number, line in enumerate(stream, start=1):
+            tokens = line.split("#", 1)[0].split()
+            if not tokens:
+                continue
+            try:
+                if tokens[0] == "v":
+                    if len(tokens) < 4:
+                        raise ValueError(f"{path}:{number}: a vertex needs 3 coordinates.")
+                    vertices.append([float(value) for value in tokens[1:4]])
+                elif tokens[0] == "f":
+                    if len(tokens) < 4:
+                        raise ValueError(f"{path}:{number}: a face needs at least 3 vertices.")
+                    # "i", "i/t", "i//n" or "i/t/n"; negative indices count from the end.
+                    polygon = []
+                    for token in tokens[1:]:
+                        index = int(token.split("/", 1)[0])
+                        polygon.append(index - 1 if index > 0 else len(vertices) + index)
+                    faces.extend(_fan(polygon))
+            except ValueError as exc:
+                if str(exc).startswith(str(path)):
+                    raise
+                raise ValueError(f"{path}:{number}: could not read {line.strip()!r}.") from None
+    return vertices, faces
+
+
+def _read_off(path):
+    with open(path, encoding="utf-8", errors="replace") as stream:
+        tokens = []
+        for line in stream:
+            tokens.extend(line.split("#", 1)[0].split())
+    if not tokens or not tokens[0].endswith("OFF"):
+        raise ValueError(f"{path}: not an OFF file (no OFF header).")
+    if tokens[0] != "OFF":
+        raise ValueError(f"{path}: only plain OFF is supported, got header {tokens[0]!r}.")
+    try:
+        n_vertices, n_faces = int(tokens[1]), int(tokens[2])
+        position = 4
+        coordinates = np.array(tokens[position : position + 3 * n_vertices], dtype=np.float64)
+        if coordinates.size != 3 * n_vertices:
+            raise ValueError("fewer coordinates than the header's vertex count")
+        position += 3 * n_vertices
+        faces = []
+        for _ in range(n_faces):
+            count = int(tokens[position])
+            faces.extend(_fan([int(value) for value in tokens[position + 1 : position + 1 + count]]))
+            position += 1 + count
+    except (IndexError, ValueError) as exc:
+        raise ValueError(f"{path}: malformed OFF file ({exc}).") from None
+    return coordinates.reshape(n_vertices, 3).tolist(), faces
+
+
+def _read_ply(path):
+    try:
+        import open3d
+    except ImportError:
+        raise ImportError(
+            f"reading PLY files ({path}) needs open3d: pip install 'skrpca[open3d]', "
+            "or convert the meshes to OBJ or OFF."
+        ) from None
+    mesh = open3d.io.read_triangle_mesh(str(path))
+    return np.asarray(mesh.vertices).tolist(), np.asarray(mesh.triangles).tolist()
+
+
+_READERS = {".obj": _read_obj, ".off": _read_off, ".ply": _read_ply}
+
+
+def read_mesh(path):
+    """Read one triangle mesh, keeping the file's vertex order.
+
+    OBJ and OFF are read by a small built-in parser (polygons are split into
+    fans of triangles; texture and normal indices are ignored, and vertices
+    are never merged or split, so vertex ``i`` is line ``i`` of the file). PLY
+    is read with open3d.
+
+    Parameters
+    ----------
+    path : str or path-like
+        A ``.obj``, ``.off`` or ``.ply`` file.
+
+    Returns
+    -------
+    vertices : ndarray of shape (n_vertices, 3)
+        Vertex coordinates (float64).
+    faces : ndarray of shape (n_faces, 3)
+        Triangle vertex indices (intp), checked to be in range.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from skrpca import read_mesh
+    >>> path = os.path.join(tempfile.mkdtemp(), "triangle.obj")
+    >>> with open(path, "w") as f:
+    ...     _ = f.write("v 0 0 0\\nv 1 0 0\\nv 0 1 0\\nf 1 2 3\\n")
+    >>> vertices, faces = read_mesh(path)
+    >>> vertices.shape, faces.tolist()
+    ((3, 3), [[0, 1, 2]])
+    """
+    path = Path(os.fspath(path))
+    reader = _READERS.get(path.suffix.lower())
+    if reader is None:
+        raise ValueError(
+            f"{path}: unsupported mesh format {path.suffix!r}; use .obj, .off or .ply."
+        )
+    if not path.is_file():
+        raise FileNotFoundError(f"no such mesh file: {path}")
+    vertex_list, face_list = reader(path)
+    vertices = np.asarray(vertex_list, dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(face_list, dtype=np.intp).reshape(-1, 3)
+    if len(vertices) == 0 or len(faces) == 0:
+        raise ValueError(f"{path}: the mesh has no vertices or no faces.")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ValueError(
+            f"{path}: face indices must lie in [0, {len(vertices)}), got "
+            f"[{faces.min()}, {faces.max()}]."
+        )
+    if not np.all(np.isfinite(vertices)):
+        raise ValueError(f"{path}: NaN or infinite vertex coordinates.")
+    return vertices, faces
+
+
+def _triangle_set(faces):
+    """The faces as a sorted array of sorted vertex triples (order and winding ignored)."""
+    triples = np.sort(faces, axis=1)
+    return triples[np.lexsort(triples.T[::-1])]
+
+
+def read_meshes(paths):
+    """Read one surface in several poses from mesh files with one connectivity.
+
+    Every file must have the same number of vertices and the same triangles
+    (as sets of vertex indices: the order of the faces and their winding may
+    differ). The faces of the first file are returned for all.
+
+    Parameters
+    ----------
+    paths : sequence of str or path-like
+        Mesh files (``.obj``, ``.off`` or ``.ply``; see :func:`read_mesh`),
+        at least one.
+
+    Returns
+    -------
+    data : :class:`~sklearn.utils.Bunch`
+        With ``vertices`` (n_poses, n_vertices, 3), ``faces`` (n_faces, 3),
+        ``names`` (the file names without extension) and ``filenames``.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from skrpca import read_meshes
+    >>> folder = tempfile.mkdtemp()
+    >>> for name, z in [("flat", 0), ("bent", 1)]:
+    ...     with open(os.path.join(folder, name + ".obj"), "w") as f:
+    ...         _ = f.write(f"v 0 0 0\\nv 1 0 0\\nv 0 1 {z}\\nf 1 2 3\\n")
+    >>> data = read_meshes([os.path.join(folder, n + ".obj") for n in ("flat", "bent")])
+    >>> data.vertices.shape, data.names.tolist()
+    ((2, 3, 3), ['flat', 'bent'])
+    """
+    if isinstance(paths, (str, os.PathLike)):
+        raise TypeError("paths must be a sequence of file names, got a single path.")
+    paths = [Path(os.fspath(path)) for path in paths]
+    if not paths:
+        raise ValueError("paths is empty; give at least one mesh file.")
+    poses = []
+    first_faces = first_set = None
+    for path in paths:
+        vertices, faces = read_mesh(path)
+        if first_faces is None:
+            first_faces, first_set = faces, _triangle_set(faces)
+        elif len(vertices) != len(poses[0]):
+            raise ValueError(
+                f"{path} has {len(vertices)} vertices but {paths[0]} has {len(poses[0])}: "
+                "the meshes must share one connectivity."
+            )
+        elif faces.shape != first_faces.shape or not np.array_equal(
+            _triangle_set(faces), first_set
+        ):
+            raise ValueError(
+                f"{path} has other triangles than {paths[0]}: the meshes must share one "
+                "connectivity (vertex i the same point in every pose, the same faces)."
+            )
+        poses.append(vertices)
+    names = np.array([path.stem for path in paths])
+    return Bunch(
+        vertices=np.stack(poses),
+        faces=first_faces,
+        names=names,
+        filenames=np.array([str(path) for path in paths]),
+    )

@@ -1,0 +1,338 @@
+"""Tests of the cotangent Laplacian against hand-derived values, libigl and l(l+1)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.sparse as sp
+from conftest import bumpy, icosphere
+from scipy.sparse.linalg import eigsh
+
+import skrpca
+from skrpca import Laplacian, cotangent_laplacian
+
+DATA = Path(skrpca.__file__).parent / "datasets" / "data"
+
+# Eigenvalues l (l + 1) of the unit sphere, l = 1..4, with multiplicity 2 l + 1.
+SPHERE_EIGENVALUES = np.repeat([2.0, 6.0, 12.0, 20.0], [3, 5, 7, 9])
+
+
+def sphere_spectrum_error(lap):
+    """Mean relative error of the first 24 nonzero eigenvalues against l (l + 1)."""
+    values = eigsh(lap.stiffness, 25, M=sp.diags(lap.mass), sigma=-1e-8, which="LM")[0]
+    values = np.sort(values)[1:]
+    return np.mean(np.abs(values - SPHERE_EIGENVALUES) / SPHERE_EIGENVALUES)
+
+
+def triangle_area(V, F):
+    return 0.5 * np.linalg.norm(np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]]), axis=1)
+
+
+def check_identities(lap, area, n_components=1):
+    W = lap.stiffness
+    assert abs(W - W.T).max() == 0
+    np.testing.assert_allclose(W @ np.ones(lap.n_vertices), 0, atol=1e-12 * abs(W).max())
+    np.testing.assert_allclose(lap.mass.sum(), area, rtol=1e-12)
+    assert lap.n_connected_components == n_components
+
+
+# --- hand-derived -------------------------------------------------------------
+
+
+def test_acute_triangle_by_hand():
+    # A=(0,0), B=(4,0), C=(1,2): cot A = 4/8, cot B = 12/8, cot C = 1/8, area 4.
+    V = np.array([[0.0, 0, 0], [4, 0, 0], [1, 2, 0]])
+    lap = cotangent_laplacian((V, np.array([[0, 1, 2]])))
+    w_bc, w_ac, w_ab = 0.5 / 2, 1.5 / 2, 0.125 / 2
+    expected = np.array(
+        [
+            [w_ab + w_ac, -w_ab, -w_ac],
+            [-w_ab, w_ab + w_bc, -w_bc],
+            [-w_ac, -w_bc, w_ac + w_bc],
+        ]
+    )
+    np.testing.assert_allclose(lap.stiffness.toarray(), expected, rtol=1e-15)
+    # Meyer et al.: (|AB|^2 cot C + |AC|^2 cot B) / 8 at A, and so on.
+    np.testing.assert_allclose(lap.mass, [9.5 / 8, 8.5 / 8, 14 / 8], rtol=1e-15)
+    barycentric = cotangent_laplacian((V, np.array([[0, 1, 2]])), mass="barycentric")
+    np.testing.assert_allclose(barycentric.mass, [4 / 3] * 3, rtol=1e-15)
+
+
+def test_obtuse_triangle_by_hand():
+    # A=(0,0), B=(4,0), C=(1,0.5): cot A = 2, cot B = 6, cot C = -11/8 (obtuse), area 1.
+    V = np.array([[0.0, 0, 0], [4, 0, 0], [1, 0.5, 0]])
+    lap = cotangent_laplacian((V, np.array([[2, 0, 1]])))  # corner order does not matter
+    W = lap.stiffness.toarray()
+    np.testing.assert_allclose([W[1, 2], W[0, 2], W[0, 1]], [-1.0, -3.0, 11 / 16], rtol=1e-15)
+    # Mixed area: half the triangle at the obtuse corner, a quarter at the others.
+    np.testing.assert_allclose(lap.mass, [0.25, 0.25, 0.5], rtol=1e-15)
+
+
+def test_regular_tetrahedron_by_hand():
+    V = np.array([[1.0, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]])  # edge 2 sqrt(2)
+    F = np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]])
+    lap = cotangent_laplacian((V, F))
+    # Every angle is 60 degrees: W[i, j] = -(2 cot 60) / 2 = -1 / sqrt(3).
+    expected = (4 * np.eye(4) - np.ones((4, 4))) / np.sqrt(3)
+    np.testing.assert_allclose(lap.stiffness.toarray(), expected, rtol=1e-14)
+    face_area = np.sqrt(3) / 4 * 8
+    np.testing.assert_allclose(lap.mass, np.full(4, face_area), rtol=1e-14)
+    # W v = lambda A v: 0 and (4 / sqrt(3)) / face_area = 2 / 3 (three times).
+    values = scipy.linalg.eigh(lap.stiffness.toarray(), np.diag(lap.mass), eigvals_only=True)
+    np.testing.assert_allclose(values, [0, 2 / 3, 2 / 3, 2 / 3], atol=1e-14)
+
+
+def test_non_manifold_edge_sums_its_three_triangles():
+    # Three right isosceles triangles on the edge 0-1, each with a 90 degree
+    # angle opposite it: cot 90 = 0, and 45 degree angles elsewhere.
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0.5, -0.5, 0]])
+    F = np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]])
+    lap = cotangent_laplacian((V, F))
+    W = lap.stiffness.toarray()
+    assert W[0, 1] == pytest.approx(0, abs=1e-15)
+    np.testing.assert_allclose(W[0, 2:], -0.5, rtol=1e-14)
+    np.testing.assert_allclose(W[0, 0], 1.5, rtol=1e-14)
+    check_identities(lap, 3 * 0.25)
+
+
+def test_planar_vertices_are_taken_at_z_zero():
+    V = np.array([[0.0, 0], [4, 0], [1, 2]])
+    F = np.array([[0, 1, 2]])
+    flat = cotangent_laplacian((V, F))
+    lifted = cotangent_laplacian((np.column_stack([V, np.zeros(3)]), F))
+    np.testing.assert_array_equal(flat.stiffness.toarray(), lifted.stiffness.toarray())
+    np.testing.assert_array_equal(flat.mass, lifted.mass)
+
+
+# --- identities and libigl ----------------------------------------------------
+
+
+def noisy_sphere():
+    """An icosphere with jittered vertices: obtuse triangles everywhere."""
+    V, F = icosphere(3)
+    V = bumpy(V, 0.3) + 0.03 * np.random.default_rng(0).standard_normal(V.shape)
+    return V, F
+
+
+def horse():
+    path = DATA / "tosca_horse.npz"
+    if not path.exists():
+        pytest.skip("the TOSCA horse data file is not installed")
+    with np.load(path) as data:
+        return data["vertices"][0].astype(np.float64), data["faces"].astype(np.int64)
+
+
+@pytest.mark.parametrize("mesh_name", ["noisy_sphere", "small_mesh", "two_spheres", "horse"])
+def test_agrees_with_libigl(mesh_name, request):
+    igl = pytest.importorskip("igl")
+    if mesh_name == "noisy_sphere":
+        V, F = noisy_sphere()
+    elif mesh_name == "horse":
+        V, F = horse()
+    else:
+        V, F = request.getfixturevalue(mesh_name)
+    V, F = np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
+    lap = cotangent_laplacian((V, F))
+    reference = -igl.cotmatrix(V, F)
+    assert abs(lap.stiffness - reference).max() <= 1e-12 * abs(reference).max()
+    for mass, kind in [
+        ("voronoi", igl.MASSMATRIX_TYPE_VORONOI),
+        ("barycentric", igl.MASSMATRIX_TYPE_BARYCENTRIC),
+    ]:
+        expected = igl.massmatrix(V, F, kind).diagonal()
+        got = cotangent_laplacian((V, F), mass=mass).mass
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15 * expected.max())
+
+
+def test_identities_open_mesh(small_mesh):
+    V, F = small_mesh
+    lap = cotangent_laplacian((V, F))
+    check_identities(lap, triangle_area(V, F).sum())
+    values = scipy.linalg.eigvalsh(lap.stiffness.toarray())
+    assert values[0] > -1e-12 * values[-1]
+
+
+def test_two_components_have_two_constant_null_vectors(two_spheres):
+    V, F = two_spheres
+    lap = cotangent_laplacian((V, F), mass="barycentric")
+    check_identities(lap, triangle_area(V, F).sum(), n_components=2)
+    values, vectors = scipy.linalg.eigh(lap.stiffness.toarray(), np.diag(lap.mass))
+    np.testing.assert_allclose(values[:2], 0, atol=1e-10)
+    assert values[2] > 1e-2
+    # The null space is spanned by the indicator functions of the components.
+    labels = lap.component_labels
+    for vector in vectors[:, :2].T:
+        for c in range(2):
+            part = vector[labels == c]
+            np.testing.assert_allclose(part, part[0], atol=1e-9)
+
+
+def test_icosphere_spectrum_converges():
+    errors = []
+    for level in (3, 4, 5):  # 642, 2562 and 10242 vertices
+        lap = cotangent_laplacian(icosphere(level))
+        np.testing.assert_allclose(lap.mass.sum(), 4 * np.pi, rtol=5e-3)
+        errors.append(sphere_spectrum_error(lap))
+    assert lap.n_vertices == 10242
+    assert errors[2] < 2e-3
+    assert errors[0] > errors[1] > errors[2]
+
+
+# --- real geometry ------------------------------------------------------------
+
+
+def test_degenerate_triangles_give_finite_psd_weights():
+    V, F = icosphere(1)
+    n = len(V)
+    # A collinear (zero-area) triangle: a new vertex at the midpoint of edge 0-1,
+    # glued to that edge; and a needle whose apex is almost on the edge 0-1.
+    midpoint = (V[F[0, 0]] + V[F[0, 1]]) / 2
+    needle = midpoint + 1e-12 * V[F[0, 2]]
+    V = np.vstack([V, midpoint, needle])
+    F = np.vstack([F, [[F[0, 0], F[0, 1], n], [F[0, 1], F[0, 0], n + 1], [n, n + 1, F[0, 2]]]])
+    lap = cotangent_laplacian((V, F))
+    W = lap.stiffness.toarray()
+    assert np.all(np.isfinite(W)) and np.all(np.isfinite(lap.mass))
+    # Each cotangent is clamped to 1e8, so each weight is at most 3 x 1e8 / 2.
+    assert np.abs(W).max() < 2e8
+    values = scipy.linalg.eigvalsh(W)
+    assert values[0] > -1e-12 * values[-1]
+    check_identities(lap, triangle_area(V, F).sum())
+
+
+def test_unreferenced_vertex_raises():
+    V, F = icosphere(1)
+    with pytest.raises(
+        ValueError, match=r"1 of the 43 vertices are used by no face \(first: vertex 42\)"
+    ):
+        cotangent_laplacian((np.vstack([V, [[2.0, 0, 0]]]), F))
+
+
+def test_vertex_only_in_zero_area_triangles_raises():
+    # Vertex 3 is the midpoint of edge 0-1 and only in the collinear triangle 0-1-3.
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0], [1, 0, 0]])
+    F = np.array([[0, 1, 2], [0, 1, 3]])
+    with pytest.raises(ValueError, match=r"1 vertices have zero area \(first: vertex 3\)"):
+        cotangent_laplacian((V, F))
+
+
+def test_coincident_vertices_warn_and_cut_the_surface():
+    # Two triangles sharing the edge 0-1 geometrically but not by index.
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [1, 0, 0], [1, -1, 0]])
+    F = np.array([[0, 1, 2], [3, 5, 4]])
+    with pytest.warns(UserWarning, match=r"2 vertices share their position .* vertices 0 and 3"):
+        lap = cotangent_laplacian((V, F))
+    assert lap.n_connected_components == 2
+
+
+def test_face_orientation_does_not_matter(small_mesh):
+    V, F = small_mesh
+    flipped = F.copy()
+    flipped[::2] = flipped[::2, ::-1]
+    a, b = cotangent_laplacian((V, F)), cotangent_laplacian((V, flipped))
+    assert abs(a.stiffness - b.stiffness).max() <= 1e-15 * abs(a.stiffness).max()
+    np.testing.assert_allclose(a.mass, b.mass, rtol=1e-14)
+
+
+# --- inputs -------------------------------------------------------------------
+
+
+def assert_same_laplacian(a, b):
+    assert isinstance(a, Laplacian) and isinstance(b, Laplacian)
+    assert abs(a.stiffness - b.stiffness).max() == 0
+    np.testing.assert_array_equal(a.mass, b.mass)
+
+
+def test_open3d_meshes_give_the_same_matrices(small_mesh):
+    o3d = pytest.importorskip("open3d")
+    V, F = small_mesh
+    legacy = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F.astype(np.int32))
+    )
+    tensor = o3d.t.geometry.TriangleMesh.from_legacy(legacy, vertex_dtype=o3d.core.float64)
+    reference = cotangent_laplacian((V, F))
+    assert_same_laplacian(cotangent_laplacian(legacy), reference)
+    assert_same_laplacian(cotangent_laplacian(tensor), reference)
+
+
+def test_mesh_files_give_the_same_matrices(small_mesh, tmp_path):
+    V, F = small_mesh
+    obj = tmp_path / "mesh.obj"
+    obj.write_text(
+        "".join(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in V)
+        + "".join(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in F)
+    )
+    off = tmp_path / "mesh.off"
+    off.write_text(
+        f"OFF\n{len(V)} {len(F)} 0\n"
+        + "".join(f"{x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in V)
+        + "".join(f"3 {a} {b} {c}\n" for a, b, c in F)
+    )
+    reference = cotangent_laplacian((V, F))
+    assert_same_laplacian(cotangent_laplacian(obj), reference)
+    assert_same_laplacian(cotangent_laplacian(str(off)), reference)
+
+
+def test_ply_files_are_read_with_open3d(small_mesh, tmp_path):
+    o3d = pytest.importorskip("open3d")
+    V, F = small_mesh
+    path = tmp_path / "mesh.ply"
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(V), o3d.utility.Vector3iVector(F.astype(np.int32))
+    )
+    assert o3d.io.write_triangle_mesh(str(path), mesh, write_ascii=True)
+    # The file keeps the vertex order and faces; its coordinates are rounded.
+    stored = o3d.io.read_triangle_mesh(str(path))
+    V_stored = np.asarray(stored.vertices)
+    np.testing.assert_array_equal(np.asarray(stored.triangles), F)
+    np.testing.assert_allclose(V_stored, V, atol=1e-5)
+    assert_same_laplacian(cotangent_laplacian(path), cotangent_laplacian((V_stored, F)))
+
+
+def test_missing_mesh_file_raises(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such mesh file"):
+        cotangent_laplacian(tmp_path / "missing.obj")
+
+
+def test_ply_without_open3d_raises(tmp_path, monkeypatch):
+    path = tmp_path / "mesh.ply"
+    path.write_text("ply\n")
+    monkeypatch.setitem(sys.modules, "open3d", None)  # makes "import open3d" fail
+    with pytest.raises(ImportError, match=r"reading PLY files .* needs open3d"):
+        cotangent_laplacian(path)
+
+
+def test_open3d_is_not_imported_for_arrays():
+    # Covers knn_laplacian too: neither builder imports open3d for plain arrays.
+    code = (
+        "import sys, numpy as np, skrpca\n"
+        "skrpca.cotangent_laplacian((np.eye(3), np.array([[0, 1, 2]])))\n"
+        "skrpca.knn_laplacian(np.random.default_rng(0).normal(size=(50, 3)))\n"
+        "print('open3d' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_invalid_mass_raises():
+    mesh = (np.eye(3), np.array([[0, 1, 2]]))
+    with pytest.raises(
+        ValueError, match=r"mass must be one of \('voronoi', 'barycentric'\), got 'full'"
+    ):
+        cotangent_laplacian(mesh, mass="full")
+    with pytest.raises(ValueError, match="mass must be one of"):
+        cotangent_laplacian(mesh, mass=None)
+
+
+@pytest.mark.parametrize("mesh", [np.eye(3), (np.eye(3),), 3.0, {"V": np.eye(3)}])
+def test_unsupported_mesh_type_raises(mesh):
+    with pytest.raises(TypeError, match=r"mesh must be a \(V, F\) pair of arrays"):
+        cotangent_laplacian(mesh)
+
+
+def test_out_of_range_face_index_raises_before_assembly():
+    with pytest.raises(ValueError, match=r"F has vertex index 3 outside \[0, 3\)"):
+        cotangent_laplacian((np.eye(3), np.array([[0, 1, 3]])))

@@ -1,0 +1,92 @@
+"""plot_mesh: painter's order, colours and input checks."""
+
+import sys
+
+import numpy as np
+import pytest
+
+from skrpca import _plotting, plot_mesh
+
+matplotlib = pytest.importorskip("matplotlib")
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+# Two triangles facing the viewer (+z when right = x and up = y), one nearer.
+VERTICES = np.array(
+    [[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0], [1, 0, 1.0], [0, 1, 1.0]], dtype=float
+)
+FACES = np.array([[3, 4, 5], [0, 1, 2]])  # the near one first
+
+
+def draw(**kwargs):
+    ax = Figure().subplots()
+    return ax, plot_mesh(VERTICES, FACES, ax=ax, view=((1, 0, 0), (0, 1, 0)), **kwargs)
+
+
+def test_far_triangles_are_drawn_first():
+    _, collection = draw(values=np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0]), vmin=0, vmax=1)
+    colors = collection.get_facecolors()
+    colormap = matplotlib.colormaps["viridis"]
+    # Both face the viewer (full brightness): the far one (value 0) first, the near last.
+    np.testing.assert_allclose(colors[0, :3], colormap(0.0)[:3])
+    np.testing.assert_allclose(colors[1, :3], colormap(1.0)[:3])
+
+
+def test_shading_darkens_triangles_seen_edge_on():
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [1, 0, 0], [0, 0, 1.0]])
+    ax = Figure().subplots()
+    collection = plot_mesh(vertices, np.array([[0, 1, 2], [3, 4, 5]]), ax=ax,
+                           view=((1, 0, 0), (0, 1, 0)), color="white", shading=0.6)
+    brightness = sorted(collection.get_facecolors()[:, 0])
+    np.testing.assert_allclose(brightness, [0.4, 1.0])
+
+
+def test_axes_limits_cover_the_projection():
+    ax, _ = draw()
+    low, high = ax.get_xlim()
+    assert low < 0 and high > 1
+    assert ax.get_aspect() == 1.0
+
+
+@pytest.mark.parametrize(
+    "vertices, faces, kwargs, match",
+    [
+        (VERTICES[:, :2], FACES, {}, r"vertices must have shape \(n_vertices, 3\)"),
+        (VERTICES, FACES[:, :2], {}, r"faces must be an integer array"),
+        (VERTICES, FACES.astype(float), {}, r"faces must be an integer array"),
+        (VERTICES, FACES + 4, {}, r"outside \[0, 6\)"),
+        (VERTICES, FACES, {"values": np.zeros(5)}, r"values must have shape \(6,\)"),
+        (VERTICES, FACES, {"view": ((1, 0), (0, 1))}, "pair of 3-vectors"),
+        (VERTICES, FACES, {"view": ((1, 0, 0), (2, 0, 0))}, "parallel"),
+    ],
+)
+def test_plot_mesh_rejects(vertices, faces, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        plot_mesh(vertices, faces, ax=Figure().subplots(), **kwargs)
+
+
+def test_missing_matplotlib_says_how_to_install(monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # makes the import fail
+    with pytest.raises(ImportError, match=r"skrpca\[plot\]"):
+        _plotting._require_matplotlib()
+
+
+def test_hidden_faces_are_left_out_without_changing_the_picture(monkeypatch):
+    from skrpca.datasets import make_articulated
+
+    shape = make_articulated(n_poses=1, resolution=4, random_state=0)
+    view = ((1, 0, 0), (0, 0, 1))
+
+    def render():
+        figure = Figure(figsize=(4, 3))
+        FigureCanvasAgg(figure)
+        collection = plot_mesh(shape.vertices[0], shape.faces, ax=figure.subplots(), view=view)
+        figure.canvas.draw()
+        return len(collection.get_paths()), np.asarray(figure.canvas.buffer_rgba()).copy()
+
+    n_culled, culled = render()
+    monkeypatch.setattr(_plotting, "_front_faces", lambda x, y, depth, corners:
+                        np.ones(len(depth), dtype=bool))
+    n_all, full = render()
+    assert n_all == len(shape.faces) and n_culled < 0.8 * n_all
+    assert np.mean(np.any(culled != full, axis=2)) < 1e-3

@@ -1,0 +1,90 @@
+"""Shape-model scorers against direct computations."""
+
+import numpy as np
+import pytest
+from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import FunctionTransformer
+
+from skrpca import (
+    Laplacian,
+    RegularizedPCA,
+    explained_variance_score,
+    generalization_score,
+    specificity_score,
+)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rng = np.random.default_rng(0)
+    n_features = 40
+    mass = rng.uniform(0.5, 1.5, n_features)
+    from skrpca import path_laplacian
+
+    laplacian = Laplacian(path_laplacian(n_features).stiffness, mass)
+    t = np.linspace(0, 1, n_features)
+    X = np.array([np.sin(2 * np.pi * (t - s)) + 0.1 * rng.normal(size=n_features)
+                  for s in rng.uniform(size=12)])
+    model = RegularizedPCA(5, mu=0.1, laplacian=laplacian).fit(X[:8])
+    return model, X[8:], mass
+
+
+def reconstruction(model, X):
+    P = model.components_
+    return model.mean_ + ((X - model.mean_) * model.laplacian_.mass) @ P.T @ P
+
+
+def test_generalization_is_the_mean_weighted_rms_error(fitted):
+    model, X, mass = fitted
+    errors = np.sqrt(((X - reconstruction(model, X)) ** 2) @ mass / mass.sum())
+    assert generalization_score(model, X) == pytest.approx(-errors.mean(), rel=1e-12)
+
+
+def test_explained_variance_fraction(fitted):
+    model, X, mass = fitted
+    residual = ((X - reconstruction(model, X)) ** 2) @ mass
+    total = ((X - model.mean_) ** 2) @ mass
+    assert explained_variance_score(model, X) == pytest.approx(1 - residual.sum() / total.sum())
+    complete = RegularizedPCA(40, mu=0.1, laplacian=model.laplacian_).fit(X)
+    assert explained_variance_score(complete, X) == pytest.approx(1.0, abs=1e-10)
+
+
+def test_specificity_is_the_distance_from_draws_to_the_nearest_row(fitted):
+    model, X, mass = fitted
+    rng = np.random.RandomState(3)
+    z = rng.standard_normal((50, model.n_components_)) * np.sqrt(model.explained_variance_)
+    draws = model.mean_ + z @ model.components_
+    distances = np.array([[np.sqrt(((d - x) ** 2) @ mass / mass.sum()) for x in X]
+                          for d in draws])
+    expected = -distances.min(axis=1).mean()
+    assert specificity_score(model, X, n_draws=50, random_state=3) == pytest.approx(expected)
+
+
+def test_scorers_accept_a_pipeline_and_drive_a_grid_search(fitted):
+    model, X, _ = fitted
+    rng = np.random.default_rng(4)
+    data = np.vstack([X + 0.05 * rng.normal(size=X.shape) for _ in range(3)])
+    groups = np.repeat(np.arange(3), len(X))
+    pipe = make_pipeline(FunctionTransformer(lambda x: 2.0 * x),
+                         RegularizedPCA(3, laplacian=model.laplacian_))
+    search = GridSearchCV(pipe, {"regularizedpca__mu": [0.01, 1.0]}, cv=GroupKFold(3),
+                          scoring={"gen": generalization_score, "ev": explained_variance_score,
+                                   "spec": specificity_score}, refit="gen")
+    search.fit(data, groups=groups)
+    fitted_pipe = search.best_estimator_
+    direct = generalization_score(fitted_pipe[-1], 2.0 * data)
+    assert generalization_score(fitted_pipe, data) == pytest.approx(direct)
+    assert set(search.cv_results_) >= {"mean_test_gen", "mean_test_ev", "mean_test_spec"}
+
+
+def test_scorers_reject_other_estimators_and_bad_input(fitted):
+    model, X, _ = fitted
+    from sklearn.decomposition import PCA
+
+    with pytest.raises(TypeError, match="expected a fitted RegularizedPCA"):
+        generalization_score(PCA(2).fit(X), X)
+    with pytest.raises(ValueError, match=r"X must have shape \(n_samples, 40\)"):
+        specificity_score(model, X[:, :10])
+    with pytest.raises(ValueError, match="n_draws must be >= 1"):
+        specificity_score(model, X, n_draws=0)

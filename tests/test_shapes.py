@@ -1,0 +1,306 @@
+"""Shape helpers: stacking, pose groups, Procrustes, errors and mesh files."""
+
+import sys
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from sklearn.model_selection import GroupKFold
+
+from skrpca import (
+    pose_groups,
+    poses_to_samples,
+    procrustes_align,
+    read_mesh,
+    read_meshes,
+    relative_rms_error,
+    samples_to_poses,
+)
+
+
+@pytest.fixture
+def poses():
+    return np.random.default_rng(0).normal(size=(4, 25, 3))
+
+
+# --- stacking -------------------------------------------------------------------------
+
+
+def test_poses_to_samples_layout_is_coordinate_rows_per_pose(poses):
+    X = poses_to_samples(poses)
+    assert X.shape == (12, 25)
+    for p in range(4):
+        for c in range(3):
+            np.testing.assert_array_equal(X[3 * p + c], poses[p, :, c])
+
+
+def test_round_trips(poses):
+    np.testing.assert_array_equal(samples_to_poses(poses_to_samples(poses)), poses)
+    X = np.random.default_rng(1).normal(size=(9, 7))
+    np.testing.assert_array_equal(poses_to_samples(samples_to_poses(X)), X)
+
+
+def test_integer_poses_become_float():
+    X = poses_to_samples(np.arange(6).reshape(1, 2, 3))
+    assert X.dtype == np.float64
+    np.testing.assert_array_equal(X, [[0, 3], [1, 4], [2, 5]])
+
+
+@pytest.mark.parametrize(
+    "value, error, match",
+    [
+        (np.zeros((5, 3)), ValueError, r"vertices\[np.newaxis\]"),
+        (np.zeros((2, 5, 2)), ValueError, r"shape \(n_poses, n_vertices, 3\)"),
+        (np.zeros((0, 5, 3)), ValueError, "at least one pose"),
+        (np.full((1, 2, 3), np.nan), ValueError, "NaN or infinite"),
+        (np.zeros((1, 2, 3), dtype=complex), TypeError, "must be real"),
+        (np.array([[["a", "b", "c"]]]), TypeError, "real numbers"),
+    ],
+)
+def test_poses_to_samples_rejects(value, error, match):
+    with pytest.raises(error, match=match):
+        poses_to_samples(value)
+
+
+@pytest.mark.parametrize(
+    "value, error, match",
+    [
+        (np.zeros((4, 5)), ValueError, "multiple of 3"),
+        (np.zeros((0, 5)), ValueError, "multiple of 3"),
+        (np.zeros(6), ValueError, "2-D"),
+        (np.array([["a"] * 3] * 3), TypeError, "real numbers"),
+    ],
+)
+def test_samples_to_poses_rejects(value, error, match):
+    with pytest.raises(error, match=match):
+        samples_to_poses(value)
+
+
+# --- groups ----------------------------------------------------------------------------
+
+
+def test_pose_groups_keep_each_pose_in_one_fold(poses):
+    X = poses_to_samples(poses)
+    groups = pose_groups(len(poses))
+    np.testing.assert_array_equal(groups, [0, 0, 0, 1, 1, 1, 2, 2, 2, 3, 3, 3])
+    for _, test in GroupKFold(n_splits=2).split(X, groups=groups):
+        held = samples_to_poses(X[test])
+        # The held-out rows are whole poses, x, y and z in order.
+        matches = [np.flatnonzero([np.array_equal(h, p) for p in poses]) for h in held]
+        assert all(len(m) == 1 for m in matches)
+
+
+@pytest.mark.parametrize(
+    "value, error, match",
+    [(0, ValueError, ">= 1"), (2.0, TypeError, "integer"), (True, TypeError, "integer")],
+)
+def test_pose_groups_rejects(value, error, match):
+    with pytest.raises(error, match=match):
+        pose_groups(value)
+
+
+# --- Procrustes ------------------------------------------------------------------------
+
+
+def test_procrustes_recovers_a_known_rigid_motion(poses):
+    reference = poses[0]
+    rotation = Rotation.from_euler("xyz", [30, -50, 110], degrees=True).as_matrix()
+    moved = reference @ rotation.T + np.array([3.0, -2.0, 7.0])
+    aligned, rotations, translations = procrustes_align(
+        np.stack([reference, moved]), return_transforms=True
+    )
+    np.testing.assert_allclose(aligned[1], reference, atol=1e-12)
+    np.testing.assert_allclose(rotations[1], rotation.T, atol=1e-12)
+    np.testing.assert_allclose(rotations[0], np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(aligned[1], moved @ rotations[1].T + translations[1], atol=1e-12)
+
+
+def test_procrustes_never_reflects(poses):
+    mirrored = poses[0] * np.array([-1.0, 1.0, 1.0])
+    _, rotations, _ = procrustes_align(np.stack([poses[0], mirrored]), return_transforms=True)
+    np.testing.assert_allclose(np.linalg.det(rotations), 1.0)
+
+
+def test_procrustes_minimizes_the_weighted_error(poses):
+    # Weights that ignore a corrupted half of the vertices give the exact motion.
+    reference = poses[0]
+    rotation = Rotation.from_rotvec([0.3, 0.2, -0.4]).as_matrix()
+    moved = reference @ rotation.T + 1.0
+    moved[:10] += np.random.default_rng(2).normal(size=(10, 3))
+    weights = np.r_[np.zeros(10), np.ones(15)]
+    aligned = procrustes_align(np.stack([moved]), reference, weights=weights)
+    np.testing.assert_allclose(aligned[0, 10:], reference[10:], atol=1e-12)
+    # Without weights the fit is a compromise, so it is worse on the clean vertices.
+    unweighted = procrustes_align(np.stack([moved]), reference)
+    assert np.abs(unweighted[0, 10:] - reference[10:]).max() > 1e-3
+
+
+def test_procrustes_against_a_direct_search(poses):
+    # No small perturbation of the returned rotation reduces the error.
+    target, source = poses[0], poses[1]
+    aligned = procrustes_align(np.stack([source]), target)[0]
+    best = np.sum((aligned - target) ** 2)
+    centred = aligned - aligned.mean(axis=0)
+    for vector in np.random.default_rng(3).normal(scale=1e-3, size=(20, 3)):
+        turned = centred @ Rotation.from_rotvec(vector).as_matrix().T + aligned.mean(axis=0)
+        assert np.sum((turned - target) ** 2) >= best
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"reference": 4}, "out of range"),
+        ({"reference": np.zeros((3, 3))}, r"shape \(25, 3\)"),
+        ({"weights": np.ones(3)}, r"shape \(25,\)"),
+        ({"weights": -np.ones(25)}, "nonnegative"),
+        ({"weights": np.zeros(25)}, "not all zero"),
+    ],
+)
+def test_procrustes_rejects(poses, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        procrustes_align(poses, **kwargs)
+
+
+# --- error ----------------------------------------------------------------------------
+
+
+def test_relative_rms_error_by_hand():
+    box = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 4.0, 0.0], [3.0, 4.0, 12.0]])
+    shifted = box + np.array([[1.0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0]])
+    # Diagonal 13; unweighted RMS sqrt(1 / 4) = 0.5.
+    assert relative_rms_error(box, shifted) == pytest.approx(0.5 / 13)
+    # Mass 3 on the moved vertex out of 6: RMS sqrt(3 / 6).
+    mass = np.array([3.0, 1.0, 1.0, 1.0])
+    assert relative_rms_error(box, shifted, mass) == pytest.approx(np.sqrt(0.5) / 13)
+    both = relative_rms_error(np.stack([box, box]), np.stack([box, shifted]), mass)
+    np.testing.assert_allclose(both, [0.0, np.sqrt(0.5) / 13])
+
+
+@pytest.mark.parametrize(
+    "truth, approx, match",
+    [
+        (np.zeros((2, 5, 3)), np.zeros((2, 4, 3)), "expected"),
+        (np.zeros((5, 3)), np.zeros((5, 3)), "zero size"),
+    ],
+)
+def test_relative_rms_error_rejects(truth, approx, match):
+    with pytest.raises(ValueError, match=match):
+        relative_rms_error(truth, approx)
+
+
+# --- files ----------------------------------------------------------------------------
+
+SQUARE_OBJ = """# a unit square as one quad, with texture and normal indices
+v 0 0 0
+v 1 0 0
+v 1 1 0
+v 0 1 0
+vt 0 0
+vn 0 0 1
+f 1/1/1 2/1/1 3/1/1 4/1/1
+"""
+
+
+def test_read_obj_fans_polygons_and_keeps_vertex_order(tmp_path):
+    path = tmp_path / "square.obj"
+    path.write_text(SQUARE_OBJ)
+    vertices, faces = read_mesh(path)
+    np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(faces, [[0, 1, 2], [0, 2, 3]])
+
+
+def test_read_obj_negative_indices(tmp_path):
+    path = tmp_path / "negative.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -3 -2 -1\n")
+    np.testing.assert_array_equal(read_mesh(path)[1], [[0, 1, 2]])
+
+
+def test_read_off(tmp_path):
+    path = tmp_path / "square.off"
+    path.write_text("OFF\n# comment\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")
+    vertices, faces = read_mesh(path)
+    assert vertices.shape == (4, 3)
+    np.testing.assert_array_equal(faces, [[0, 1, 2], [0, 2, 3]])
+
+
+def test_read_ply_with_open3d(tmp_path):
+    open3d = pytest.importorskip("open3d")
+    vertices = np.random.default_rng(0).normal(size=(6, 3))
+    faces = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 0]])
+    mesh = open3d.geometry.TriangleMesh(
+        open3d.utility.Vector3dVector(vertices), open3d.utility.Vector3iVector(faces)
+    )
+    path = tmp_path / "mesh.ply"
+    assert open3d.io.write_triangle_mesh(str(path), mesh)
+    read_vertices, read_faces = read_mesh(path)
+    np.testing.assert_allclose(read_vertices, vertices, rtol=1e-6)
+    np.testing.assert_array_equal(read_faces, faces)
+
+
+def test_read_ply_without_open3d(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "open3d", None)  # makes the import fail
+    path = tmp_path / "mesh.ply"
+    path.write_text("ply\n")
+    with pytest.raises(ImportError, match="needs open3d"):
+        read_mesh(path)
+
+
+@pytest.mark.parametrize(
+    "name, text, error, match",
+    [
+        ("mesh.stl", "", ValueError, "unsupported mesh format"),
+        ("bad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", ValueError, r"face indices"),
+        ("bad.obj", "v 0 0\n", ValueError, "3 coordinates"),
+        ("bad.obj", "v 0 0 x\n", ValueError, r"bad\.obj:1: could not read"),
+        ("bad.obj", "v 0 0 0\nf 1 2 a\n", ValueError, r"bad\.obj:2: could not read"),
+        ("bad.obj", "v 0 0 0\nv 1 0 0\nf 1 2\n", ValueError, "at least 3 vertices"),
+        ("bad.obj", "v 0 0 0\n", ValueError, "no vertices or no faces"),
+        ("bad.obj", "v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ValueError, "NaN"),
+        ("bad.off", "PLY\n", ValueError, "no OFF header"),
+        ("bad.off", "COFF\n3 1 0\n", ValueError, "only plain OFF"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n", ValueError, "malformed OFF"),
+    ],
+)
+def test_read_mesh_rejects(tmp_path, name, text, error, match):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(error, match=match):
+        read_mesh(path)
+
+
+def test_read_mesh_missing_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no such mesh file"):
+        read_mesh(tmp_path / "absent.obj")
+
+
+def _write_obj(path, vertices, faces):
+    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in vertices]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_read_meshes_stacks_poses_and_accepts_reordered_faces(tmp_path, poses):
+    faces = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 6]])
+    first = _write_obj(tmp_path / "a.obj", poses[0, :7], faces)
+    # The same triangles in another order and winding are one connectivity.
+    second = _write_obj(tmp_path / "b.obj", poses[1, :7], faces[::-1, ::-1])
+    data = read_meshes([first, second])
+    np.testing.assert_array_equal(data.vertices, poses[:2, :7])
+    np.testing.assert_array_equal(data.faces, faces)
+    assert list(data.names) == ["a", "b"]
+
+
+def test_read_meshes_rejects(tmp_path, poses):
+    faces = np.array([[0, 1, 2], [2, 3, 4]])
+    first = _write_obj(tmp_path / "a.obj", poses[0, :5], faces)
+    fewer = _write_obj(tmp_path / "fewer.obj", poses[1, :4], [[0, 1, 2], [1, 2, 3]])
+    other = _write_obj(tmp_path / "other.obj", poses[1, :5], [[0, 1, 2], [1, 3, 4]])
+    with pytest.raises(ValueError, match="has 4 vertices"):
+        read_meshes([first, fewer])
+    with pytest.raises(ValueError, match="other triangles"):
+        read_meshes([first, other])
+    with pytest.raises(ValueError, match="is empty"):
+        read_meshes([])
+    with pytest.raises(TypeError, match="single path"):
+        read_meshes(str(first))
