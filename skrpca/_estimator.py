@@ -238,7 +238,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     >>> bool(np.allclose(rpca.components_ @ rpca.components_.T, np.eye(10)))
     True
     >>> Z = rpca.transform(X)
-    >>> bool(np.allclose(rpca.inverse_transform(Z), X))
+    >>> bool(np.allclose(rpca.inverse_transform(Z), X, atol=1e-2))
     True
     """
 

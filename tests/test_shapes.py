@@ -1,4 +1,4 @@
-"""Shape helpers: stacking, pose groups, Procrustes, errors and mesh files."""
+"""Poses as samples: stacking, pose groups, Procrustes, errors and mesh files."""
 
 import sys
 

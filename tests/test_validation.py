@@ -101,3 +101,83 @@ def test_check_points_returns_contiguous_float64():
 def test_check_points_rejects_bad_points(P, error, match):
     with pytest.raises(error, match=match):
         check_points(P)
+
+
+# --- check_stiffness, check_mass, check_int ------------------------------------------
+from skrpca._validation import check_int, check_mass, check_stiffness  # noqa: E402
+
+CHAIN = np.array([[1.0, -1.0, 0.0], [-1.0, 2.0, -1.0], [0.0, -1.0, 1.0]])
+
+
+def test_check_stiffness_returns_symmetric_csr_without_explicit_zeros():
+    W = sp.coo_matrix(CHAIN)
+    W = sp.coo_matrix((np.append(W.data, 0.0), (np.append(W.row, 0), np.append(W.col, 2))),
+                      shape=(3, 3))
+    checked = check_stiffness(W)
+    assert sp.isspmatrix_csr(checked) and checked.dtype == np.float64
+    assert checked.nnz == 7
+    np.testing.assert_array_equal(checked.toarray(), CHAIN)
+    np.testing.assert_array_equal(check_stiffness(CHAIN.tolist()).toarray(), CHAIN)
+
+
+@pytest.mark.parametrize(
+    "W, error, match",
+    [
+        ("abc", TypeError, "stiffness must hold real numbers"),
+        (CHAIN.astype(complex), TypeError, "stiffness must be real"),
+        (sp.csr_matrix(CHAIN.astype(complex)), TypeError, "stiffness must be real"),
+        (np.ones(3), ValueError, r"stiffness must be a 2-D \(n_vertices, n_vertices\) matrix"),
+        (np.zeros((2, 3)), ValueError, r"stiffness must be square, got shape \(2, 3\)"),
+        (np.zeros((0, 0)), ValueError, "at least one row"),
+        (np.where(CHAIN == 2.0, np.nan, CHAIN), ValueError, "NaN or infinite"),
+        (CHAIN + np.triu(np.ones((3, 3)), 1) * 0.5, ValueError, "stiffness must be symmetric"),
+        (-CHAIN, ValueError, r"nonnegative diagonal .*cotmatrix.*W\[0, 0\]"),
+        (CHAIN + np.eye(3), ValueError, "rows must sum to zero.*row 0 sums to 1"),
+    ],
+)
+def test_check_stiffness_rejects(W, error, match):
+    with pytest.raises(error, match=match):
+        check_stiffness(W)
+
+
+def test_check_mass_accepts_a_vector_or_a_diagonal_matrix():
+    np.testing.assert_array_equal(check_mass([1, 2, 3], 3), [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(check_mass(sp.diags([1.0, 2.0, 3.0]), 3), [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(check_mass(np.diag([1.0, 2.0, 3.0]), 3), [1.0, 2.0, 3.0])
+
+
+@pytest.mark.parametrize(
+    "mass, error, match",
+    [
+        (["a", "b", "c"], TypeError, "mass must hold real numbers"),
+        (np.ones((3, 1)), ValueError, r"must have shape \(3, 3\) to match stiffness"),
+        (np.ones((3, 3)), ValueError, "lumped \\(diagonal\\) mass.*6 off-diagonal"),
+        (np.ones(4), ValueError, "stiffness is 3 x 3 but mass has 4 entries"),
+        ([1.0, np.nan, 1.0], ValueError, "mass has NaN or infinite"),
+        ([1.0, 0.0, 1.0], ValueError, r"strictly positive .*mass\[1\] = 0"),
+        ([1.0, -2.0, 1.0], ValueError, r"mass\[1\] = -2"),
+    ],
+)
+def test_check_mass_rejects(mass, error, match):
+    with pytest.raises(error, match=match):
+        check_mass(mass, 3)
+
+
+def test_check_mass_rejects_a_sparse_vector_shape():
+    with pytest.raises(ValueError, match=r"must have shape \(3, 3\)"):
+        check_mass(sp.csr_matrix(np.ones((1, 3))), 3)
+
+
+@pytest.mark.parametrize(
+    "value, kwargs, error, match",
+    [
+        (2.5, {}, TypeError, "k must be an integer, got float"),
+        (True, {}, TypeError, "k must be an integer, got bool"),
+        (0, {"minimum": 1}, ValueError, "k must be >= 1, got 0"),
+        (11, {"maximum": 10}, ValueError, "k must be <= 10, got 11"),
+    ],
+)
+def test_check_int_rejects(value, kwargs, error, match):
+    with pytest.raises(error, match=match):
+        check_int(value, "k", **kwargs)
+    assert check_int(np.int64(5), "k") == 5
