@@ -87,7 +87,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         (and multiply back in ``inverse_transform``). Components with zero
         explained variance are left unscaled.
 
-    solver : {"auto", "dense", "block", "subspace", "arpack"}, default="auto"
+    solver : {"auto", "dense", "arpack", "block"}, default="auto"
         - ``"dense"``: a symmetric dense eigendecomposition
           (:func:`scipy.linalg.eigh`) in the ``A^(1/2)`` frame; exact, but
           ``O(n_features^3)`` time and ``O(n_features^2)`` memory.
@@ -97,23 +97,13 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           Laplacian (so the solves take many right-hand sides at once and
           the orthogonalizations are matrix-matrix products). Memory
           ``O(nnz(factor) + n_features * n_components)``.
-        - ``"subspace"``: Rayleigh-Ritz on the ``2 * n_components``
-          leading Laplace-Beltrami eigenfunctions (computed once and cached
-          on the Laplacian) plus a block Krylov space of the data, one
-          sparse solve with ``n_samples`` right-hand sides per step. The
-          first fit pays for the eigenfunctions (about two ``"block"``
-          solves); every later fit on the same Laplacian, with any data,
-          ``mu`` or fewer components, is several times cheaper than
-          ``"block"``.
         - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the same
           operator as ``"block"``, one vector at a time.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
-          ``n_components`` is at least a third of ``n_features``. Otherwise
-          ``"arpack"`` below 50,000 vertices and ``"block"`` from there on
-          (what measured faster), for the first two sparse fits on a
-          Laplacian, and ``"subspace"`` from the third on (a grid search)
-          or as soon as a large enough eigenbasis is cached. See
-          ``docs/performance.md``.
+          ``n_components`` is at least a third of ``n_features``;
+          otherwise ``"arpack"`` below 50,000 vertices and ``"block"`` from
+          there on, which measured faster on each side (see
+          ``docs/performance.md``).
 
         All solvers agree to the tolerance; ``solver_`` tells which ran.
         The iterative solvers check their residuals and raise
@@ -121,8 +111,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         vectors.
 
     tol : float, default=0.0
-        Tolerance of the iterative solvers: ``"block"`` and ``"subspace"``
-        stop when every residual ``||M q - sigma q||`` is below
+        Tolerance of the iterative solvers: ``"block"`` stops when every residual ``||M q - sigma q||`` is below
         ``tol * sigma`` (``0`` means ``1e-10``), which bounds the relative
         error of each eigenvalue by ``tol``; ``"arpack"`` passes it to
         ARPACK (``0`` means machine precision). Ignored by ``"dense"``.
@@ -173,8 +162,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         time).
 
     solver_ : str
-        The solver that ran: ``"dense"``, ``"block"``, ``"subspace"`` or
-        ``"arpack"``.
+        The solver that ran: ``"dense"``, ``"arpack"`` or ``"block"``.
 
     n_features_in_ : int
         Number of features seen during fit.
@@ -253,7 +241,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         "center": ["boolean"],
         "keep_constants": ["boolean"],
         "whiten": ["boolean"],
-        "solver": [StrOptions({"auto", "dense", "arpack", "block", "subspace"})],
+        "solver": [StrOptions({"auto", "dense", "arpack", "block"})],
         "tol": [Interval(Real, 0, None, closed="left")],
         "random_state": ["random_state"],
     }
@@ -413,19 +401,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         self._solver_ran = solver
         if solver == "dense":
             return _solvers.solve_dense(laplacian, G, t, n, forced)
-        use_subspace = solver == "subspace" or (
-            self.solver == "auto" and G is not None
-            and _solvers.subspace_pays(laplacian, n, forced)
-        )
-        _solvers.count_sparse_solve(laplacian)
         if solver == "arpack":
             v0 = rng.uniform(-1, 1, laplacian.n_vertices)
             return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
-        if use_subspace:
-            result = _solvers.solve_subspace(laplacian, G, t, n, forced, tol=self.tol, rng=rng)
-            if result is not None:
-                self._solver_ran = "subspace"
-                return result
         if solver == "block":
             return _solvers.solve_block(laplacian, G, t, n, forced, tol=self.tol, rng=rng)
         self._solver_ran = (

@@ -27,6 +27,9 @@ system exactly; projecting it back onto the complement of the constants gives
 the pseudo-inverse.
 """
 
+import contextlib
+import functools
+
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
@@ -41,7 +44,6 @@ __all__ = [
     "solve_arpack",
     "solve_block",
     "solve_iterative",
-    "solve_subspace",
 ]
 
 # Past this many vertices the dense solver (O(n^3) time, O(n^2) memory) is
@@ -56,6 +58,60 @@ BLOCK_MIN_VERTICES = 50_000
 
 class ConvergenceError(RuntimeError):
     """An iterative eigensolver did not converge to the requested tolerance."""
+
+
+@functools.lru_cache(maxsize=1)
+def _blas_pools():
+    """numpy's and scipy's BLAS libraries, when each ships its own (as the wheels do)."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - a dependency of scikit-learn
+        return {}
+    pools = {}
+    for lib in ThreadpoolController().lib_controllers:
+        if lib.user_api != "blas":
+            continue
+        for owner in ("numpy", "scipy"):
+            if f"{owner}.libs" in lib.filepath or f"{owner}/.dylibs" in lib.filepath:
+                pools.setdefault(owner, []).append((lib, lib.num_threads))
+    return pools if len(pools) == 2 else {}
+
+
+@contextlib.contextmanager
+def _one_blas_pool(keep):
+    """Run only the BLAS thread pool of ``keep`` ("numpy" or "scipy") multithreaded.
+
+    numpy and scipy wheels each bundle an OpenBLAS with its own thread pool.
+    An iteration that alternates between them (ARPACK's Fortran calls
+    scipy's; the operator, written with numpy, calls numpy's) leaves the idle
+    pool's threads spinning against the busy one's: on two cores that made
+    ARPACK three to four times slower. The other pool is held at one thread
+    for the duration.
+    """
+    wanted = [(lib, threads if owner == keep else 1)
+              for owner, libs in _blas_pools().items() for lib, threads in libs]
+    saved = [lib.num_threads for lib, _ in wanted]
+    try:
+        for lib, threads in wanted:
+            lib.set_num_threads(threads)
+        yield
+    finally:
+        for (lib, _), threads in zip(wanted, saved):
+            lib.set_num_threads(threads)
+
+
+def _in_blas_pool(keep):
+    """Decorator: run the function inside ``_one_blas_pool(keep)``."""
+
+    def decorate(function):
+        @functools.wraps(function)
+        def wrapper(*args, **kwargs):
+            with _one_blas_pool(keep):
+                return function(*args, **kwargs)
+
+        return wrapper
+
+    return decorate
 
 
 # --- the pinned factorization ------------------------------------------------
@@ -324,7 +380,8 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
         v0 = _project_out(forced, v0[:, None])[:, 0]
     ncv = min(n_vertices - n_forced, max(2 * n_components + 1, 20))
     try:
-        values, vectors = eigsh(op, k=n_components, which="LA", v0=v0, tol=tol, ncv=ncv)
+        with _one_blas_pool("scipy"):
+            values, vectors = eigsh(op, k=n_components, which="LA", v0=v0, tol=tol, ncv=ncv)
     except ArpackNoConvergence as exc:
         raise ConvergenceError(
             f"ARPACK did not converge for {n_components} eigenpairs "
@@ -350,6 +407,7 @@ def _orthonormalize(vectors, basis=None, forced=None, drop_tol=1e-10):
     return Q[:, keep]
 
 
+@_in_blas_pool("numpy")
 def solve_block(
     laplacian, G, t, n_components, forced=None, *, tol=0.0, start=None, rng=None,
     block_size=None, max_iter=1000,
@@ -473,7 +531,6 @@ def solve_block(
     )
 
 
-# --- Rayleigh-Ritz on the cached LBO eigenbasis ---------------------------------------
 def solve_iterative(laplacian, G, t, n_components, forced=None, *, tol=0.0, rng=None):
     """ARPACK below ``BLOCK_MIN_VERTICES`` vertices, block Lanczos from there on."""
     rng = np.random.RandomState(0) if rng is None else rng
@@ -481,108 +538,3 @@ def solve_iterative(laplacian, G, t, n_components, forced=None, *, tol=0.0, rng=
         v0 = rng.uniform(-1, 1, laplacian.n_vertices)
         return solve_arpack(laplacian, G, t, n_components, forced, tol=tol, v0=v0)
     return solve_block(laplacian, G, t, n_components, forced, tol=tol, rng=rng)
-
-
-def lbo_basis(laplacian, n_basis, *, tol=0.0, rng=None):
-    """Leading ``n_basis`` eigenpairs of ``L^+`` off the null space, cached and grown.
-
-    Returns ``(lambdas, Phi)``: the smallest nonzero eigenvalues of
-    ``W v = lambda A v`` in increasing order and their eigenvectors in the
-    symmetric frame (orthonormal columns, orthogonal to the constants).
-    """
-    with laplacian._lock:
-        cached = laplacian._cache.get("lbo_basis")
-        if cached is None or cached[0].size < n_basis:
-            values, vectors = solve_iterative(laplacian, None, 1.0, n_basis,
-                                              null_basis(laplacian), tol=tol, rng=rng)
-            cached = (1.0 / values, vectors)
-            laplacian._cache["lbo_basis"] = cached
-    lambdas, vectors = cached
-    return lambdas[:n_basis], vectors[:, :n_basis]
-
-
-def subspace_pays(laplacian, n_components, forced):
-    """Whether :func:`solve_subspace` should serve this solve on ``laplacian``.
-
-    It needs the LBO eigenbasis, which costs about two ordinary solves to
-    compute once and makes every later solve several times cheaper: worth
-    it from the third sparse solve on the same Laplacian (a grid search; a
-    single refit with another ``mu`` keeps the ordinary solver, which reuses
-    the cached factorization), or whenever a large enough basis is cached.
-    """
-    if forced is not None and forced is not null_basis(laplacian):
-        return False
-    cached = laplacian._cache.get("lbo_basis")
-    solves = laplacian._cache.get("sparse_solves", 0)
-    if cached is not None and cached[0].size >= 2 * n_components:
-        return True
-    return solves >= 2
-
-
-def count_sparse_solve(laplacian):
-    """Record one iterative solve on ``laplacian`` (read by :func:`subspace_pays`)."""
-    with laplacian._lock:
-        laplacian._cache["sparse_solves"] = laplacian._cache.get("sparse_solves", 0) + 1
-
-
-def solve_subspace(laplacian, G, t, n_components, forced=None, *, tol=0.0, rng=None,
-                   basis_factor=2, max_steps=60):
-    """Leading eigenpairs by Rayleigh-Ritz on the LBO eigenbasis plus a data Krylov space.
-
-    With ``Phi`` the ``K = basis_factor * n_components`` leading eigenvectors
-    of ``L^+`` (cached on the Laplacian: computed once, reused by every fit),
-    ``L^+`` is block diagonal on ``span(Phi)`` and its complement, where it
-    is at most ``1 / lambda_(K+1)``. The wanted eigenvectors' components in
-    the complement are the resolvent ``(sigma - t L^+)^-1`` applied to the
-    data ``G``, which the block Krylov space ``span{G', L^+ G', (L^+)^2 G',
-    ...}`` of the complementary part ``G'`` of the data approximates at a
-    geometric rate set by ``lambda_m / lambda_(K+1)``. Each step costs one
-    sparse solve with ``n_samples`` right-hand sides. Every product with the
-    operator is exact, so the residuals, checked every few steps, are the
-    true ones: it stops when every pair satisfies the tolerance of
-    :func:`solve_block`, and returns None if that has not happened within
-    ``max_steps`` steps (the caller then uses another solver).
-
-    ``forced`` must be None or the null basis (the constants).
-    """
-    n_vertices = laplacian.n_vertices
-    null = null_basis(laplacian)
-    tol = 1e-10 if tol == 0 else tol
-    n_basis = basis_factor * n_components
-    if G is None or n_basis + n_components >= n_vertices - null.shape[1]:
-        return None
-    lambdas, Phi = lbo_basis(laplacian, n_basis, rng=rng)
-    if forced is not None:
-        G = _project_out(forced, G)  # the operator is compressed to the complement
-    parts = [Phi] if forced is not None else [null, Phi]
-    products = [G @ (G.T @ Phi) + Phi * (t / lambdas)]
-    if forced is None:
-        products.insert(0, G @ (G.T @ null))
-    B = np.hstack(parts)
-    MB = np.hstack(products)
-    H = B.T @ MB
-    # The data's part outside span(B) starts the Krylov space.
-    Q = _orthonormalize(G, basis=B)
-    for step in range(max_steps):
-        if Q.shape[1] == 0:
-            break
-        LQ = apply_pinv(laplacian, Q)
-        MQ = G @ (G.T @ Q) + t * LQ
-        cross = B.T @ MQ
-        H = np.block([[H, cross], [cross.T, Q.T @ MQ]])
-        B = np.hstack([B, Q])
-        MB = np.hstack([MB, MQ])
-        if step % 3 == 2 or B.shape[1] + Q.shape[1] >= n_vertices:
-            H = 0.5 * (H + H.T)
-            theta, Y = scipy.linalg.eigh(H, subset_by_index=[H.shape[0] - n_components,
-                                                             H.shape[0] - 1])
-            theta, Y = theta[::-1], Y[:, ::-1]
-            X = B @ Y
-            norms = np.linalg.norm(MB @ Y - X * theta, axis=0)
-            top = max(abs(theta[0]), np.finfo(float).tiny)
-            if np.all(norms <= tol * np.abs(theta) + 1e-13 * top):
-                return theta, X
-        if B.shape[1] + Q.shape[1] >= n_vertices - 1:
-            break
-        Q = _orthonormalize(LQ, basis=B)
-    return None

@@ -72,7 +72,7 @@ def test_smallest_nonzero_eigenvalue(mesh_laplacian):
                                                           np.ones(3))) is None
 
 
-@pytest.mark.parametrize("solver", ["arpack", "block", "subspace"])
+@pytest.mark.parametrize("solver", ["arpack", "block"])
 @pytest.mark.parametrize("use_forced", [True, False])
 @pytest.mark.parametrize("t", [0.0, 1e-3, 1.0])
 def test_iterative_solvers_match_dense(problem, solver, use_forced, t):
@@ -87,10 +87,8 @@ def test_iterative_solvers_match_dense(problem, solver, use_forced, t):
     if solver == "arpack":
         values, vectors = _solvers.solve_arpack(laplacian, G, t, n, forced,
                                                 v0=rng.uniform(-1, 1, laplacian.n_vertices))
-    elif solver == "block":
-        values, vectors = _solvers.solve_block(laplacian, G, t, n, forced, rng=rng)
     else:
-        values, vectors = _solvers.solve_subspace(laplacian, G, t, n, forced, rng=rng)
+        values, vectors = _solvers.solve_block(laplacian, G, t, n, forced, rng=rng)
     np.testing.assert_allclose(values, reference, rtol=1e-8, atol=1e-12 * reference[0])
     np.testing.assert_allclose(vectors.T @ vectors, np.eye(n), atol=1e-10)
     dense_values, _ = _solvers.solve_dense(laplacian, G, t, n, forced)
@@ -190,31 +188,14 @@ def test_nested_components_are_reused(problem):
     np.testing.assert_allclose(np.abs(np.diag(overlap)), 1.0, atol=1e-6)
 
 
-def test_subspace_declines_what_it_cannot_serve(problem):
-    laplacian, G = problem
-    n = laplacian.n_vertices
-    assert _solvers.solve_subspace(laplacian, None, 1.0, 10) is None
-    assert _solvers.solve_subspace(laplacian, G, 1.0, n // 3 + 1) is None
-    # Too few Krylov steps to converge: it says so rather than return inexact pairs.
-    assert _solvers.solve_subspace(laplacian, G, 1.0, 20, basis_factor=1, max_steps=1) is None
-
-
-def test_auto_moves_to_the_subspace_solver_on_the_third_fit(problem, monkeypatch):
-    laplacian, _ = problem
-    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
-    rng = np.random.default_rng(7)
-    X = rng.normal(size=(6, fresh.n_vertices))
-    first = RegularizedPCA(20, mu=1.0, laplacian=fresh, solver="block", random_state=0)
-    # solver="block" on a small mesh, to exercise the sparse path.
-    first.fit(X)
-    assert first.solver_ == "block"
-    # "auto" on small meshes is dense; lower the threshold to reach the sparse dispatch.
-    monkeypatch.setattr(_solvers, "DENSE_MAX_VERTICES", 10)
-    models = [RegularizedPCA(20, mu=mu, laplacian=fresh, random_state=0).fit(X)
-              for mu in (0.5, 2.0, 3.0)]
-    monkeypatch.undo()
-    assert [m.solver_ for m in models] == ["arpack", "subspace", "subspace"]
-    for model in models:
-        dense = RegularizedPCA(20, mu=model.mu, laplacian=fresh, solver="dense").fit(X)
-        np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
-                                   rtol=1e-8)
+def test_one_blas_pool_runs_at_a_time_and_restores():
+    pools = _solvers._blas_pools()
+    if not pools:
+        pytest.skip("numpy and scipy share one BLAS here: nothing to balance")
+    before = {owner: [lib.num_threads for lib, _ in libs] for owner, libs in pools.items()}
+    with _solvers._one_blas_pool("scipy"):
+        assert all(lib.num_threads == 1 for lib, _ in pools["numpy"])
+        assert [lib.num_threads for lib, _ in pools["scipy"]] == [
+            threads for _, threads in pools["scipy"]]
+    after = {owner: [lib.num_threads for lib, _ in libs] for owner, libs in pools.items()}
+    assert after == before
