@@ -3,11 +3,11 @@
 For bumpy icospheres of 10k, 40k, 160k and 650k vertices and 30 samples
 (x, y, z of 10 smooth deformations), prints one row per size:
 
-- ``fit``: first ``RegularizedPCA(n_components=100, mu=1).fit`` (the
-  automatic solver; includes the sparse factorization and lambda_1);
+- ``fit``: first ``RegularizedPCA(n_components=100, mu=1).fit`` on a new
+  Laplacian (the automatic solver, ARPACK at these sizes; includes the
+  sparse factorization and lambda_1);
 - ``refit``: a second fit with another mu on the same Laplacian (the
   factorization is cached on it);
-- ``arpack``: the same first fit with ``solver="arpack"``;
 - ``lbo``: ``scipy.sparse.linalg.eigsh(W, 100, M=A, sigma=-1e-8)``, the LBO
   basis alone, as spectral-geometry code computes it today (SuperLU);
 - ``alg1``: the paper's Algorithm 1, ARPACK on the sparse + low-rank
@@ -33,7 +33,7 @@ import time
 
 import numpy as np
 
-METHODS = ["fit", "refit", "arpack", "lbo", "alg1"]
+METHODS = ["fit", "refit", "lbo", "alg1"]
 
 
 def make_problem(level, n_samples):
@@ -60,10 +60,9 @@ def run_child(method, level, n_components, n_samples):
     laplacian, X = make_problem(level, n_samples)
     W, mass = laplacian.stiffness, laplacian.mass
     start = time.perf_counter()
-    if method in ("fit", "refit", "arpack"):
-        solver = "arpack" if method == "arpack" else "auto"
+    if method in ("fit", "refit"):
         model = RegularizedPCA(n_components, mu=1.0, laplacian=laplacian, center=False,
-                               solver=solver, random_state=0).fit(X)
+                               random_state=0).fit(X)
         if method == "refit":
             start = time.perf_counter()
             model.set_params(mu=0.1).fit(X)
@@ -134,7 +133,7 @@ def main():
 
     rows = []
     header = (f"{'n':>8} | " + " | ".join(f"{m + ' s':>9}" for m in args.methods)
-              + " | fit/lbo | refit/lbo | arpack/lbo | alg1/lbo | peak GiB (fit, lbo, alg1)")
+              + " | fit/lbo | refit/lbo | alg1/lbo | peak GiB (fit, lbo, alg1)")
     print(f"RegularizedPCA(n_components={args.n_components}, mu=1), {args.n_samples} samples, "
           "bumpy icospheres")
     print(header)
@@ -155,7 +154,7 @@ def main():
 
         print(f"{n:>8} | " + " | ".join(f"{fmt(seconds[m]):>9}" for m in args.methods)
               + f" | {fmt(ratio('fit')):>7} | {fmt(ratio('refit')):>9} | "
-              f"{fmt(ratio('arpack')):>10} | {fmt(ratio('alg1')):>8} | "
+              f"{fmt(ratio('alg1')):>8} | "
               f"{fmt(peaks.get('fit'))}, {fmt(peaks.get('lbo'))}, {fmt(peaks.get('alg1'))}",
               flush=True)
     if args.plot:
@@ -165,8 +164,8 @@ def main():
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(6, 4.5))
-        labels = {"fit": "RegularizedPCA fit (auto)", "refit": "refit, new mu",
-                  "arpack": "RegularizedPCA fit (arpack)", "lbo": "LBO only: eigsh, sigma",
+        labels = {"fit": "RegularizedPCA fit", "refit": "refit, new mu",
+                  "lbo": "LBO only: eigsh, sigma",
                   "alg1": "Algorithm 1 (ARPACK + SuperLU)"}
         for m in args.methods:
             points = [(r["n"], r["seconds"][m]) for r in rows if r["seconds"][m] is not None]

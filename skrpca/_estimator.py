@@ -87,37 +87,28 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         (and multiply back in ``inverse_transform``). Components with zero
         explained variance are left unscaled.
 
-    solver : {"auto", "dense", "arpack", "block"}, default="auto"
+    solver : {"auto", "dense", "arpack"}, default="auto"
         - ``"dense"``: a symmetric dense eigendecomposition
           (:func:`scipy.linalg.eigh`) in the ``A^(1/2)`` frame; exact, but
           ``O(n_features^3)`` time and ``O(n_features^2)`` memory.
-        - ``"block"``: thick-restarted block Lanczos on the operator
-          ``G G^T + t L^+``, applied matrix-free to blocks of vectors with
-          one sparse Cholesky factorization of the stiffness, cached on the
-          Laplacian (so the solves take many right-hand sides at once and
-          the orthogonalizations are matrix-matrix products). Memory
-          ``O(nnz(factor) + n_features * n_components)``.
-        - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the same
-          operator as ``"block"``, one vector at a time.
+        - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the
+          operator ``G G^T + t L^+``, applied matrix-free with one sparse
+          Cholesky factorization of the stiffness, cached on the Laplacian.
+          Memory ``O(nnz(factor) + n_features * n_components)``; the pseudo-
+          inverse is never formed.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
-          ``n_components`` is at least a third of ``n_features``;
-          otherwise ``"arpack"`` below 50,000 vertices and ``"block"`` from
-          there on, which measured faster on each side (see
-          ``docs/performance.md``).
+          ``n_components`` is at least a third of ``n_features``,
+          ``"arpack"`` otherwise (see ``docs/performance.md``).
 
-        All solvers agree to the tolerance; ``solver_`` tells which ran.
-        The iterative solvers check their residuals and raise
-        :class:`~skrpca.ConvergenceError` rather than return unconverged
-        vectors.
+        Both agree to the tolerance; ``solver_`` tells which ran. ARPACK's
+        failure to converge raises :class:`~skrpca.ConvergenceError`.
 
     tol : float, default=0.0
-        Tolerance of the iterative solvers: ``"block"`` stops when every residual ``||M q - sigma q||`` is below
-        ``tol * sigma`` (``0`` means ``1e-10``), which bounds the relative
-        error of each eigenvalue by ``tol``; ``"arpack"`` passes it to
-        ARPACK (``0`` means machine precision). Ignored by ``"dense"``.
+        Relative tolerance of ARPACK on the Ritz values (``0`` means machine
+        precision). Ignored by ``"dense"``.
 
     random_state : int, RandomState instance or None, default=None
-        Seeds the start vectors of the iterative solvers. Pass an int for
+        Seeds the start vector of ARPACK. Pass an int for
         reproducible output across calls.
 
     Attributes
@@ -162,7 +153,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         time).
 
     solver_ : str
-        The solver that ran: ``"dense"``, ``"arpack"`` or ``"block"``.
+        The solver that ran: ``"dense"`` or ``"arpack"``.
 
     n_features_in_ : int
         Number of features seen during fit.
@@ -241,7 +232,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         "center": ["boolean"],
         "keep_constants": ["boolean"],
         "whiten": ["boolean"],
-        "solver": [StrOptions({"auto", "dense", "arpack", "block"})],
+        "solver": [StrOptions({"auto", "dense", "arpack"})],
         "tol": [Interval(Real, 0, None, closed="left")],
         "random_state": ["random_state"],
     }
@@ -334,7 +325,6 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             scale = 0.0
 
         rng = check_random_state(self.random_state)
-        self._solver_ran = solver
         values, Q = self._solve(laplacian, G, self.mu * scale, n_wanted, solver, rng)
         captured = np.einsum("ij,ij->j", Q, G @ (G.T @ Q))
         ratio = captured / total_variance if total_variance > 0 else np.zeros_like(captured)
@@ -358,7 +348,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         self.n_components_ = components.shape[0]
         self.n_samples_ = n_samples
         self.laplacian_ = laplacian
-        self.solver_ = getattr(self, "_solver_ran", solver)
+        self.solver_ = solver
         return X
 
     def _check_n_components(self, n_samples, n_features):
@@ -384,32 +374,22 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             return self.solver
         if n_features <= _solvers.DENSE_MAX_VERTICES or 3 * n_wanted >= n_features:
             return "dense"
-        return "iterative"
+        return "arpack"
 
     def _eig(self, solver, laplacian, G, t, n, forced, rng, *, reuse=False):
         if n == 0:
             return np.zeros(0), np.zeros((laplacian.n_vertices, 0))
         if reuse:
-            # The iterative solvers solve the same problem to the same tolerance.
-            family = solver if solver in ("dense", "arpack") else "iterative"
             return _nested_solutions(laplacian).solve(
-                (family, self.tol, t, _fingerprint(G), _fingerprint(forced)),
+                (solver, self.tol, t, _fingerprint(G), _fingerprint(forced)),
                 n,
                 lambda size: self._eig(solver, laplacian, G, t, size, forced, rng),
                 limit=_solvers.max_components(laplacian, forced, solver),
             )
-        self._solver_ran = solver
         if solver == "dense":
             return _solvers.solve_dense(laplacian, G, t, n, forced)
-        if solver == "arpack":
-            v0 = rng.uniform(-1, 1, laplacian.n_vertices)
-            return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
-        if solver == "block":
-            return _solvers.solve_block(laplacian, G, t, n, forced, tol=self.tol, rng=rng)
-        self._solver_ran = (
-            "arpack" if laplacian.n_vertices < _solvers.BLOCK_MIN_VERTICES else "block"
-        )
-        return _solvers.solve_iterative(laplacian, G, t, n, forced, tol=self.tol, rng=rng)
+        v0 = rng.uniform(-1, 1, laplacian.n_vertices)
+        return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
 
     def _solve(self, laplacian, G, t, n_wanted, solver, rng):
         """Leading eigenpairs (values, symmetric-frame vectors) of the problem."""

@@ -42,18 +42,11 @@ __all__ = [
     "smallest_nonzero_eigenvalue",
     "solve_dense",
     "solve_arpack",
-    "solve_block",
-    "solve_iterative",
 ]
 
 # Past this many vertices the dense solver (O(n^3) time, O(n^2) memory) is
 # never chosen by ``solver="auto"``.
 DENSE_MAX_VERTICES = 1000
-# From this many vertices on, ``solver="auto"`` prefers block Lanczos to ARPACK:
-# ARPACK needs fewer operator applications, but orthogonalizes one vector at a
-# time, which costs more than the block method's matrix-matrix products once the
-# Lanczos basis no longer fits in cache (docs/performance.md).
-BLOCK_MIN_VERTICES = 50_000
 
 
 class ConvergenceError(RuntimeError):
@@ -98,20 +91,6 @@ def _one_blas_pool(keep):
     finally:
         for (lib, _), threads in zip(wanted, saved):
             lib.set_num_threads(threads)
-
-
-def _in_blas_pool(keep):
-    """Decorator: run the function inside ``_one_blas_pool(keep)``."""
-
-    def decorate(function):
-        @functools.wraps(function)
-        def wrapper(*args, **kwargs):
-            with _one_blas_pool(keep):
-                return function(*args, **kwargs)
-
-        return wrapper
-
-    return decorate
 
 
 # --- the pinned factorization ------------------------------------------------
@@ -277,7 +256,8 @@ def smallest_nonzero_eigenvalue(laplacian, *, dense=None):
         rng = np.random.default_rng(0)
         v0 = _project_out(null, rng.uniform(-1, 1, n_vertices)[:, None])[:, 0]
         try:
-            value = eigsh(op, k=1, which="LA", v0=v0, return_eigenvectors=False)[0]
+            with _one_blas_pool("scipy"):
+                value = eigsh(op, k=1, which="LA", v0=v0, return_eigenvectors=False)[0]
         except ArpackNoConvergence as exc:  # pragma: no cover - never seen
             raise ConvergenceError(
                 "the smallest nonzero Laplacian eigenvalue did not converge"
@@ -389,152 +369,3 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
         ) from exc
     vectors = _project_out(forced, vectors)
     return _descending(values, vectors)
-
-
-def _orthonormalize(vectors, basis=None, forced=None, drop_tol=1e-10):
-    """Orthonormal columns spanning ``vectors`` minus the spans of ``forced`` and ``basis``.
-
-    Two passes of block Gram-Schmidt, then a Householder QR; columns that
-    were (numerically) in the removed spans are dropped.
-    """
-    norms = np.linalg.norm(vectors, axis=0)
-    for _ in range(2):
-        vectors = _project_out(forced, vectors)
-        if basis is not None:
-            vectors = vectors - basis @ (basis.T @ vectors)
-    Q, R = scipy.linalg.qr(vectors, mode="economic")
-    keep = np.abs(np.diag(R)) > drop_tol * max(norms.max(initial=0.0), 1e-300)
-    return Q[:, keep]
-
-
-@_in_blas_pool("numpy")
-def solve_block(
-    laplacian, G, t, n_components, forced=None, *, tol=0.0, start=None, rng=None,
-    block_size=None, max_iter=1000,
-):
-    """Leading eigenpairs by thick-restarted block Lanczos (block Krylov-Schur).
-
-    The operator ``M = Pi (G G^T + t L^+) Pi`` is applied to whole blocks,
-    so the sparse solves take many right-hand sides at once and every
-    orthogonalization is a matrix-matrix product (against ARPACK's one
-    vector at a time). The method keeps the block Krylov relation
-    ``M V = V H + F B^T`` (``V`` and ``F`` orthonormal, ``H`` symmetric),
-    whose Ritz pairs ``(theta, V y)`` have residual norms ``||B^T y||``:
-    convergence is checked from small matrices. When the basis is full it is
-    restarted from the leading Ritz vectors, which preserves the relation.
-    ``start`` (any number of columns) seeds the first block, for example
-    with the solution of a nearby problem; the result does not depend on it
-    beyond the tolerance.
-
-    Convergence is declared when every wanted pair satisfies
-    ``||M q - sigma q|| <= tol * sigma + 1e-13 * sigma_1``, so that the
-    eigenvalues are accurate to ``tol`` relative (Bauer-Fike), and is then
-    confirmed with a fresh application of ``M`` to the Ritz vectors.
-    ``tol=0`` means ``1e-10``.
-
-    Same parameters and returns as :func:`solve_dense`, plus ``tol``,
-    ``start``, ``rng`` (a ``numpy.random.RandomState`` for the random part
-    of the start), ``block_size`` and ``max_iter`` (block steps).
-
-    Raises
-    ------
-    ConvergenceError
-        If the pairs have not converged after ``max_iter`` block steps.
-    """
-    n_vertices = laplacian.n_vertices
-    n_forced = 0 if forced is None else forced.shape[1]
-    dimension = n_vertices - n_forced
-    if 2 * n_components + 2 > dimension:
-        raise ValueError(
-            f"solver='block' needs n_components <= {(dimension - 2) // 2} (half the "
-            f"dimension {dimension} of the problem), got {n_components}; use solver='dense'."
-        )
-    tol = 1e-10 if tol == 0 else tol
-    rng = np.random.RandomState(0) if rng is None else rng
-    if block_size is None:
-        block_size = int(np.clip((n_components + 1) // 2, 8, 64))
-    block_size = max(1, min(block_size, dimension - n_components))
-    max_basis = min(dimension - block_size, 2 * n_components + block_size)
-    if t > 0:
-        pinned_factor(laplacian)
-
-    def apply(V):
-        out = t * apply_pinv(laplacian, V) if t > 0 else np.zeros_like(V)
-        if G is not None:
-            out += G @ (G.T @ V)
-        return _project_out(forced, out)
-
-    seed = rng.uniform(-1, 1, (n_vertices, block_size))
-    if start is not None:
-        start = np.asarray(start, dtype=np.float64)
-        width = max(block_size, min(start.shape[1], max_basis - block_size))
-        seed = np.hstack([start, seed])[:, :width]
-    F = _orthonormalize(seed, forced=forced)
-    capacity = max_basis + max(F.shape[1], block_size)
-    # The basis lives in a preallocated Fortran-ordered buffer: V = basis[:, :p].
-    basis = np.empty((n_vertices, capacity), order="F")
-    p = 0
-    H = np.zeros((0, 0))
-    B = np.zeros((0, F.shape[1]))
-    for _ in range(max_iter):
-        AF = apply(F)
-        b = F.shape[1]
-        basis[:, p:p + b] = F
-        V = basis[:, :p + b]
-        # Two passes of block classical Gram-Schmidt against [V, F].
-        coefficients = V.T @ AF
-        W = AF - V @ coefficients
-        correction = V.T @ W
-        W -= V @ correction
-        coefficients += correction
-        D = coefficients[p:]
-        D = 0.5 * (D + D.T)
-        W = _project_out(forced, W)
-        scale = max(np.linalg.norm(AF, axis=0).max(initial=0.0), 1e-300)
-        F, R = scipy.linalg.qr(W, mode="economic")
-        weak = np.abs(np.diag(R)) <= 1e-12 * scale
-        if weak.any():
-            # An invariant subspace was found: continue with fresh directions.
-            R[weak, :] = 0.0
-            fresh = rng.uniform(-1, 1, (n_vertices, int(weak.sum())))
-            F[:, weak] = _orthonormalize(fresh, basis=np.hstack([V, F[:, ~weak]]),
-                                         forced=forced)
-        H = np.block([[H, B], [B.T, D]])
-        B = np.vstack([np.zeros((p, F.shape[1])), R.T])
-        p += b
-        if p < n_components:
-            continue
-        theta, Y = scipy.linalg.eigh(H)
-        theta, Y = theta[::-1], Y[:, ::-1]
-        norms = np.linalg.norm(B.T @ Y[:, :n_components], axis=0)
-        top = max(abs(theta[0]), np.finfo(float).tiny)
-        if np.all(norms <= tol * np.abs(theta[:n_components]) + 1e-13 * top):
-            X = basis[:, :p] @ Y[:, :n_components]
-            values = theta[:n_components]
-            true_norms = np.linalg.norm(apply(X) - X * values, axis=0)
-            if np.all(true_norms <= tol * np.abs(values) + 1e-12 * top):
-                return values, X
-            # The recurrence drifted: restart from the Ritz vectors.
-            p, H = 0, np.zeros((0, 0))
-            F = _orthonormalize(X, forced=forced)
-            B = np.zeros((0, F.shape[1]))
-            continue
-        if p + F.shape[1] > max_basis:
-            keep = max(n_components, max_basis - 2 * block_size)
-            basis[:, :keep] = basis[:, :p] @ Y[:, :keep]
-            p = keep
-            H = np.diag(theta[:keep])
-            B = Y[:, :keep].T @ B
-    raise ConvergenceError(
-        f"the block eigensolver did not converge in {max_iter} block steps for "
-        f"{n_components} eigenpairs; raise tol or use solver='dense' or 'arpack'."
-    )
-
-
-def solve_iterative(laplacian, G, t, n_components, forced=None, *, tol=0.0, rng=None):
-    """ARPACK below ``BLOCK_MIN_VERTICES`` vertices, block Lanczos from there on."""
-    rng = np.random.RandomState(0) if rng is None else rng
-    if laplacian.n_vertices < BLOCK_MIN_VERTICES:
-        v0 = rng.uniform(-1, 1, laplacian.n_vertices)
-        return solve_arpack(laplacian, G, t, n_components, forced, tol=tol, v0=v0)
-    return solve_block(laplacian, G, t, n_components, forced, tol=tol, rng=rng)

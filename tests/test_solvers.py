@@ -72,10 +72,9 @@ def test_smallest_nonzero_eigenvalue(mesh_laplacian):
                                                           np.ones(3))) is None
 
 
-@pytest.mark.parametrize("solver", ["arpack", "block"])
 @pytest.mark.parametrize("use_forced", [True, False])
 @pytest.mark.parametrize("t", [0.0, 1e-3, 1.0])
-def test_iterative_solvers_match_dense(problem, solver, use_forced, t):
+def test_arpack_matches_dense(problem, use_forced, t):
     laplacian, G = problem
     forced = _solvers.null_basis(laplacian) if use_forced else None
     n = 30
@@ -84,11 +83,8 @@ def test_iterative_solvers_match_dense(problem, solver, use_forced, t):
         n = 2  # only the data rank is nonzero; ask for well-separated pairs
         reference = reference[:n]
     rng = np.random.RandomState(0)
-    if solver == "arpack":
-        values, vectors = _solvers.solve_arpack(laplacian, G, t, n, forced,
-                                                v0=rng.uniform(-1, 1, laplacian.n_vertices))
-    else:
-        values, vectors = _solvers.solve_block(laplacian, G, t, n, forced, rng=rng)
+    values, vectors = _solvers.solve_arpack(laplacian, G, t, n, forced,
+                                            v0=rng.uniform(-1, 1, laplacian.n_vertices))
     np.testing.assert_allclose(values, reference, rtol=1e-8, atol=1e-12 * reference[0])
     np.testing.assert_allclose(vectors.T @ vectors, np.eye(n), atol=1e-10)
     dense_values, _ = _solvers.solve_dense(laplacian, G, t, n, forced)
@@ -97,27 +93,9 @@ def test_iterative_solvers_match_dense(problem, solver, use_forced, t):
         assert np.abs(forced.T @ vectors).max() < 1e-10
 
 
-def test_block_solver_start_and_block_size_do_not_change_the_answer(problem):
-    laplacian, G = problem
-    forced = _solvers.null_basis(laplacian)
-    base, _ = _solvers.solve_block(laplacian, G, 1.0, 25, forced)
-    _, start = _solvers.solve_block(laplacian, G, 0.3, 25, forced)
-    for kwargs in [{"start": start}, {"block_size": 3}, {"block_size": 40}, {"tol": 1e-12}]:
-        values, _ = _solvers.solve_block(laplacian, G, 1.0, 25, forced, **kwargs)
-        np.testing.assert_allclose(values, base, rtol=1e-9)
-
-
-def test_block_solver_raises_when_it_cannot_converge(problem):
-    laplacian, G = problem
-    with pytest.raises(ConvergenceError, match="did not converge in 2 block steps"):
-        _solvers.solve_block(laplacian, G, 1.0, 30, None, block_size=4, max_iter=2)
-
-
 def test_solvers_reject_too_many_components(problem):
     laplacian, G = problem
     n = laplacian.n_vertices
-    with pytest.raises(ValueError, match="solver='block' needs n_components <="):
-        _solvers.solve_block(laplacian, G, 1.0, n // 2 + 1, None)
     with pytest.raises(ValueError, match="solver='arpack' needs n_components <"):
         _solvers.solve_arpack(laplacian, G, 1.0, n, None)
 
@@ -153,36 +131,27 @@ def test_indefinite_stiffness_is_reported():
         _solvers.pinned_factor(laplacian)
 
 
-def test_auto_picks_dense_for_small_and_iterative_for_large(monkeypatch):
+def test_auto_picks_dense_for_small_and_arpack_for_large():
     X = np.random.default_rng(4).normal(size=(4, 30))
     assert RegularizedPCA(3).fit(X).solver_ == "dense"
     lap = path_laplacian(1500)
     X = np.random.default_rng(5).normal(size=(4, 1500))
     model = RegularizedPCA(10, laplacian=lap, random_state=0).fit(X)
     assert model.solver_ == "arpack"
-    monkeypatch.setattr(_solvers, "BLOCK_MIN_VERTICES", 1000)
-    blocked = RegularizedPCA(10, mu=0.7, laplacian=lap, random_state=0).fit(X)
-    assert blocked.solver_ == "block"
-    monkeypatch.undo()
-    np.testing.assert_allclose(
-        blocked.explained_variance_,
-        RegularizedPCA(10, mu=0.7, laplacian=lap, solver="dense").fit(X).explained_variance_,
-        rtol=1e-8)
     dense = RegularizedPCA(10, laplacian=lap, solver="dense").fit(X)
     np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_, rtol=1e-8)
     assert RegularizedPCA(600, laplacian=lap).fit(X).solver_ == "dense"
-
 
 def test_nested_components_are_reused(problem):
     laplacian, _ = problem
     fresh = Laplacian(laplacian.stiffness, laplacian.mass)
     X = np.random.default_rng(6).normal(size=(5, fresh.n_vertices))
-    large = RegularizedPCA(40, mu=0.5, laplacian=fresh, solver="block", random_state=0).fit(X)
-    small = RegularizedPCA(10, mu=0.5, laplacian=fresh, solver="block", random_state=0).fit(X)
+    large = RegularizedPCA(40, mu=0.5, laplacian=fresh, solver="arpack", random_state=0).fit(X)
+    small = RegularizedPCA(10, mu=0.5, laplacian=fresh, solver="arpack", random_state=0).fit(X)
     np.testing.assert_array_equal(small.components_, large.components_[:10])
     # A Laplacian without caches solves the small problem directly: same to tolerance.
     direct = RegularizedPCA(10, mu=0.5, laplacian=Laplacian(fresh.stiffness, fresh.mass),
-                            solver="block", random_state=0).fit(X)
+                            solver="arpack", random_state=0).fit(X)
     np.testing.assert_allclose(direct.explained_variance_, small.explained_variance_, rtol=1e-9)
     overlap = direct.components_ @ (fresh.mass[:, None] * small.components_.T)
     np.testing.assert_allclose(np.abs(np.diag(overlap)), 1.0, atol=1e-6)

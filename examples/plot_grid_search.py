@@ -1,0 +1,69 @@
+"""Tuning mu and n_components with GridSearchCV, cross-validated by pose.
+
+All 8 poses of the TOSCA horse, as 24 coordinate functions (``center=False``),
+in a 5 x 5 grid over ``mu`` and ``n_components`` with ``GroupKFold(4)``: each
+fold holds out two whole poses, so the score says how well the basis
+represents poses it has not seen. No scorer is passed: ``RegularizedPCA.score``
+(minus the mean ``A``-weighted squared reconstruction error) is maximized.
+Every clone of the estimator shares one ``Laplacian``, on which the sparse
+factorization and the nested solutions are cached, so the 101 fits cost a
+small multiple of one.
+
+The example writes ``grid_search.png`` (the cross-validated RMS error
+against ``mu``, one curve per ``n_components``) into the folder given as the
+first argument (default: the current folder). Without the TOSCA data file it
+runs on the synthetic shape of ``make_articulated``.
+"""
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from sklearn.model_selection import GridSearchCV, GroupKFold
+
+from skrpca import RegularizedPCA, cotangent_laplacian, pose_groups, poses_to_samples
+from skrpca.datasets import load_tosca_horse, make_articulated
+
+output = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
+output.mkdir(parents=True, exist_ok=True)
+
+try:
+    data = load_tosca_horse()
+except FileNotFoundError:
+    data = make_articulated(n_poses=8, resolution=6, random_state=0)
+X = poses_to_samples(data.vertices)
+groups = pose_groups(len(data.vertices))
+laplacian = cotangent_laplacian((data.vertices[0], data.faces))
+
+grid = {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0], "n_components": [20, 40, 60, 80, 100]}
+search = GridSearchCV(RegularizedPCA(laplacian=laplacian, center=False, random_state=0),
+                      grid, cv=GroupKFold(4))
+started = time.perf_counter()
+search.fit(X, groups=groups)
+print(f"{len(search.cv_results_['params']) * 4 + 1} fits in "
+      f"{time.perf_counter() - started:.1f} s; best {search.best_params_}")
+
+# score = -mean_i sum_v mass_v (x_iv - x_hat_iv)^2 over the rows (x, y, z of the
+# held-out poses); three rows make one pose, so sqrt(3 * -score / area) is the
+# RMS distance of a vertex to its reconstruction, here in % of the size of the shape.
+area = laplacian.mass.sum()
+diagonal = np.linalg.norm(np.ptp(data.vertices[0], axis=0))
+scores = search.cv_results_["mean_test_score"].reshape(len(grid["mu"]), len(grid["n_components"]))
+rms = 100 * np.sqrt(3 * -scores / area) / diagonal
+
+figure = Figure(figsize=(6, 4.2))
+ax = figure.subplots()
+for j, n_components in enumerate(grid["n_components"]):
+    ax.semilogx(grid["mu"], rms[:, j], "o-", label=f"{n_components} components")
+ax.set_xlabel("mu")
+ax.set_ylabel("held-out RMS error (% of bounding-box diagonal)")
+ax.set_title(f"GroupKFold(4) by pose, {data.vertices.shape[1]} vertices")
+ax.grid(True, which="both", alpha=0.3)
+ax.legend()
+figure.tight_layout()
+figure.savefig(output / "grid_search.png", dpi=120)
+print(f"wrote {output / 'grid_search.png'}")
+for mu, row in zip(grid["mu"], rms):
+    print(f"mu={mu:<6g} " + "  ".join(f"{value:5.2f}%" for value in row))
