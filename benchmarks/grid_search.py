@@ -11,13 +11,16 @@ fits plus the refit. Prints the wall time of:
 - the grid search on a new Laplacian (everything that depends only on the
   operator, and the nested solutions, cached on it and shared by the
   clones);
-- the same grid search with caching disabled (a Laplacian that keeps
-  nothing), as every fit would run without a shared operator.
+- the same grid search without sharing: every clone gets its own copy of
+  the Laplacian, so each fit validates and factors the operator anew and
+  finds no solution of an earlier fit (what a plain pair of matrices would
+  cost).
 
 Usage::
 
     python benchmarks/grid_search.py
-    python benchmarks/grid_search.py --skip-uncached     # the cached run only
+    python benchmarks/grid_search.py --skip-unshared     # the shared run only
+    python benchmarks/grid_search.py --n-jobs 2          # two worker processes
 """
 
 import argparse
@@ -32,16 +35,11 @@ from skrpca.datasets import load_tosca_horse
 GRID = {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0], "n_components": [20, 40, 60, 80, 100]}
 
 
-class UncachedLaplacian(Laplacian):
-    """A Laplacian that keeps nothing between uses: every fit starts from scratch."""
+class UnsharedLaplacian(Laplacian):
+    """A Laplacian that ``clone`` copies: every fit of a search starts from scratch."""
 
-    @property
-    def _cache(self):
-        return {}
-
-    @_cache.setter
-    def _cache(self, value):
-        pass
+    def __sklearn_clone__(self):
+        return UnsharedLaplacian(self.stiffness, self.mass)
 
 
 def timed(function):
@@ -52,7 +50,7 @@ def timed(function):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--skip-uncached", action="store_true")
+    parser.add_argument("--skip-unshared", action="store_true")
     parser.add_argument("--n-jobs", type=int, default=None)
     args = parser.parse_args()
 
@@ -69,7 +67,7 @@ def main():
     print(f"TOSCA horse: {X.shape[0]} rows x {X.shape[1]} vertices; "
           f"grid {len(GRID['mu'])} x {len(GRID['n_components'])}, GroupKFold(4) by pose")
     print(f"{'run':<34} | {'seconds':>8} | {'x one fit':>9}")
-    print("-" * 58)
+    print("-" * 57)
     print(f"{'one fit, 100 components':<34} | {one:8.2f} | {1.0:9.2f}")
 
     def search(laplacian):
@@ -79,11 +77,13 @@ def main():
 
     cached, result = timed(lambda: search(fresh()))
     n_fits = len(result.cv_results_["params"]) * 4 + 1
-    print(f"{f'grid search, cached ({n_fits} fits)':<34} | {cached:8.2f} | {cached / one:9.2f}",
-          flush=True)
-    if not args.skip_uncached:
-        uncached, other = timed(lambda: search(fresh(UncachedLaplacian)))
-        print(f"{'grid search, caching disabled':<34} | {uncached:8.2f} | {uncached / one:9.2f}")
+    jobs = f", n_jobs={args.n_jobs}" if args.n_jobs else ""
+    print(f"{f'grid search, shared ({n_fits} fits{jobs})':<34} | {cached:8.2f} | "
+          f"{cached / one:9.2f}", flush=True)
+    if not args.skip_unshared:
+        unshared, other = timed(lambda: search(fresh(UnsharedLaplacian)))
+        print(f"{'grid search, nothing shared' + jobs:<34} | {unshared:8.2f} | "
+              f"{unshared / one:9.2f}")
         np.testing.assert_allclose(other.cv_results_["mean_test_score"],
                                    result.cv_results_["mean_test_score"], rtol=1e-6)
     print(f"best: {result.best_params_}")

@@ -91,6 +91,7 @@ def main(argv=None):
         parser.print_help()
         return 2
     from ._demo import run_demo
+    from ._solvers import ConvergenceError
 
     try:
         result = run_demo(
@@ -105,7 +106,7 @@ def main(argv=None):
             figures=not args.no_figures,
             verbose=not args.quiet,
         )
-    except (ValueError, TypeError, FileNotFoundError) as exc:
+    except (ValueError, TypeError, FileNotFoundError, ImportError, ConvergenceError) as exc:
         print(f"skrpca demo: error: {exc}", file=sys.stderr)
         return 2
     if args.quiet:

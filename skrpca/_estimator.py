@@ -2,6 +2,7 @@
 
 import collections
 import hashlib
+import threading
 from numbers import Integral, Real
 
 import numpy as np
@@ -153,7 +154,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         time).
 
     solver_ : str
-        The solver that ran: ``"dense"`` or ``"arpack"``.
+        The solver that ran: ``"dense"`` or ``"arpack"``; at ``mu = 0``,
+        ``"svd"`` (the thin SVD of the data), or ``"svd+dense"`` /
+        ``"svd+arpack"`` when components past the data rank were computed.
 
     n_features_in_ : int
         Number of features seen during fit.
@@ -325,10 +328,19 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             scale = 0.0
 
         rng = check_random_state(self.random_state)
-        values, Q = self._solve(laplacian, G, self.mu * scale, n_wanted, solver, rng)
-        captured = np.einsum("ij,ij->j", Q, G @ (G.T @ Q))
-        ratio = captured / total_variance if total_variance > 0 else np.zeros_like(captured)
+        values, Q, used = self._solve(laplacian, G, self.mu * scale, n_wanted, solver, rng)
+        ratio = _variance_ratio(Q, G, total_variance)
         if isinstance(self.n_components, float):
+            # Grow the basis until its span holds the requested fraction (or is complete).
+            limit = n_features if self.solver in ("auto", "dense") else n_features - 1
+            while (total_variance > 0 and ratio.sum() < self.n_components
+                   and n_wanted < limit):
+                n_wanted = min(limit, 2 * n_wanted)
+                solver = self._choose_solver(n_features, n_wanted)
+                values, Q, used = self._solve(
+                    laplacian, G, self.mu * scale, n_wanted, solver, rng
+                )
+                ratio = _variance_ratio(Q, G, total_variance)
             n_keep = int(np.searchsorted(np.cumsum(ratio), self.n_components, side="right") + 1)
             n_keep = min(n_keep, len(values))
             values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]
@@ -348,7 +360,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         self.n_components_ = components.shape[0]
         self.n_samples_ = n_samples
         self.laplacian_ = laplacian
-        self.solver_ = solver
+        self.solver_ = used
         return X
 
     def _check_n_components(self, n_samples, n_features):
@@ -356,12 +368,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         if self.n_components is None:
             return min(n_samples, n_features)
         if isinstance(self.n_components, float):
-            # A fraction of the variance: solve for as many as the data could need.
+            # A fraction of the variance: at mu = 0 the data span suffices; otherwise a
+            # first guess, grown by the caller until the fraction is reached.
             if self.mu == 0:
                 return min(n_samples, n_features)
-            return n_features if n_features <= _solvers.DENSE_MAX_VERTICES else min(
-                n_features, max(4 * n_samples, 100)
-            )
+            return min(n_features - 1, max(2 * n_samples, 10)) if n_features > 1 else 1
         if self.n_components > n_features:
             raise ValueError(
                 f"n_components={self.n_components} must be between 1 and "
@@ -392,18 +403,19 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
 
     def _solve(self, laplacian, G, t, n_wanted, solver, rng):
-        """Leading eigenpairs (values, symmetric-frame vectors) of the problem."""
+        """Leading eigenpairs (values, symmetric-frame vectors) and the solver used."""
         null = _solvers.null_basis(laplacian)
         if self.mu > 0:
             if not self.keep_constants:
-                return self._eig(solver, laplacian, G, t, n_wanted, None, rng, reuse=True)
+                return (*self._eig(solver, laplacian, G, t, n_wanted, None, rng, reuse=True),
+                        solver)
             n_const = min(null.shape[1], n_wanted)
             kept = null[:, :n_const]
             kept_values = np.einsum("ij,ij->j", kept, G @ (G.T @ kept))
             values, vectors = self._eig(
                 solver, laplacian, G, t, n_wanted - n_const, null, rng, reuse=True
             )
-            return np.concatenate([kept_values, values]), np.hstack([kept, vectors])
+            return np.concatenate([kept_values, values]), np.hstack([kept, vectors]), solver
 
         # mu = 0: A-weighted PCA from the thin SVD of G, then the mu -> 0+ limit.
         U, singular, _ = np.linalg.svd(G, full_matrices=False)
@@ -416,7 +428,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         values = values[:n_data]
         n_rest = n_wanted - n_data
         if n_rest == 0:
-            return values, vectors
+            return values, vectors, "svd"
         data_span = U[:, :rank]
         forced = data_span
         extra = np.zeros((laplacian.n_vertices, 0))
@@ -427,14 +439,17 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         n_prior = n_rest - extra.shape[1]
         lambda_1 = _solvers.smallest_nonzero_eigenvalue(laplacian, dense=(solver == "dense"))
         t_prior = 1.0 if lambda_1 is not None else 0.0
-        rest_values, rest_vectors = self._eig(
+        completion = (
             "dense" if solver == "dense" or n_prior >= laplacian.n_vertices - forced.shape[1]
-            else solver,
-            laplacian, None, t_prior, n_prior, forced, rng,
+            else solver
+        )
+        rest_values, rest_vectors = self._eig(
+            completion, laplacian, None, t_prior, n_prior, forced, rng
         )
         return (
             np.concatenate([values, np.zeros(extra.shape[1] + n_prior)]),
             np.hstack([vectors, extra, rest_vectors]),
+            f"svd+{completion}" if n_prior else "svd",
         )
 
     # --- transforming --------------------------------------------------------------
@@ -555,26 +570,38 @@ class _NestedSolutions:
     the same problem (same data, ``mu``, constants and solver) takes them
     from here. A fit also computes as many components as the largest of
     the last ``window`` requests on this Laplacian, so a grid search that
-    tries small ``n_components`` first still solves each problem once.
+    tries small ``n_components`` first still solves each problem once. At
+    most ``capacity`` problems and ``budget`` bytes of vectors are kept (the
+    most recent one always).
     """
 
     capacity = 8
+    budget = 1 << 30
     window = 16
 
     def __init__(self):
-        self.entries = {}  # key -> (values, vectors), most recent last
+        self.entries = collections.OrderedDict()  # key -> (values, vectors)
         self.requests = collections.deque(maxlen=self.window)
+        self.lock = threading.Lock()
 
     def solve(self, key, n, compute, limit):
-        self.requests.append(n)
-        hit = self.entries.pop(key, None)
-        if hit is None or hit[0].size < n:
+        with self.lock:
+            self.requests.append(n)
             size = max(n, min(max(self.requests), limit))
-            hit = compute(size)
-        self.entries[key] = hit
-        while len(self.entries) > self.capacity:
-            self.entries.pop(next(iter(self.entries)))
-        values, vectors = hit
+            hit = self.entries.get(key)
+            if hit is not None and hit[0].size >= n:
+                self.entries.move_to_end(key)
+                return hit[0][:n], hit[1][:, :n]
+        values, vectors = compute(size)  # outside the lock: fits may run in threads
+        with self.lock:
+            self.entries[key] = (values, vectors)
+            self.entries.move_to_end(key)
+            kept = sum(entry[1].nbytes for entry in self.entries.values())
+            while len(self.entries) > 1 and (
+                len(self.entries) > self.capacity or kept > self.budget
+            ):
+                _, (_, evicted) = self.entries.popitem(last=False)
+                kept -= evicted.nbytes
         return values[:n], vectors[:, :n]
 
 
@@ -590,6 +617,14 @@ def _fingerprint(array):
     digest = hashlib.blake2b(array.tobytes(), digest_size=16)
     digest.update(str(array.shape).encode())
     return digest.hexdigest()
+
+
+def _variance_ratio(Q, G, total_variance):
+    """Fraction of the sample variance along each (symmetric-frame) column of ``Q``."""
+    captured = np.einsum("ij,ij->j", Q, G @ (G.T @ Q))
+    if total_variance <= 0:
+        return np.zeros_like(captured)
+    return captured / total_variance
 
 
 def _reconstruction_residual(estimator, X):

@@ -29,6 +29,7 @@ the pseudo-inverse.
 
 import contextlib
 import functools
+import threading
 
 import numpy as np
 import scipy.linalg
@@ -70,6 +71,12 @@ def _blas_pools():
     return pools if len(pools) == 2 else {}
 
 
+# Concurrent fits (threads) share one setting: the first to enter sets it, the last
+# to leave restores it.
+_POOL_LOCK = threading.Lock()
+_POOL_STATE = {"depth": 0, "saved": []}
+
+
 @contextlib.contextmanager
 def _one_blas_pool(keep):
     """Run only the BLAS thread pool of ``keep`` ("numpy" or "scipy") multithreaded.
@@ -81,19 +88,31 @@ def _one_blas_pool(keep):
     ARPACK three to four times slower. The other pool is held at one thread
     for the duration.
     """
-    wanted = [(lib, threads if owner == keep else 1)
-              for owner, libs in _blas_pools().items() for lib, threads in libs]
-    saved = [lib.num_threads for lib, _ in wanted]
+    with _POOL_LOCK:
+        if _POOL_STATE["depth"] == 0:
+            wanted = [(lib, threads if owner == keep else 1)
+                      for owner, libs in _blas_pools().items() for lib, threads in libs]
+            _POOL_STATE["saved"] = [(lib, lib.num_threads) for lib, _ in wanted]
+            for lib, threads in wanted:
+                lib.set_num_threads(threads)
+        _POOL_STATE["depth"] += 1
     try:
-        for lib, threads in wanted:
-            lib.set_num_threads(threads)
         yield
     finally:
-        for (lib, _), threads in zip(wanted, saved):
-            lib.set_num_threads(threads)
+        with _POOL_LOCK:
+            _POOL_STATE["depth"] -= 1
+            if _POOL_STATE["depth"] == 0:
+                for lib, threads in _POOL_STATE["saved"]:
+                    lib.set_num_threads(threads)
 
 
 # --- the pinned factorization ------------------------------------------------
+_NOT_PSD = (
+    "stiffness is not positive semidefinite with the locally constant functions as its "
+    "only null space (one per connected component): the matrix left after pinning one "
+    "vertex per component is not positive definite."
+)
+
 class _PinnedFactor:
     """Factorization of ``W`` with one vertex per connected component removed.
 
@@ -139,11 +158,7 @@ class _PinnedFactor:
                     MatrixType.COO,
                 )
             except ValueError:
-                raise ValueError(
-                    "stiffness is not positive semidefinite with the locally constant "
-                    "functions as its only null space: the matrix left after pinning one "
-                    "vertex per connected component has no Cholesky factorization."
-                ) from None
+                raise ValueError(_NOT_PSD) from None
             self.backend = "cholmod"
             return
         self._lu = splu(sp.csc_matrix(reduced))
@@ -218,7 +233,14 @@ def _dense_spectrum(laplacian):
         L = laplacian.stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
         eigenvalues, eigenvectors = scipy.linalg.eigh(L)
         # The ``count`` smallest eigenvalues belong to the null space, which
-        # is known exactly; the rest define the pseudo-inverse.
+        # is known exactly; the rest define the pseudo-inverse. A stiffness
+        # that is indefinite, or has more null functions than components, is
+        # refused here as the sparse path refuses it at its factorization.
+        scale = max(abs(eigenvalues[-1]), np.finfo(float).tiny)
+        if (count < n_vertices and eigenvalues[count] <= 1e-12 * scale) or (
+            eigenvalues[0] < -1e-10 * scale
+        ):
+            raise ValueError(_NOT_PSD)
         values = eigenvalues[count:]
         vectors = eigenvectors[:, count:]
         pinv = (vectors / values) @ vectors.T
@@ -258,7 +280,7 @@ def smallest_nonzero_eigenvalue(laplacian, *, dense=None):
         try:
             with _one_blas_pool("scipy"):
                 value = eigsh(op, k=1, which="LA", v0=v0, return_eigenvectors=False)[0]
-        except ArpackNoConvergence as exc:  # pragma: no cover - never seen
+        except ArpackNoConvergence as exc:
             raise ConvergenceError(
                 "the smallest nonzero Laplacian eigenvalue did not converge"
             ) from exc

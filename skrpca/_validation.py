@@ -66,8 +66,6 @@ def check_stiffness(stiffness):
     if sp.issparse(stiffness):
         if np.iscomplexobj(stiffness.data if hasattr(stiffness, "data") else stiffness):
             raise TypeError("stiffness must be real, got a complex sparse matrix.")
-        if not np.issubdtype(stiffness.dtype, np.number) and stiffness.dtype != bool:
-            raise TypeError(f"stiffness must hold real numbers, got dtype {stiffness.dtype}.")
         matrix = sp.csr_matrix(stiffness, dtype=np.float64, copy=True)
     else:
         array = _as_float_array(stiffness, "stiffness")

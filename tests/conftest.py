@@ -1,4 +1,4 @@
-"""Shared test geometry: small meshes built here, independently of the package."""
+"""Shared test geometry: small meshes, and Laplacians built by libigl (not by the package)."""
 
 import numpy as np
 import pytest

@@ -5,7 +5,13 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from skrpca.datasets import _loaders, load_sumner_horse, load_tosca_horse, make_articulated
+from skrpca.datasets import (
+    _loaders,
+    load_sumner_horse,
+    load_tosca_horse,
+    make_articulated,
+    make_icosphere,
+)
 
 
 def edge_counts(faces):
@@ -195,3 +201,39 @@ def test_size_grows_with_resolution():
 def test_make_articulated_rejects(kwargs, error, match):
     with pytest.raises(error, match=match):
         make_articulated(**kwargs)
+
+
+# --- make_icosphere ------------------------------------------------------------------
+@pytest.mark.parametrize("level", [0, 1, 3])
+def test_icosphere_is_a_closed_outward_sphere(level):
+    V, F = make_icosphere(level)
+    assert len(V) == 10 * 4**level + 2 and len(F) == 20 * 4**level
+    np.testing.assert_allclose(np.linalg.norm(V, axis=1), 1.0)
+    # Euler characteristic 2 and every edge shared by exactly two faces.
+    edges = np.sort(np.concatenate([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    _, counts = np.unique(edges, axis=0, return_counts=True)
+    assert np.all(counts == 2) and len(V) - len(counts) + len(F) == 2
+    # Outward orientation: positive signed volume (divergence theorem).
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    assert np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0
+
+
+def test_icosphere_bumps_are_seeded_and_radial():
+    V, _ = make_icosphere(2)
+    B1, _ = make_icosphere(2, bumps=0.2, random_state=3)
+    B2, _ = make_icosphere(2, bumps=0.2, random_state=3)
+    np.testing.assert_array_equal(B1, B2)
+    radius = np.linalg.norm(B1, axis=1)
+    np.testing.assert_allclose(B1 / radius[:, None], V, atol=1e-12)
+    assert 0.8 <= radius.min() < radius.max() <= 1.2
+
+
+@pytest.mark.parametrize("kwargs, error, match", [
+    ({"level": 10}, ValueError, "level must be <= 9"),
+    ({"level": 1.5}, TypeError, "level must be an integer"),
+    ({"level": 1, "bumps": 1.0}, ValueError, r"bumps must be in \[0, 1\)"),
+    ({"level": 1, "bumps": np.nan}, ValueError, r"bumps must be in \[0, 1\)"),
+])
+def test_icosphere_rejects(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        make_icosphere(**kwargs)

@@ -129,6 +129,10 @@ def test_indefinite_stiffness_is_reported():
     laplacian = Laplacian(W, np.ones(3))
     with pytest.raises(ValueError, match="not positive semidefinite"):
         _solvers.pinned_factor(laplacian)
+    for solver in ["dense", "arpack"]:
+        with pytest.raises(ValueError, match="not positive semidefinite"):
+            RegularizedPCA(1, laplacian=Laplacian(W, np.ones(3)), solver=solver).fit(
+                np.eye(3)[:2])
 
 
 def test_auto_picks_dense_for_small_and_arpack_for_large():
@@ -168,3 +172,20 @@ def test_one_blas_pool_runs_at_a_time_and_restores():
             threads for _, threads in pools["scipy"]]
     after = {owner: [lib.num_threads for lib, _ in libs] for owner, libs in pools.items()}
     assert after == before
+
+
+def test_arpack_failures_raise_convergence_error(problem, monkeypatch):
+    from scipy.sparse.linalg import ArpackNoConvergence
+
+    laplacian, G = problem
+
+    def no_convergence(*args, **kwargs):
+        raise ArpackNoConvergence("no convergence", np.zeros(2), np.zeros((3, 2)))
+
+    monkeypatch.setattr(_solvers, "eigsh", no_convergence)
+    with pytest.raises(ConvergenceError, match=r"ARPACK did not converge for 5 eigenpairs "
+                                               r"\(2 converged\)"):
+        _solvers.solve_arpack(laplacian, G, 1.0, 5, None)
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    with pytest.raises(ConvergenceError, match="smallest nonzero Laplacian eigenvalue"):
+        _solvers.smallest_nonzero_eigenvalue(fresh, dense=False)

@@ -181,3 +181,15 @@ def test_check_int_rejects(value, kwargs, error, match):
     with pytest.raises(error, match=match):
         check_int(value, "k", **kwargs)
     assert check_int(np.int64(5), "k") == 5
+
+
+def test_dense_arrays_reject_sparse_and_ragged_input():
+    with pytest.raises(TypeError, match="points must be a dense array, got a sparse matrix"):
+        check_points(sp.csr_matrix(np.ones((4, 3))))
+    with pytest.raises(TypeError, match="mass must be array-like of numbers"):
+        check_mass([[1.0], [1.0, 2.0], 3.0], 3)
+
+
+def test_check_mass_rejects_arrays_of_three_dimensions():
+    with pytest.raises(ValueError, match=r"mass must be a 1-D array of shape \(3,\)"):
+        check_mass(np.ones((1, 1, 3)), 3)
