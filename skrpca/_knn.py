@@ -18,6 +18,23 @@ _BLOCK = 32768
 # line, e.g. across a thin sheet) is ignored when building the cell.
 _MIN_PROJECTED = 1e-8
 
+# Two dual points whose directions from the origin differ by less than this
+# angle (radians) are on one ray: of neighbours in one direction only the
+# nearest bounds the cell. Rounding puts the duals of collinear neighbours
+# (a grid row) about 1e-16 apart; distinct directions this close are so rare
+# that merging them changes nothing measurable.
+_SAME_RAY = 1e-8
+
+# A dual point whose turn between its row neighbours is below this fraction
+# of both the product of the two edge lengths (the sine of the turn) and of
+# the chord length times its norm (its distance beyond the chord) lies on the
+# chord up to rounding: its cell edge has length zero, and it is removed.
+_FLAT_TURN = 1e-12
+
+# Consecutive cell half-planes are at least _SAME_RAY apart in direction, so
+# the sine of the angle between them is never below this.
+_MIN_SINE = 1e-12
+
 
 def _points_of(points):
     """The (n_points, 3) array of ``points``, reading open3d clouds without importing open3d."""
@@ -35,23 +52,34 @@ def _tangent_coordinates(P, centers, neighbors):
 
     ``centers`` are the points, ``P[neighbors]`` their neighbours. The plane is
     spanned by the two leading principal axes of the neighbourhood (the point
-    and its neighbours); coordinates are taken relative to the point. Returns
-    ``x, y`` of shape (n_centers, n_neighbors).
+    and its neighbours); coordinates are taken relative to the point. Each
+    neighbourhood is scaled by a power of two (exactly) to a largest offset
+    coordinate in [0.5, 1), so that no square of an offset under- or
+    overflows. Returns ``x, y`` of shape (n_centers, n_neighbors) in these
+    units and the exponents ``e`` (n_centers,): true lengths are ``2**e``
+    times as large.
     """
     offsets = P[neighbors] - centers[:, None, :]
+    _, exponent = np.frexp(np.abs(offsets).max(axis=(1, 2)))
+    offsets = np.ldexp(offsets, -exponent[:, None, None])
     centered = offsets - offsets.sum(axis=1, keepdims=True) / (neighbors.shape[1] + 1)
     covariance = np.matmul(centered.transpose(0, 2, 1), centered)
     _, axes = np.linalg.eigh(covariance)  # ascending eigenvalues
     planar = np.matmul(offsets, axes[:, :, [2, 1]])
-    return planar[:, :, 0], planar[:, :, 1]
+    return planar[:, :, 0], planar[:, :, 1], exponent
 
 
 def _shift(a, count, step):
-    """``a[:, (j + step) % count]`` for the first ``count[r]`` entries of each row."""
+    """``a[:, (j + step) % count]`` for the first ``count[r]`` entries of each row.
+
+    The entries past ``count[r]`` are copies of entries of ``a`` (never
+    uninitialized memory), so arithmetic on them cannot overflow.
+    """
     rows = np.arange(a.shape[0])
     b = np.empty_like(a)
     if step == 1:
         b[:, :-1] = a[:, 1:]
+        b[:, -1] = a[:, -1]
         b[rows, count - 1] = a[:, 0]
     else:
         b[:, 1:] = a[:, :-1]
@@ -73,82 +101,132 @@ def _compact(arrays, keep):
     return out, count
 
 
-def _not_convex(ax, ay, count):
-    """Entries that are no strict left turn between their row neighbours."""
-    px, py = _shift(ax, count, -1), _shift(ay, count, -1)
-    qx, qy = _shift(ax, count, 1), _shift(ay, count, 1)
-    turn = (ax - px) * (qy - ay) - (ay - py) * (qx - ax)
-    valid = np.arange(ax.shape[1]) < count[:, None]
-    return valid & (turn <= 0), valid
+def _prune(arrays, count, removable):
+    """Remove entries from every row, pass after pass, until none is removable.
 
-
-def _convex_hull(ax, ay, label, count):
-    """Convex hull, row by row, of 2-D points sorted by angle around the origin.
-
-    The origin must lie strictly inside every row's hull. A point that makes
-    no strict left turn between its two neighbours lies in the triangle they
-    span with the origin, so it is not a hull vertex; all such points are
-    removed at once, and passes repeat (on the rows that changed) until
-    every row is convex. Only the first ``count[r]`` entries of row ``r`` are
-    points. Returns the compacted arrays and the vertex counts.
+    ``arrays`` are (n_rows, width) arrays whose first two are the x and y of
+    2-D points sorted by angle around the origin; only the first ``count[r]``
+    entries of row ``r`` are points. ``removable(ax, ay, count)`` returns the
+    entries to remove and the valid ones; each pass removes them all at once
+    and compacts the rows, and later passes only look at the rows that
+    changed. Returns the arrays, trimmed to the widest row, and the counts.
     """
-    drop, valid = _not_convex(ax, ay, count)
-    (ax, ay, label), count = _compact((ax, ay, label), valid & ~drop)
-    active = np.arange(ax.shape[0])
+    arrays, count = list(arrays), count.copy()
+    drop, valid = removable(arrays[0], arrays[1], count)
+    active = np.flatnonzero(drop.any(axis=1))
+    if active.size:
+        arrays, count = _compact(arrays, valid & ~drop)
     while active.size:
-        drop, valid = _not_convex(ax[active], ay[active], count[active])
+        sub = [a[active] for a in arrays]
+        drop, valid = removable(sub[0], sub[1], count[active])
         changed = drop.any(axis=1)
         active = active[changed]
         if not active.size:
             break
-        keep = (valid & ~drop)[changed]
-        (sx, sy, sl), sc = _compact((ax[active], ay[active], label[active]), keep)
-        width = sx.shape[1]
-        ax[active, :width], ay[active, :width], label[active, :width] = sx, sy, sl
-        count[active] = sc
+        sub, sub_count = _compact([s[changed] for s in sub], (valid & ~drop)[changed])
+        width = sub[0].shape[1]
+        for a, s in zip(arrays, sub):
+            a[active, :width] = s
+        count[active] = sub_count
     width = int(count.max())
-    return ax[:, :width], ay[:, :width], label[:, :width], count
+    return [a[:, :width] for a in arrays], count
 
 
-def _local_voronoi(x, y, neighbors):
+def _same_ray(ax, ay, count):
+    """Entries on one ray from the origin with a row neighbour and not the farthest.
+
+    Of a run of consecutive points within ``_SAME_RAY`` of one direction the
+    farthest (the nearest neighbour, whose half-plane implies the others) is
+    kept, and of equal ones the first.
+    """
+    norm2 = ax * ax + ay * ay
+    nx, ny, next_norm2 = (_shift(a, count, 1) for a in (ax, ay, norm2))
+    cross = ax * ny - ay * nx
+    valid = np.arange(ax.shape[1]) < count[:, None]
+    same = valid & (ax * nx + ay * ny > 0) & (cross * cross <= _SAME_RAY**2 * norm2 * next_norm2)
+    same_as_previous = _shift(same, count, -1)
+    previous_norm2 = _shift(norm2, count, -1)
+    drop = (same & (norm2 < next_norm2)) | (same_as_previous & (norm2 <= previous_norm2))
+    return valid & drop, valid
+
+
+def _not_convex(ax, ay, count):
+    """Entries that make no left turn between their row neighbours, up to rounding.
+
+    The turn counts as none if it is not positive, or if it is below
+    ``_FLAT_TURN`` times both the product of the two edge lengths and the
+    chord length times the point's norm (so the point lies on the chord).
+    """
+    px, py = _shift(ax, count, -1), _shift(ay, count, -1)
+    qx, qy = _shift(ax, count, 1), _shift(ay, count, 1)
+    ux, uy, vx, vy = ax - px, ay - py, qx - ax, qy - ay
+    turn = ux * vy - uy * vx
+    wx, wy = qx - px, qy - py
+    scale2 = np.minimum(
+        (ux * ux + uy * uy) * (vx * vx + vy * vy), (wx * wx + wy * wy) * (ax * ax + ay * ay)
+    )
+    valid = np.arange(ax.shape[1]) < count[:, None]
+    flat = (turn <= 0) | (turn * turn <= _FLAT_TURN**2 * scale2)
+    return valid & flat, valid
+
+
+def _cell_error(i, problem):
+    return ValueError(
+        f"cannot build the tangent-plane Voronoi cell of point {i}: {problem}. A point cloud "
+        "Laplacian needs a neighbourhood that spans a plane around each point."
+    )
+
+
+def _local_voronoi(x, y, neighbors, first=0):
     """Voronoi cell of the origin among the projected neighbours, row by row.
 
     The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
     over the neighbours ``q = (x, y)``, written ``{z : a . z <= 1}`` with the
     polar-dual point ``a = 2 q / |q|^2``; its edges belong to the vertices of
     the convex hull of the dual points. Four half-planes at the neighbourhood
-    radius bound the cell of a point on the boundary of the cloud.
+    radius bound the cell of a point on the boundary of the cloud. Of dual
+    points on one ray only the farthest is kept, and hull points on a chord
+    (zero-length edges) are removed, so consecutive cell half-planes are never
+    parallel. ``first`` is the index of row 0 in messages.
 
     Returns the cell areas (n_points,) and, for every cell edge shared with a
     neighbour, the triplets ``(row, neighbour, weight)`` with weight
     ``edge length / distance``.
     """
-    n_points = x.shape[0]
+    n_points, n_neighbors = x.shape
     squared = x * x + y * y
     radius2 = squared.max(axis=1, keepdims=True)
     usable = squared > (_MIN_PROJECTED**2) * radius2
+    if not np.all(usable.any(axis=1)):
+        i = first + int(np.flatnonzero(~usable.any(axis=1))[0])
+        raise _cell_error(
+            i, f"all its {n_neighbors} neighbours project onto it in the estimated tangent plane"
+        )
     scale = np.where(usable, 2.0 / np.where(usable, squared, 1.0), 0.0)
     bound = 1.0 / np.sqrt(radius2)
     zero = np.zeros_like(bound)
     ax = np.concatenate([scale * x, bound, zero, -bound, zero], axis=1)
     ay = np.concatenate([scale * y, zero, bound, zero, -bound], axis=1)
-    label = np.concatenate([np.where(usable, neighbors, -1), np.full((n_points, 4), -1)], axis=1)
-    # Sort by angle, ties by distance from the origin, so equal points are adjacent.
-    order = np.lexsort((ax * ax + ay * ay, np.arctan2(ay, ax)), axis=1)
+    label = np.concatenate([neighbors, np.full((n_points, 4), -1)], axis=1)
+    kept = np.concatenate([usable, np.ones((n_points, 4), dtype=bool)], axis=1)
+    # Sort by angle (ignored neighbours last), ties by distance from the origin.
+    angle = np.where(kept, np.arctan2(ay, ax), 4.0)
+    order = np.lexsort((ax * ax + ay * ay, angle), axis=1)
     ax, ay, label = (np.take_along_axis(a, order, axis=1) for a in (ax, ay, label))
-    # Equal dual points (two neighbours with one projection) would both fail
-    # the strict turn test: keep only the first of each run.
-    same = np.zeros(ax.shape, dtype=bool)
-    same[:, 1:] = (ax[:, 1:] == ax[:, :-1]) & (ay[:, 1:] == ay[:, :-1])
-    count = np.full(n_points, ax.shape[1])
-    if same.any():
-        (ax, ay, label), count = _compact((ax, ay, label), ~same)
-    ax, ay, label, count = _convex_hull(ax, ay, label, count)
+    count = kept.sum(axis=1)
+    (ax, ay, label), count = _prune((ax, ay, label), count, _same_ray)
+    (ax, ay, label), count = _prune((ax, ay, label), count, _not_convex)
 
     # Vertex k of the cell is where the lines of hull points k and k + 1 meet.
     valid = np.arange(ax.shape[1]) < count[:, None]
     bx, by = _shift(ax, count, 1), _shift(ay, count, 1)
-    det = np.where(valid, ax * by - ay * bx, 1.0)
+    det = ax * by - ay * bx
+    sine2 = _MIN_SINE**2 * (ax * ax + ay * ay) * (bx * bx + by * by)
+    degenerate = valid & ~((det > 0) & (det * det > sine2))
+    if degenerate.any():
+        i = first + int(np.flatnonzero(degenerate.any(axis=1))[0])
+        raise _cell_error(i, "two consecutive half-planes of its cell are parallel")
+    det = np.where(valid, det, 1.0)
     vx = np.where(valid, (by - ay) / det, 0.0)
     vy = np.where(valid, (ax - bx) / det, 0.0)
     ux, uy = _shift(vx, count, -1), _shift(vy, count, -1)
@@ -157,6 +235,10 @@ def _local_voronoi(x, y, neighbors):
     # Edge of hull point k runs from vertex k - 1 to vertex k; |a| = 2 / distance.
     weight = np.hypot(vx - ux, vy - uy)[shared] * np.hypot(ax, ay)[shared] * 0.5
     rows = np.nonzero(shared)[0]
+    bad = ~(np.isfinite(area) & (area > 0))
+    if bad.any() or not np.all(np.isfinite(weight)):
+        i = first + int(np.flatnonzero(bad)[0] if bad.any() else rows[~np.isfinite(weight)][0])
+        raise _cell_error(i, "its area or an edge length is not a finite positive number")
     return area, rows, label[shared], weight
 
 
@@ -195,7 +277,9 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         an integer.
     ValueError
         If ``points`` has the wrong shape, is not finite, holds two points at
-        the same position, or has no more than ``n_neighbors`` points.
+        the same position (or too close to tell apart), or has no more than
+        ``n_neighbors`` points; or if a cell area is too small or too large
+        for double precision (rescale the points).
 
     See Also
     --------
@@ -235,8 +319,15 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     surface whose boundary cells are bounded as above (their areas overestimate
     the true ones by up to the neighbourhood radius); a collinear cloud gives
     strip-shaped cells of that width. A neighbour whose projection falls on
-    the point itself (across a thin sheet) is ignored. Two points at one
-    position raise a ``ValueError``: merge them first.
+    the point itself (across a thin sheet) is ignored. Of neighbours in one
+    direction from the point (collinear ones, as on a grid) only the nearest
+    bounds the cell, and a half-plane that only touches a cell vertex gets no
+    edge, so a regular grid gives its Delaunay cotangent Laplacian to
+    rounding: weight 1 to the four axis neighbours of a square grid and none
+    to the diagonal ones. Lengths are rescaled by powers of two internally, so
+    the result does not depend on the units as long as the cell areas are
+    normal doubles (otherwise a ``ValueError`` asks to rescale). Two points at
+    one position raise a ``ValueError``: merge them first.
 
     References
     ----------
@@ -278,15 +369,25 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
             f"points must hold more than n_neighbors={n_neighbors} points, got {n_points}."
         )
 
+    # Scale by a power of two (exactly) so that no coordinate difference and no
+    # squared distance overflows, whatever the units.
+    _, exponent = np.frexp(np.abs(P).max())
+    P = np.ldexp(P, -exponent)
+
     tree = cKDTree(P)
     distances, neighbors = tree.query(P, n_neighbors + 1, workers=1 if n_jobs is None else n_jobs)
     if np.any(distances[:, 1] == 0):
         i = int(np.flatnonzero(distances[:, 1] == 0)[0])
         j = int(neighbors[i, 1] if neighbors[i, 1] != i else neighbors[i, 0])
+        i, j = min(i, j), max(i, j)
+        if np.array_equal(P[i], P[j]):
+            raise ValueError(
+                f"points {i} and {j} are at the same position; a point cloud Laplacian needs "
+                "distinct points. Merge duplicates first, e.g. np.unique(points, axis=0)."
+            )
         raise ValueError(
-            f"points {min(i, j)} and {max(i, j)} are at the same position; a point cloud "
-            "Laplacian needs distinct points. Merge duplicates first, e.g. "
-            "np.unique(points, axis=0)."
+            f"points {i} and {j} are too close together to tell apart at the scale of the "
+            "cloud (their distance underflows in double precision); merge them first."
         )
     # Column 0 is the point itself (distance 0, and no other point is at 0).
     neighbors = neighbors[:, 1:]
@@ -295,12 +396,21 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     rows, cols, weights = [], [], []
     for start in range(0, n_points, _BLOCK):
         block = neighbors[start : start + _BLOCK]
-        x, y = _tangent_coordinates(P, P[start : start + _BLOCK], block)
-        area, r, c, w = _local_voronoi(x, y, block)
-        mass[start : start + _BLOCK] = area
+        x, y, scale = _tangent_coordinates(P, P[start : start + _BLOCK], block)
+        area, r, c, w = _local_voronoi(x, y, block, first=start)
+        with np.errstate(over="ignore"):
+            mass[start : start + _BLOCK] = np.ldexp(area, 2 * (scale + exponent))
         rows.append(r + start)
         cols.append(c)
         weights.append(w)
+    bad = ~((mass >= np.finfo(np.float64).tiny) & (mass <= np.finfo(np.float64).max))
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"the cell area of point {i} ({mass[i]:.3g}) is outside the range of double "
+            "precision: the points are too closely spaced or too far apart. Rescale them "
+            "first, e.g. points / np.abs(points).max()."
+        )
     rows, cols, weights = (np.concatenate(a) for a in (rows, cols, weights))
     half = sp.csr_matrix((weights, (rows, cols)), shape=(n_points, n_points))
     off_diagonal = (half + half.T) * 0.5

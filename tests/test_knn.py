@@ -20,6 +20,31 @@ def polygon_area(vertices):
     return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
+def square_grid(n):
+    """The unit square grid of n x n points in the plane z = 0; point k is (k % n, k // n)."""
+    xy = np.stack(np.meshgrid(np.arange(float(n)), np.arange(float(n))), -1).reshape(-1, 2)
+    return np.column_stack([xy, np.zeros(len(xy))])
+
+
+def triangular_lattice(n):
+    """n x n points of the unit triangular lattice in the plane z = 0."""
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    x = (i + 0.5 * j).ravel()
+    y = (np.sqrt(3) / 2 * j).ravel()
+    return np.column_stack([x, y, np.zeros_like(x)])
+
+
+def cylinder_grid(n_around, n_along):
+    """A grid of square cells on the unit cylinder: rings of n_around points."""
+    step = 2 * np.pi / n_around
+    angle, z = np.meshgrid(step * np.arange(n_around), step * np.arange(n_along))
+    return np.column_stack([np.cos(angle).ravel(), np.sin(angle).ravel(), z.ravel()])
+
+
+def random_rotation(seed):
+    return np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))[0]
+
+
 def test_sphere_spectrum_meets_the_target_and_does_not_grow_with_n():
     errors = {}
     for n_points in (8000, 32000):
@@ -66,20 +91,86 @@ def test_planar_cloud_matches_delaunay_and_voronoi():
     np.testing.assert_allclose(lap.mass[rows], areas, rtol=1e-9)
 
 
-def test_triangular_lattice_by_hand():
+@pytest.mark.parametrize("n_neighbors", [8, 18, 60])
+def test_triangular_lattice_by_hand(n_neighbors):
     # Unit triangular lattice: the cell is a regular hexagon of side 1 / sqrt(3)
     # and area sqrt(3) / 2, and w = (1 / sqrt(3)) / 1 = cot(60 degrees) per neighbour.
-    i, j = np.meshgrid(np.arange(12), np.arange(12), indexing="ij")
-    x = (i + 0.5 * j).ravel()
-    y = (np.sqrt(3) / 2 * j).ravel()
-    P = np.column_stack([x, y, np.zeros_like(x)])
-    lap = knn_laplacian(P, n_neighbors=18)
+    # The points at distance 2 lie behind the nearest ones, in the same directions.
+    P = triangular_lattice(12)
+    lap = knn_laplacian(P, n_neighbors=n_neighbors)
     center = 6 * 12 + 6
     row = lap.stiffness[center].toarray().ravel()
     assert np.count_nonzero(row) == 7
     np.testing.assert_allclose(row[center], 6 / np.sqrt(3), rtol=1e-12)
     np.testing.assert_allclose(np.sort(row[row < 0]), -1 / np.sqrt(3), rtol=1e-12)
     np.testing.assert_allclose(lap.mass[center], np.sqrt(3) / 2, rtol=1e-12)
+
+
+@pytest.mark.parametrize("n_neighbors", [8, 30, 60])
+@pytest.mark.parametrize("rotated", [False, True])
+def test_square_grid_gives_the_five_point_stencil(n_neighbors, rotated):
+    # Unit square grid: the cell of a point off the boundary is the unit square.
+    # Each axis neighbour shares a side of length 1 at distance 1, so w = 1
+    # (= (cot 45 + cot 45) / 2); the bisector of a diagonal neighbour only
+    # touches a corner, so w = 0 (= cot 90); points farther along a grid line
+    # are behind the nearest one. In the plane z = 0 the estimated tangent axes
+    # are arbitrary, since the neighbourhood's covariance is isotropic there.
+    n = 12
+    P = square_grid(n)
+    if rotated:
+        P = P @ random_rotation(10).T + [3.0, -2.0, 5.0]
+    lap = knn_laplacian(P, n_neighbors=n_neighbors)
+
+    inner = [x + n * y for y in range(1, n - 1) for x in range(1, n - 1)]
+    expected = np.zeros((len(inner), n * n))
+    for row, k in enumerate(inner):
+        expected[row, k] = 4.0
+        expected[row, [k - 1, k + 1, k - n, k + n]] = -1.0
+    W = lap.stiffness[inner].toarray()
+    np.testing.assert_allclose(W, expected, rtol=0, atol=1e-12)
+    # The diagonal neighbours get no entry at all, not one of rounding size.
+    assert np.array_equal(W != 0, expected != 0)
+    np.testing.assert_allclose(lap.mass[inner], 1.0, rtol=1e-12)
+
+
+def structured_clouds():
+    rng = np.random.default_rng(11)
+    grid = square_grid(12)
+    return {
+        "square grid": grid,
+        "rotated square grid": grid @ random_rotation(12).T,
+        # Collinear and cocircular up to rounding only.
+        "jittered square grid": grid + 1e-13 * rng.standard_normal(grid.shape),
+        "triangular lattice": triangular_lattice(12),
+        "cylinder grid": cylinder_grid(24, 12),
+        "grid of a coarse cylinder": cylinder_grid(8, 30),
+    }
+
+
+@pytest.mark.parametrize("n_neighbors", [8, 30, 60])
+@pytest.mark.parametrize("name", list(structured_clouds()))
+def test_structured_clouds_give_valid_operators(name, n_neighbors):
+    P = structured_clouds()[name]
+    with np.errstate(divide="raise", invalid="raise", over="raise"):
+        lap = knn_laplacian(P, n_neighbors=n_neighbors)
+    W = lap.stiffness.toarray()
+    assert np.all(np.isfinite(W)) and np.all(np.isfinite(lap.mass)) and np.all(lap.mass > 0)
+    assert np.array_equal(W, W.T)
+    np.testing.assert_allclose(W @ np.ones(len(P)), 0, atol=1e-12 * np.abs(W).max())
+    assert np.all(W[~np.eye(len(P), dtype=bool)] <= 0)
+    assert np.linalg.eigvalsh(W)[0] >= -1e-12 * np.abs(W).max()
+    assert lap.n_connected_components == 1
+
+
+@pytest.mark.parametrize("scale", [2.0**-500, 1e-150, 1e-100, 1e100, 1e150])
+def test_the_scale_of_the_points_only_scales_the_mass(scale):
+    rng = np.random.default_rng(13)
+    P = np.column_stack([rng.uniform(0, 1, (400, 2)), 0.1 * rng.uniform(0, 1, 400) ** 2])
+    reference = knn_laplacian(P, n_neighbors=20)
+    lap = knn_laplacian(P * scale, n_neighbors=20)
+    W, W0 = lap.stiffness.toarray(), reference.stiffness.toarray()
+    np.testing.assert_allclose(W, W0, rtol=1e-9, atol=1e-9 * np.abs(W0).max())
+    np.testing.assert_allclose(lap.mass / scale**2, reference.mass, rtol=1e-9)
 
 
 def test_open3d_point_clouds_give_the_same_matrices():
@@ -162,3 +253,30 @@ def test_invalid_points_raise():
         knn_laplacian(P)
     with pytest.raises(ValueError, match=r"points must be a 2-D \(n_points, 3\) array"):
         knn_laplacian(P[:, :2])
+
+
+@pytest.mark.parametrize("scale", [1e-160, 1e160])
+def test_cell_areas_outside_double_precision_raise(scale):
+    with pytest.raises(ValueError, match=r"cell area of point 0 .* outside the range of double"):
+        knn_laplacian(square_grid(6) * scale, n_neighbors=8)
+
+
+def test_a_point_whose_neighbours_all_project_onto_it_raises():
+    # Not reachable from knn_laplacian (some neighbour always spans the leading
+    # tangent axis), but the cell builder refuses rather than returning NaN.
+    from skrpca._knn import _local_voronoi
+
+    x = np.array([[1.0, 0, -1, 0, 2], [0, 0, 0, 0, 0]])
+    y = np.array([[0.0, 1, 0, -1, 0], [0, 0, 0, 0, 0]])
+    neighbors = np.arange(10).reshape(2, 5)
+    with pytest.raises(ValueError, match="point 11: all its 5 neighbours project onto it"):
+        _local_voronoi(x, y, neighbors, first=10)
+    area, *_ = _local_voronoi(x[:1], y[:1], neighbors[:1])
+    np.testing.assert_allclose(area, 1.0, rtol=1e-12)
+
+
+def test_points_too_close_to_tell_apart_raise():
+    P = np.random.default_rng(14).uniform(-1, 1, (100, 3))
+    P[20], P[70] = 0.0, [1e-170, 0.0, 0.0]
+    with pytest.raises(ValueError, match="points 20 and 70 are too close together to tell apart"):
+        knn_laplacian(P)
