@@ -10,7 +10,9 @@ fits plus the refit. Prints the wall time of:
   unit of the table);
 - the grid search on a new Laplacian (everything that depends only on the
   operator, and the nested solutions, cached on it and shared by the
-  clones);
+  clones), with ``n_components`` listed in increasing order, and again in
+  decreasing order (the first fit of each problem then computes the
+  largest basis, and every smaller one is nested in it);
 - the same grid search without sharing: every clone gets its own copy of
   the Laplacian, so each fit validates and factors the operator anew and
   finds no solution of an earlier fit (what a plain pair of matrices would
@@ -70,16 +72,20 @@ def main():
     print("-" * 57)
     print(f"{'one fit, 100 components':<34} | {one:8.2f} | {1.0:9.2f}")
 
-    def search(laplacian):
-        grid = GridSearchCV(RegularizedPCA(laplacian=laplacian, center=False, random_state=0),
-                            GRID, cv=GroupKFold(4), n_jobs=args.n_jobs)
-        return grid.fit(X, groups=groups)
+    def search(laplacian, grid=GRID):
+        search = GridSearchCV(RegularizedPCA(laplacian=laplacian, center=False, random_state=0),
+                              grid, cv=GroupKFold(4), n_jobs=args.n_jobs)
+        return search.fit(X, groups=groups)
 
     cached, result = timed(lambda: search(fresh()))
     n_fits = len(result.cv_results_["params"]) * 4 + 1
     jobs = f", n_jobs={args.n_jobs}" if args.n_jobs else ""
     print(f"{f'grid search, shared ({n_fits} fits{jobs})':<34} | {cached:8.2f} | "
           f"{cached / one:9.2f}", flush=True)
+    descending = dict(GRID, n_components=sorted(GRID["n_components"], reverse=True))
+    largest_first, _ = timed(lambda: search(fresh(), descending))
+    print(f"{'  same, n_components largest first':<34} | {largest_first:8.2f} | "
+          f"{largest_first / one:9.2f}", flush=True)
     if not args.skip_unshared:
         unshared, other = timed(lambda: search(fresh(UnsharedLaplacian)))
         print(f"{'grid search, nothing shared' + jobs:<34} | {unshared:8.2f} | "

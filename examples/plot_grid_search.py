@@ -7,7 +7,8 @@ represents poses it has not seen. No scorer is passed: ``RegularizedPCA.score``
 (minus the mean ``A``-weighted squared reconstruction error) is maximized.
 Every clone of the estimator shares one ``Laplacian``, on which the sparse
 factorization and the nested solutions are cached, so the 101 fits cost a
-small multiple of one.
+small multiple of one; ``n_components`` is listed largest first, so that
+every smaller basis is nested in the first one computed for each fold.
 
 The example writes ``grid_search.png`` (the cross-validated RMS error
 against ``mu``, one curve per ``n_components``) into the folder given as the
@@ -37,7 +38,7 @@ X = poses_to_samples(data.vertices)
 groups = pose_groups(len(data.vertices))
 laplacian = cotangent_laplacian((data.vertices[0], data.faces))
 
-grid = {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0], "n_components": [20, 40, 60, 80, 100]}
+grid = {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0], "n_components": [100, 80, 60, 40, 20]}
 search = GridSearchCV(RegularizedPCA(laplacian=laplacian, center=False, random_state=0),
                       grid, cv=GroupKFold(4))
 started = time.perf_counter()
