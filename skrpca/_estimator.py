@@ -14,7 +14,7 @@ from sklearn.base import (
 )
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, RealNotInt, StrOptions
-from sklearn.utils.validation import check_is_fitted, validate_data
+from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 
 from . import _solvers
 from ._laplacian import Laplacian, path_laplacian
@@ -433,9 +433,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         forced = data_span
         extra = np.zeros((laplacian.n_vertices, 0))
         if self.keep_constants:
-            remainder = null - data_span @ (data_span.T @ null)
-            extra = _orthonormal_columns(remainder)[:, :n_rest]
-            forced = np.hstack([data_span, _orthonormal_columns(remainder)])
+            remainder = _orthonormal_columns(null - data_span @ (data_span.T @ null))
+            extra = remainder[:, :n_rest]
+            forced = np.hstack([data_span, remainder])
         n_prior = n_rest - extra.shape[1]
         lambda_1 = _solvers.smallest_nonzero_eigenvalue(laplacian, dense=(solver == "dense"))
         t_prior = 1.0 if lambda_1 is not None else 0.0
@@ -500,8 +500,6 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             components, plus ``mean_``.
         """
         check_is_fitted(self)
-        from sklearn.utils.validation import check_array
-
         Z = check_array(X, dtype=[np.float64, np.float32])
         if Z.shape[1] != self.n_components_:
             raise ValueError(
