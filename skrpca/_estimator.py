@@ -88,7 +88,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         (and multiply back in ``inverse_transform``). Components with zero
         explained variance are left unscaled.
 
-    solver : {"auto", "dense", "arpack"}, default="auto"
+    solver : {"auto", "dense", "arpack", "krylov"}, default="auto"
         - ``"dense"``: a symmetric dense eigendecomposition
           (:func:`scipy.linalg.eigh`) in the ``A^(1/2)`` frame; exact, but
           ``O(n_features^3)`` time and ``O(n_features^2)`` memory.
@@ -97,16 +97,27 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           Cholesky factorization of the stiffness, cached on the Laplacian.
           Memory ``O(nnz(factor) + n_features * n_components)``; the pseudo-
           inverse is never formed.
+        - ``"krylov"``: Rayleigh-Ritz in the block Krylov space
+          ``span{G, L^+ G, (L^+)^2 G, ...}`` of the data. It is the same
+          space for every ``mu`` (``G G^T`` maps into ``span G``), so the
+          basis is built once per data set, cached on the Laplacian, and
+          each further ``mu`` costs a small dense eigenproblem; the
+          residuals are checked exactly (``||M q - sigma q|| <= tol *
+          sigma``, ``tol=0`` meaning ``1e-10``), and ARPACK takes over if
+          they are not met within ``max(6 n_components, 600)`` vectors.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
-          ``n_components`` is at least a third of ``n_features``,
-          ``"arpack"`` otherwise (see ``docs/performance.md``).
+          ``n_components`` is at least a third of ``n_features``;
+          otherwise ``"arpack"`` for the first sparse fit on a Laplacian,
+          and ``"krylov"`` from the second on (a grid search, a refit) as
+          long as its basis fits in 256 MiB (see ``docs/performance.md``).
 
         Both agree to the tolerance; ``solver_`` tells which ran. ARPACK's
         failure to converge raises :class:`~skrpca.ConvergenceError`.
 
     tol : float, default=0.0
-        Relative tolerance of ARPACK on the Ritz values (``0`` means machine
-        precision). Ignored by ``"dense"``.
+        Relative tolerance of the iterative solvers: ARPACK's on the Ritz
+        values (``0`` means machine precision), ``"krylov"``'s on the
+        residuals (``0`` means ``1e-10``). Ignored by ``"dense"``.
 
     random_state : int, RandomState instance or None, default=None
         Seeds the start vector of ARPACK. Pass an int for
@@ -154,7 +165,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         time).
 
     solver_ : str
-        The solver that ran: ``"dense"`` or ``"arpack"``; at ``mu = 0``,
+        The solver that ran: ``"dense"``, ``"arpack"`` or ``"krylov"``; at ``mu = 0``,
         ``"svd"`` (the thin SVD of the data), or ``"svd+dense"`` /
         ``"svd+arpack"`` when components past the data rank were computed.
 
@@ -235,7 +246,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         "center": ["boolean"],
         "keep_constants": ["boolean"],
         "whiten": ["boolean"],
-        "solver": [StrOptions({"auto", "dense", "arpack"})],
+        "solver": [StrOptions({"auto", "dense", "arpack", "krylov"})],
         "tol": [Interval(Real, 0, None, closed="left")],
         "random_state": ["random_state"],
     }
@@ -328,6 +339,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             scale = 0.0
 
         rng = check_random_state(self.random_state)
+        self._krylov_used = False
         values, Q, used = self._solve(laplacian, G, self.mu * scale, n_wanted, solver, rng)
         ratio = _variance_ratio(Q, G, total_variance)
         if isinstance(self.n_components, float):
@@ -360,6 +372,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         self.n_components_ = components.shape[0]
         self.n_samples_ = n_samples
         self.laplacian_ = laplacian
+        if self._krylov_used:
+            used = "krylov"
+        elif used == "krylov":
+            used = "arpack"  # the data Krylov space did not converge: ARPACK took over
         self.solver_ = used
         return X
 
@@ -399,6 +415,17 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             )
         if solver == "dense":
             return _solvers.solve_dense(laplacian, G, t, n, forced)
+        if G is not None and solver in ("arpack", "krylov"):
+            key = (_fingerprint(G), _fingerprint(forced))
+            use = solver == "krylov" or (
+                self.solver == "auto" and _solvers.krylov_pays(laplacian, n, forced, key)
+            )
+            _solvers.count_sparse_solve(laplacian)
+            if use:
+                result = _solvers.solve_krylov(laplacian, G, t, n, forced, tol=self.tol, key=key)
+                if result is not None:
+                    self._krylov_used = True
+                    return result
         v0 = rng.uniform(-1, 1, laplacian.n_vertices)
         return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
 
@@ -441,7 +468,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         t_prior = 1.0 if lambda_1 is not None else 0.0
         completion = (
             "dense" if solver == "dense" or n_prior >= laplacian.n_vertices - forced.shape[1]
-            else solver
+            else "arpack"  # no data here, so no data Krylov space either
         )
         rest_values, rest_vectors = self._eig(
             completion, laplacian, None, t_prior, n_prior, forced, rng

@@ -27,6 +27,7 @@ system exactly; projecting it back onto the complement of the constants gives
 the pseudo-inverse.
 """
 
+import collections
 import contextlib
 import functools
 import threading
@@ -43,6 +44,7 @@ __all__ = [
     "smallest_nonzero_eigenvalue",
     "solve_dense",
     "solve_arpack",
+    "solve_krylov",
 ]
 
 # Past this many vertices the dense solver (O(n^3) time, O(n^2) memory) is
@@ -391,3 +393,170 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
         ) from exc
     vectors = _project_out(forced, vectors)
     return _descending(values, vectors)
+
+
+# --- the block Krylov space of the data, shared by every mu ---------------------------
+class DataKrylov:
+    """Block Krylov basis ``span{G, L^+ G, (L^+)^2 G, ...}`` of one data set.
+
+    For ``M(t) = Pi (G G^T + t L^+) Pi``, ``M(t) G`` lies in ``span{G, L^+ G}``
+    and, by induction, the block Krylov space of ``M(t)`` started from ``G``
+    is that of ``L^+`` for every ``t``. So one basis ``B`` (with ``L^+ B``
+    and ``B^T L^+ B`` kept) serves every ``mu`` on the same data: the
+    Rayleigh-Ritz pairs for a given ``t`` are exactly those of block Lanczos
+    on ``M(t)`` from the block ``G``, at the cost of a small dense
+    eigenproblem. Every product with ``M(t)`` is formed exactly from ``B``
+    and ``L^+ B``, so the residuals checked are the true ones.
+    """
+
+    def __init__(self, laplacian, G, forced, capacity):
+        self.laplacian = laplacian
+        self.forced = forced
+        self.G = _project_out(forced, G)
+        n_vertices = laplacian.n_vertices
+        self.capacity = min(capacity, n_vertices - (0 if forced is None else forced.shape[1]))
+        self.B = np.empty((n_vertices, self.capacity), order="F")
+        self.LB = np.empty((n_vertices, self.capacity), order="F")
+        self.size = 0
+        self.last = 0  # width of the last block
+        self.exhausted = False
+        self.HL = np.zeros((0, 0))
+        self._append(self.G)
+
+    def _append(self, W):
+        p, last = self.size, self.last
+        basis = self.B[:, :p]
+        scale = max(np.linalg.norm(W, axis=0).max(initial=0.0), 1e-300)
+        # W = L^+ (last block) is, in exact arithmetic, orthogonal to every block but
+        # the last two (the three-term recurrence): remove those first, then
+        # reorthogonalize once against the whole basis.
+        recent = self.B[:, max(0, p - 2 * last):p]
+        W = W - recent @ (recent.T @ W)
+        W = _project_out(self.forced, W - basis @ (basis.T @ W))
+        Q, R = scipy.linalg.qr(W, mode="economic")
+        Q = Q[:, np.abs(np.diag(R)) > 1e-10 * scale]
+        width = min(Q.shape[1], self.capacity - p)
+        if width == 0:
+            self.exhausted = True
+            return
+        Q = Q[:, :width]
+        LQ = _project_out(self.forced, apply_pinv(self.laplacian, Q))
+        # B^T L^+ Q = (L^+ B)^T Q is block tridiagonal: only the last block couples.
+        cross = np.zeros((p, width))
+        cross[p - last:] = self.LB[:, p - last:p].T @ Q
+        corner = Q.T @ LQ
+        self.HL = np.block([[self.HL, cross], [cross.T, 0.5 * (corner + corner.T)]])
+        self.B[:, p:p + width] = Q
+        self.LB[:, p:p + width] = LQ
+        self.size, self.last = p + width, width
+
+    def extend(self, steps):
+        for _ in range(steps):
+            if self.exhausted:
+                return
+            self._append(self.LB[:, self.size - self.last:self.size].copy())
+
+    def solve(self, t, n_components, tol):
+        """Ritz pairs of ``M(t)`` in the basis, or None if their residuals are too large."""
+        p = self.size
+        if p < n_components + 1:
+            return None
+        B, LB = self.B[:, :p], self.LB[:, :p]
+        GB = self.G.T @ B
+        H = t * self.HL + GB.T @ GB
+        H = 0.5 * (H + H.T)
+        theta, Y = scipy.linalg.eigh(H, subset_by_index=[p - n_components, p - 1])
+        theta, Y = theta[::-1], Y[:, ::-1]
+        top = max(abs(theta[0]), np.finfo(float).tiny)
+        bound = tol * np.abs(theta) + 1e-13 * top
+
+        def residual_norms(columns):
+            Yc = Y[:, columns]
+            X = B @ Yc
+            R = t * (LB @ Yc) + self.G @ (GB @ Yc) - X * theta[columns]
+            return X, np.linalg.norm(R, axis=0)
+
+        # The trailing pairs converge last: check them before all of them.
+        tail = slice(max(0, n_components - 8), n_components)
+        if np.any(residual_norms(tail)[1] > bound[tail]):
+            return None
+        X, norms = residual_norms(slice(0, n_components))
+        if np.all(norms <= bound):
+            return theta, X
+        return None
+
+
+# The data Krylov basis keeps B and L^+ B: at most this many bytes each time.
+KRYLOV_MAX_BYTES = 256 << 20
+
+
+def krylov_pays(laplacian, n_components, forced, key):
+    """Whether ``solver="auto"`` should try :func:`solve_krylov` for this solve.
+
+    The basis costs about 1.5 ARPACK solves to build and then serves every
+    ``mu`` on the same data for a small dense eigenproblem each: worth it
+    when a basis for these data is cached, or from the second sparse solve on
+    the Laplacian (a grid search, a refit), when it fits in
+    ``KRYLOV_MAX_BYTES``, and unless it already failed to converge on this
+    Laplacian.
+    """
+    if forced is not None and forced is not null_basis(laplacian):
+        return False
+    capacity = min(laplacian.n_vertices - 1, max(6 * n_components, 600))
+    if 2 * 8 * capacity * laplacian.n_vertices > KRYLOV_MAX_BYTES:
+        return False
+    if key in laplacian._cache.get("data_krylov", {}):
+        return True
+    if laplacian._cache.get("krylov_failed", False):
+        return False
+    return laplacian._cache.get("sparse_solves", 0) >= 1
+
+
+def count_sparse_solve(laplacian):
+    """Record one sparse solve on ``laplacian`` (read by :func:`krylov_pays`)."""
+    with laplacian._lock:
+        laplacian._cache["sparse_solves"] = laplacian._cache.get("sparse_solves", 0) + 1
+
+
+def solve_krylov(laplacian, G, t, n_components, forced=None, *, tol=0.0, key=None):
+    """Leading eigenpairs from the data's block Krylov space, cached per data set.
+
+    Grows the :class:`DataKrylov` basis of ``G`` (cached on the Laplacian
+    under ``key``) until the Ritz pairs of ``M(t)`` meet ``||M q - sigma q||
+    <= tol * sigma`` (``tol=0`` means ``1e-10``), which bounds each
+    eigenvalue's relative error by ``tol``. Returns None, for the caller to
+    use ARPACK, if that has not happened within ``max(6 n_components, 600)``
+    basis vectors.
+    """
+    tol = 1e-10 if tol == 0 else tol
+    capacity = min(laplacian.n_vertices - 1, max(6 * n_components, 600))
+
+    def build():
+        return DataKrylov(laplacian, G, forced, capacity)
+
+    with laplacian._lock:
+        store = laplacian._cache.setdefault("data_krylov", collections.OrderedDict())
+        basis = store.pop(key, None) if key is not None else None
+        if basis is None or basis.capacity < capacity:
+            basis = build()
+        store[key] = basis
+        while len(store) > 6:
+            store.popitem(last=False)
+    with _one_blas_pool("numpy"):
+        # Block Lanczos needs a basis of a few times n_components; check from 3x on.
+        width = max(basis.last, 1)
+        basis.extend(max(0, int(np.ceil((3 * n_components - basis.size) / width))))
+        step = max(1, int(np.ceil(n_components / width / 3)))
+        while True:
+            result = basis.solve(t, n_components, tol)
+            if result is not None:
+                return result
+            if basis.exhausted or basis.size >= basis.capacity:
+                # Data with (numerically) no component along some wanted
+                # eigenfunctions, such as very smooth data, leave the space short of
+                # them; "auto" stops trying on this Laplacian.
+                with laplacian._lock:
+                    laplacian._cache["krylov_failed"] = True
+                    laplacian._cache.get("data_krylov", {}).pop(key, None)
+                return None
+            basis.extend(step)

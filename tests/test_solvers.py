@@ -189,3 +189,60 @@ def test_arpack_failures_raise_convergence_error(problem, monkeypatch):
     fresh = Laplacian(laplacian.stiffness, laplacian.mass)
     with pytest.raises(ConvergenceError, match="smallest nonzero Laplacian eigenvalue"):
         _solvers.smallest_nonzero_eigenvalue(fresh, dense=False)
+
+
+@pytest.mark.parametrize("use_forced", [True, False])
+def test_krylov_matches_dense_for_every_mu(problem, use_forced):
+    laplacian, G = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    forced = _solvers.null_basis(fresh) if use_forced else None
+    for t in [1e-3, 1.0, 30.0]:  # one basis serves all
+        reference = np.linalg.eigvalsh(dense_operator(fresh, G, t, forced))[::-1][:20]
+        values, vectors = _solvers.solve_krylov(fresh, G, t, 20, forced, key="data")
+        np.testing.assert_allclose(values, reference, rtol=1e-8, atol=1e-12 * reference[0])
+        np.testing.assert_allclose(vectors.T @ vectors, np.eye(20), atol=1e-10)
+        if forced is not None:
+            assert np.abs(forced.T @ vectors).max() < 1e-10
+    assert len(fresh._cache["data_krylov"]) == 1
+
+
+def test_krylov_gives_up_rather_than_return_inexact_pairs(problem, monkeypatch):
+    laplacian, G = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    basis = _solvers.DataKrylov(fresh, G, None, capacity=25)
+    basis.extend(100)
+    assert basis.size <= 25
+    assert basis.solve(1.0, 20, 1e-10) is None  # too small a space for 20 pairs
+    # Through the estimator, ARPACK takes over and the answer is still right.
+    monkeypatch.setattr(_solvers, "solve_krylov", lambda *a, **k: None)
+    X = np.random.default_rng(8).normal(size=(4, fresh.n_vertices))
+    model = RegularizedPCA(20, mu=1.0, laplacian=fresh, solver="krylov", random_state=0).fit(X)
+    dense = RegularizedPCA(20, mu=1.0, laplacian=fresh, solver="dense").fit(X)
+    assert model.solver_ == "arpack"
+    np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_, rtol=1e-8)
+
+
+def test_auto_uses_krylov_from_the_second_sparse_fit(problem, monkeypatch):
+    laplacian, _ = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    X = np.random.default_rng(9).normal(size=(6, fresh.n_vertices))
+    monkeypatch.setattr(_solvers, "DENSE_MAX_VERTICES", 10)
+    models = [RegularizedPCA(20, mu=mu, laplacian=fresh, random_state=0).fit(X)
+              for mu in (0.5, 2.0, 3.0)]
+    monkeypatch.undo()
+    assert [m.solver_ for m in models] == ["arpack", "krylov", "krylov"]
+    for model in models:
+        dense = RegularizedPCA(20, mu=model.mu, laplacian=fresh, solver="dense").fit(X)
+        np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
+                                   rtol=1e-8)
+
+
+def test_krylov_failure_is_remembered(problem, monkeypatch):
+    laplacian, G = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    monkeypatch.setattr(_solvers.DataKrylov, "solve", lambda self, *a: None)
+    assert _solvers.solve_krylov(fresh, G, 1.0, 10, None, key="k") is None
+    assert fresh._cache["krylov_failed"] and "k" not in fresh._cache["data_krylov"]
+    _solvers.count_sparse_solve(fresh)
+    _solvers.count_sparse_solve(fresh)
+    assert not _solvers.krylov_pays(fresh, 10, None, "other")
