@@ -490,6 +490,11 @@ class DataKrylov:
 KRYLOV_MAX_BYTES = 256 << 20
 
 
+def _krylov_capacity(laplacian, n_components):
+    """The most vectors a data Krylov basis may hold for ``n_components`` pairs."""
+    return min(laplacian.n_vertices - 1, max(6 * n_components, 600))
+
+
 def krylov_pays(laplacian, n_components, forced, key):
     """Whether ``solver="auto"`` should try :func:`solve_krylov` for this solve.
 
@@ -502,8 +507,9 @@ def krylov_pays(laplacian, n_components, forced, key):
     """
     if forced is not None and forced is not null_basis(laplacian):
         return False
-    capacity = min(laplacian.n_vertices - 1, max(6 * n_components, 600))
-    if 2 * 8 * capacity * laplacian.n_vertices > KRYLOV_MAX_BYTES:
+    if 2 * 8 * _krylov_capacity(laplacian, n_components) * laplacian.n_vertices > (
+        KRYLOV_MAX_BYTES
+    ):
         return False
     if key in laplacian._cache.get("data_krylov", {}):
         return True
@@ -529,7 +535,7 @@ def solve_krylov(laplacian, G, t, n_components, forced=None, *, tol=0.0, key=Non
     basis vectors.
     """
     tol = 1e-10 if tol == 0 else tol
-    capacity = min(laplacian.n_vertices - 1, max(6 * n_components, 600))
+    capacity = _krylov_capacity(laplacian, n_components)
 
     def build():
         return DataKrylov(laplacian, G, forced, capacity)
