@@ -403,26 +403,31 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             return "dense"
         return "arpack"
 
-    def _eig(self, solver, laplacian, G, t, n, forced, rng, *, reuse=False):
+    def _eig(self, solver, laplacian, G, t, n, forced, rng, *, reuse=False, data_key=None):
         if n == 0:
             return np.zeros(0), np.zeros((laplacian.n_vertices, 0))
+        if G is not None and data_key is None:
+            data_key = (_fingerprint(G), _fingerprint(forced))
         if reuse:
             return _nested_solutions(laplacian).solve(
-                (solver, self.tol, t, _fingerprint(G), _fingerprint(forced)),
+                (solver, self.tol, t, data_key),
                 n,
-                lambda size: self._eig(solver, laplacian, G, t, size, forced, rng),
+                lambda size: self._eig(
+                    solver, laplacian, G, t, size, forced, rng, data_key=data_key
+                ),
                 limit=_solvers.max_components(laplacian, forced, solver),
             )
         if solver == "dense":
             return _solvers.solve_dense(laplacian, G, t, n, forced)
         if G is not None and solver in ("arpack", "krylov"):
-            key = (_fingerprint(G), _fingerprint(forced))
             use = solver == "krylov" or (
-                self.solver == "auto" and _solvers.krylov_pays(laplacian, n, forced, key)
+                self.solver == "auto" and _solvers.krylov_pays(laplacian, n, forced, data_key)
             )
             _solvers.count_sparse_solve(laplacian)
             if use:
-                result = _solvers.solve_krylov(laplacian, G, t, n, forced, tol=self.tol, key=key)
+                result = _solvers.solve_krylov(
+                    laplacian, G, t, n, forced, tol=self.tol, key=data_key
+                )
                 if result is not None:
                     self._krylov_used = True
                     return result

@@ -407,6 +407,9 @@ class DataKrylov:
     on ``M(t)`` from the block ``G``, at the cost of a small dense
     eigenproblem. Every product with ``M(t)`` is formed exactly from ``B``
     and ``L^+ B``, so the residuals checked are the true ones.
+
+    ``forced`` must be None or the null basis (the constants), to which
+    ``L^+`` maps orthogonally anyway.
     """
 
     def __init__(self, laplacian, G, forced, capacity):
@@ -440,7 +443,7 @@ class DataKrylov:
             self.exhausted = True
             return
         Q = Q[:, :width]
-        LQ = _project_out(self.forced, apply_pinv(self.laplacian, Q))
+        LQ = apply_pinv(self.laplacian, Q)  # orthogonal to the constants, hence to forced
         # B^T L^+ Q = (L^+ B)^T Q is block tridiagonal: only the last block couples.
         cross = np.zeros((p, width))
         cross[p - last:] = self.LB[:, p - last:p].T @ Q
