@@ -421,13 +421,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             return _solvers.solve_dense(laplacian, G, t, n, forced)
         if G is not None and solver in ("arpack", "krylov"):
             use = solver == "krylov" or (
-                self.solver == "auto" and _solvers.krylov_pays(laplacian, n, forced, data_key)
+                self.solver == "auto" and _solvers.krylov_pays(laplacian, G, n, forced)
             )
-            _solvers.count_sparse_solve(laplacian)
+            _solvers.record_sparse_solve(laplacian, G)
             if use:
-                result = _solvers.solve_krylov(
-                    laplacian, G, t, n, forced, tol=self.tol, key=data_key
-                )
+                result = _solvers.solve_krylov(laplacian, G, t, n, forced, tol=self.tol)
                 if result is not None:
                     self._krylov_used = True
                     return result

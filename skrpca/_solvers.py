@@ -395,27 +395,28 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
     return _descending(values, vectors)
 
 
-# --- the block Krylov space of the data, shared by every mu ---------------------------
+# --- the block Krylov space of the data, shared by every mu and every fold ----------
 class DataKrylov:
-    """Block Krylov basis ``span{G, L^+ G, (L^+)^2 G, ...}`` of one data set.
+    """Block Krylov basis ``span{S, L^+ S, (L^+)^2 S, ...}`` of a data span ``S``.
 
-    For ``M(t) = Pi (G G^T + t L^+) Pi``, ``M(t) G`` lies in ``span{G, L^+ G}``
-    and, by induction, the block Krylov space of ``M(t)`` started from ``G``
-    is that of ``L^+`` for every ``t``. So one basis ``B`` (with ``L^+ B``
-    and ``B^T L^+ B`` kept) serves every ``mu`` on the same data: the
-    Rayleigh-Ritz pairs for a given ``t`` are exactly those of block Lanczos
-    on ``M(t)`` from the block ``G``, at the cost of a small dense
-    eigenproblem. Every product with ``M(t)`` is formed exactly from ``B``
-    and ``L^+ B``, so the residuals checked are the true ones.
+    For ``M(t) = Pi (G G^T + t L^+) Pi`` with ``span G`` inside ``span S``,
+    ``G G^T`` maps into ``span S`` and, by induction, the block Krylov space
+    of ``M(t)`` started from ``G`` lies in that of ``L^+`` started from ``S``,
+    with as many steps, for every ``t`` and every such ``G``. So one basis
+    ``B`` (with ``L^+ B`` and ``B^T L^+ B`` kept) serves every ``mu`` on every
+    data set inside ``S``: the folds of a cross-validation, when ``S`` spans
+    the rows of all of them, and the refit on their union. The Rayleigh-Ritz
+    pairs for given ``G`` and ``t`` cost a small dense eigenproblem; every
+    product with ``M(t)`` is formed exactly from ``B``, ``L^+ B`` and ``G``,
+    so the residuals checked are the true ones.
 
     ``forced`` must be None or the null basis (the constants), to which
     ``L^+`` maps orthogonally anyway.
     """
 
-    def __init__(self, laplacian, G, forced, capacity):
+    def __init__(self, laplacian, span, forced, capacity):
         self.laplacian = laplacian
         self.forced = forced
-        self.G = _project_out(forced, G)
         n_vertices = laplacian.n_vertices
         self.capacity = min(capacity, n_vertices - (0 if forced is None else forced.shape[1]))
         self.B = np.empty((n_vertices, self.capacity), order="F")
@@ -424,7 +425,18 @@ class DataKrylov:
         self.last = 0  # width of the last block
         self.exhausted = False
         self.HL = np.zeros((0, 0))
-        self._append(self.G)
+        self.lock = threading.Lock()  # one thread grows or reads the basis at a time
+        self._append(span)
+        self.n_start = self.size
+
+    def serves(self, G, forced, capacity):
+        """Whether this basis is for ``forced``, holds ``capacity`` vectors and spans ``G``."""
+        if (forced is None) != (self.forced is None):
+            return False
+        n_forced = 0 if forced is None else forced.shape[1]
+        if self.capacity < min(capacity, self.laplacian.n_vertices - n_forced):
+            return False
+        return _spans(self.B[:, :self.n_start], _project_out(self.forced, G))
 
     def _append(self, W):
         p, last = self.size, self.last
@@ -459,13 +471,14 @@ class DataKrylov:
                 return
             self._append(self.LB[:, self.size - self.last:self.size].copy())
 
-    def solve(self, t, n_components, tol):
-        """Ritz pairs of ``M(t)`` in the basis, or None if their residuals are too large."""
+    def solve(self, G, t, n_components, tol):
+        """Ritz pairs of ``M(t)`` for data ``G`` in the basis, or None if their residuals are too large."""
         p = self.size
         if p < n_components + 1:
             return None
+        G = _project_out(self.forced, G)
         B, LB = self.B[:, :p], self.LB[:, :p]
-        GB = self.G.T @ B
+        GB = G.T @ B
         H = t * self.HL + GB.T @ GB
         H = 0.5 * (H + H.T)
         theta, Y = scipy.linalg.eigh(H, subset_by_index=[p - n_components, p - 1])
@@ -476,7 +489,7 @@ class DataKrylov:
         def residual_norms(columns):
             Yc = Y[:, columns]
             X = B @ Yc
-            R = t * (LB @ Yc) + self.G @ (GB @ Yc) - X * theta[columns]
+            R = t * (LB @ Yc) + G @ (GB @ Yc) - X * theta[columns]
             return X, np.linalg.norm(R, axis=0)
 
         # The trailing pairs converge last: check them before all of them.
@@ -491,6 +504,10 @@ class DataKrylov:
 
 # The data Krylov basis keeps B and L^+ B: at most this many bytes each time.
 KRYLOV_MAX_BYTES = 256 << 20
+# "auto" tries the basis only if it can take this many block steps of the data's
+# width: the 19k-vertex horse's 24 samples took 23 for 100 pairs, and the 8k-vertex
+# one's 105 samples did not converge in the 5 or 6 that fit in 600 vectors.
+KRYLOV_MIN_STEPS = 12
 
 
 def _krylov_capacity(laplacian, n_components):
@@ -498,66 +515,113 @@ def _krylov_capacity(laplacian, n_components):
     return min(laplacian.n_vertices - 1, max(6 * n_components, 600))
 
 
-def krylov_pays(laplacian, n_components, forced, key):
+def _span(G, rtol=1e-10):
+    """Orthonormal basis of the column span of ``G`` (numerically nonzero part)."""
+    U, singular, _ = np.linalg.svd(G, full_matrices=False)
+    if singular.size == 0 or singular[0] == 0:
+        return U[:, :0]
+    return U[:, singular > rtol * singular[0]]
+
+
+def _spans(basis, G, rtol=1e-9):
+    """Whether the orthonormal columns ``basis`` span ``G`` (to ``rtol`` relative)."""
+    if basis.shape[0] != G.shape[0]:
+        return False
+    rest = G - basis @ (basis.T @ G)
+    return np.linalg.norm(rest) <= rtol * max(np.linalg.norm(G), np.finfo(float).tiny)
+
+
+def _union_span(span, G):
+    """Orthonormal basis of ``span + span G``, or of ``span G`` alone past twice its rank.
+
+    The folds of a cross-validation share most of their rows, so the union of
+    their spans is little wider than one; data sets that share nothing would
+    widen it without end, and start over instead.
+    """
+    if span is not None and _spans(span, G):
+        return span
+    own = _span(G)
+    if span is None or span.shape[0] != G.shape[0]:
+        return own
+    rest = own - span @ (span.T @ own)
+    rest -= span @ (span.T @ rest)  # once more, for orthogonality to rounding
+    # ``own`` is orthonormal, so the singular values of ``rest`` are the sines of the
+    # angles between the spans: keep the directions numerically outside ``span``.
+    U, sines, _ = np.linalg.svd(rest, full_matrices=False)
+    union = np.hstack([span, U[:, sines > 1e-8]])
+    return own if union.shape[1] > 2 * max(own.shape[1], 1) else union
+
+
+def record_sparse_solve(laplacian, G):
+    """Record a sparse solve with data ``G`` on ``laplacian`` (read by :func:`krylov_pays`).
+
+    Counts the solve and adds ``span G`` to the data span kept there, from
+    which :func:`solve_krylov` builds its basis.
+    """
+    with laplacian._lock:
+        cache = laplacian._cache
+        cache["sparse_solves"] = cache.get("sparse_solves", 0) + 1
+        cache["data_span"] = _union_span(cache.get("data_span"), G)
+
+
+def krylov_pays(laplacian, G, n_components, forced):
     """Whether ``solver="auto"`` should try :func:`solve_krylov` for this solve.
 
-    The basis costs about 1.5 ARPACK solves to build and then serves every
-    ``mu`` on the same data for a small dense eigenproblem each: worth it
-    when a basis for these data is cached, or from the second sparse solve on
-    the Laplacian (a grid search, a refit), when it fits in
-    ``KRYLOV_MAX_BYTES``, and unless it already failed to converge on this
-    Laplacian.
+    The basis costs about two ARPACK solves to build and then serves every
+    ``mu`` on every data set in its span for a small dense eigenproblem each:
+    worth it when the cached basis spans ``G``, or from the second sparse
+    solve on the Laplacian (a grid search, a refit), when it fits in
+    ``KRYLOV_MAX_BYTES`` with room for ``KRYLOV_MIN_STEPS`` blocks as wide
+    as ``G``, and unless it already failed to converge on this Laplacian.
     """
     if forced is not None and forced is not null_basis(laplacian):
         return False
-    if 2 * 8 * _krylov_capacity(laplacian, n_components) * laplacian.n_vertices > (
-        KRYLOV_MAX_BYTES
-    ):
+    capacity = _krylov_capacity(laplacian, n_components)
+    if 2 * 8 * capacity * laplacian.n_vertices > KRYLOV_MAX_BYTES:
         return False
-    if key in laplacian._cache.get("data_krylov", {}):
-        return True
-    if laplacian._cache.get("krylov_failed", False):
+    if KRYLOV_MIN_STEPS * G.shape[1] > capacity:
         return False
-    return laplacian._cache.get("sparse_solves", 0) >= 1
-
-
-def count_sparse_solve(laplacian):
-    """Record one sparse solve on ``laplacian`` (read by :func:`krylov_pays`)."""
     with laplacian._lock:
-        laplacian._cache["sparse_solves"] = laplacian._cache.get("sparse_solves", 0) + 1
+        cache = laplacian._cache
+        basis = cache.get("data_krylov")
+        if basis is not None and basis.serves(G, forced, capacity):
+            return True
+        if cache.get("krylov_failed", False):
+            return False
+        return cache.get("sparse_solves", 0) >= 1
 
 
-def solve_krylov(laplacian, G, t, n_components, forced=None, *, tol=0.0, key=None):
-    """Leading eigenpairs from the data's block Krylov space, cached per data set.
+def solve_krylov(laplacian, G, t, n_components, forced=None, *, tol=0.0):
+    """Leading eigenpairs from the data's block Krylov space, cached on the Laplacian.
 
-    Grows the :class:`DataKrylov` basis of ``G`` (cached on the Laplacian
-    under ``key``) until the Ritz pairs of ``M(t)`` meet ``||M q - sigma q||
-    <= tol * sigma`` (``tol=0`` means ``1e-10``), which bounds each
-    eigenvalue's relative error by ``tol``. Returns None, for the caller to
-    use ARPACK, if that has not happened within ``max(6 n_components, 600)``
-    basis vectors.
+    Uses the :class:`DataKrylov` basis cached on the Laplacian if it spans
+    ``G``; otherwise builds one from the data span recorded there by
+    :func:`record_sparse_solve` (the union of the data seen), or from ``span
+    G`` if that does not contain ``G``. Grows the basis until the Ritz pairs
+    of ``M(t)`` meet ``||M q - sigma q|| <= tol * sigma`` (``tol=0`` means
+    ``1e-10``), which bounds each eigenvalue's relative error by ``tol``.
+    Returns None, for the caller to use ARPACK, if that has not happened
+    within ``max(6 n_components, 600)`` basis vectors.
     """
     tol = 1e-10 if tol == 0 else tol
     capacity = _krylov_capacity(laplacian, n_components)
-
-    def build():
-        return DataKrylov(laplacian, G, forced, capacity)
-
     with laplacian._lock:
-        store = laplacian._cache.setdefault("data_krylov", collections.OrderedDict())
-        basis = store.pop(key, None) if key is not None else None
-        if basis is None or basis.capacity < capacity:
-            basis = build()
-        store[key] = basis
-        while len(store) > 6:
-            store.popitem(last=False)
-    with _one_blas_pool("numpy"):
+        cache = laplacian._cache
+        basis = cache.get("data_krylov")
+        if basis is None or not basis.serves(G, forced, capacity):
+            span = cache.get("data_span")
+            if span is None or not _spans(span, G):
+                span = _span(G)
+            with _one_blas_pool("numpy"):
+                basis = DataKrylov(laplacian, span, forced, capacity)
+            cache["data_krylov"] = basis
+    with basis.lock, _one_blas_pool("numpy"):
         # Block Lanczos needs a basis of a few times n_components; check from 3x on.
         width = max(basis.last, 1)
         basis.extend(max(0, int(np.ceil((3 * n_components - basis.size) / width))))
         step = max(1, int(np.ceil(n_components / width / 3)))
         while True:
-            result = basis.solve(t, n_components, tol)
+            result = basis.solve(G, t, n_components, tol)
             if result is not None:
                 return result
             if basis.exhausted or basis.size >= basis.capacity:
@@ -565,7 +629,8 @@ def solve_krylov(laplacian, G, t, n_components, forced=None, *, tol=0.0, key=Non
                 # eigenfunctions, such as very smooth data, leave the space short of
                 # them; "auto" stops trying on this Laplacian.
                 with laplacian._lock:
-                    laplacian._cache["krylov_failed"] = True
-                    laplacian._cache.get("data_krylov", {}).pop(key, None)
+                    cache["krylov_failed"] = True
+                    if cache.get("data_krylov") is basis:
+                        del cache["data_krylov"]
                 return None
             basis.extend(step)

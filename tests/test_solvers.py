@@ -196,14 +196,97 @@ def test_krylov_matches_dense_for_every_mu(problem, use_forced):
     laplacian, G = problem
     fresh = Laplacian(laplacian.stiffness, laplacian.mass)
     forced = _solvers.null_basis(fresh) if use_forced else None
+    bases = []
     for t in [1e-3, 1.0, 30.0]:  # one basis serves all
         reference = np.linalg.eigvalsh(dense_operator(fresh, G, t, forced))[::-1][:20]
-        values, vectors = _solvers.solve_krylov(fresh, G, t, 20, forced, key="data")
+        values, vectors = _solvers.solve_krylov(fresh, G, t, 20, forced)
         np.testing.assert_allclose(values, reference, rtol=1e-8, atol=1e-12 * reference[0])
         np.testing.assert_allclose(vectors.T @ vectors, np.eye(20), atol=1e-10)
         if forced is not None:
             assert np.abs(forced.T @ vectors).max() < 1e-10
-    assert len(fresh._cache["data_krylov"]) == 1
+        bases.append(fresh._cache["data_krylov"])
+    assert bases[0] is bases[1] is bases[2]
+
+
+def folds_of(X, n_folds):
+    """Training rows of a leave-one-block-out split of ``X``, and all rows."""
+    blocks = np.array_split(np.arange(len(X)), n_folds)
+    return [np.setdiff1d(np.arange(len(X)), block) for block in blocks] + [np.arange(len(X))]
+
+
+def test_one_krylov_basis_serves_every_fold_and_the_refit(problem, monkeypatch):
+    laplacian, _ = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    rng = np.random.default_rng(10)
+    X = rng.normal(size=(8, fresh.n_vertices))
+    monkeypatch.setattr(_solvers, "DENSE_MAX_VERTICES", 10)
+    models, bases = [], []
+    for rows in folds_of(X, 4):
+        models.append(RegularizedPCA(20, mu=0.5, laplacian=fresh, random_state=0).fit(X[rows]))
+        bases.append(fresh._cache.get("data_krylov"))
+    monkeypatch.undo()
+    # The first fit runs ARPACK and records its (centered) rows; the second builds one
+    # basis from the union of both folds' rows, which spans the rest.
+    assert [m.solver_ for m in models] == ["arpack"] + ["krylov"] * 4
+    assert bases[0] is None and all(basis is bases[1] for basis in bases[1:])
+    first, second = (X[rows] - X[rows].mean(axis=0) for rows in folds_of(X, 4)[:2])
+    assert bases[1].n_start == np.linalg.matrix_rank(np.vstack([first, second]))
+    for rows, model in zip(folds_of(X, 4), models):
+        dense = RegularizedPCA(20, mu=0.5, laplacian=fresh, solver="dense").fit(X[rows])
+        np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
+                                   rtol=1e-8)
+        overlap = model.components_ @ (fresh.mass[:, None] * dense.components_.T)
+        np.testing.assert_allclose(np.abs(np.diag(overlap)), 1.0, atol=1e-6)
+
+
+def test_krylov_rebuilds_for_data_outside_its_span(problem):
+    laplacian, G = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    _solvers.solve_krylov(fresh, G, 1.0, 10)
+    first = fresh._cache["data_krylov"]
+    other = np.random.default_rng(11).normal(size=G.shape)
+    assert first.serves(G, None, 10) and not first.serves(other, None, 10)
+    assert not first.serves(G, _solvers.null_basis(fresh), 10)  # built without constants
+    values, _ = _solvers.solve_krylov(fresh, other, 1.0, 10)
+    assert fresh._cache["data_krylov"] is not first
+    reference = np.linalg.eigvalsh(dense_operator(fresh, other, 1.0, None))[::-1][:10]
+    np.testing.assert_allclose(values, reference, rtol=1e-8)
+
+
+def projector(basis):
+    return basis @ basis.T
+
+
+def test_union_span_grows_with_new_rows_and_starts_over_when_unrelated():
+    rng = np.random.default_rng(12)
+    rows = rng.normal(size=(60, 9))
+    span = _solvers._union_span(None, rows[:, :4])
+    assert span.shape == (60, 4)
+    np.testing.assert_allclose(span.T @ span, np.eye(4), atol=1e-12)
+    # Rows in the span: the same object back.
+    assert _solvers._union_span(span, rows[:, :4] @ rng.normal(size=(4, 3))) is span
+    # Two new rows: the union, as an independent orthonormalization gives it.
+    grown = _solvers._union_span(span, rows[:, 2:6])
+    expected = np.linalg.qr(rows[:, :6])[0]
+    np.testing.assert_allclose(projector(grown), projector(expected), atol=1e-12)
+    # Rows sharing nothing with a span more than twice their rank wide: start over.
+    fresh = _solvers._union_span(grown, rows[:, 6:8])
+    np.testing.assert_allclose(projector(fresh), projector(np.linalg.qr(rows[:, 6:8])[0]),
+                               atol=1e-12)
+
+
+def test_concurrent_krylov_solves_share_one_basis(problem):
+    from concurrent.futures import ThreadPoolExecutor
+
+    laplacian, G = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    ts = [1e-3, 0.1, 1.0, 10.0, 100.0, 0.5]
+    with ThreadPoolExecutor(2) as pool:
+        results = list(pool.map(lambda t: _solvers.solve_krylov(fresh, G, t, 15), ts))
+    for t, (values, vectors) in zip(ts, results):
+        reference = np.linalg.eigvalsh(dense_operator(fresh, G, t, None))[::-1][:15]
+        np.testing.assert_allclose(values, reference, rtol=1e-8, atol=1e-12 * reference[0])
+        np.testing.assert_allclose(vectors.T @ vectors, np.eye(15), atol=1e-10)
 
 
 def test_krylov_gives_up_rather_than_return_inexact_pairs(problem, monkeypatch):
@@ -212,7 +295,7 @@ def test_krylov_gives_up_rather_than_return_inexact_pairs(problem, monkeypatch):
     basis = _solvers.DataKrylov(fresh, G, None, capacity=25)
     basis.extend(100)
     assert basis.size <= 25
-    assert basis.solve(1.0, 20, 1e-10) is None  # too small a space for 20 pairs
+    assert basis.solve(G, 1.0, 20, 1e-10) is None  # too small a space for 20 pairs
     # Through the estimator, ARPACK takes over and the answer is still right.
     monkeypatch.setattr(_solvers, "solve_krylov", lambda *a, **k: None)
     X = np.random.default_rng(8).normal(size=(4, fresh.n_vertices))
@@ -241,8 +324,8 @@ def test_krylov_failure_is_remembered(problem, monkeypatch):
     laplacian, G = problem
     fresh = Laplacian(laplacian.stiffness, laplacian.mass)
     monkeypatch.setattr(_solvers.DataKrylov, "solve", lambda self, *a: None)
-    assert _solvers.solve_krylov(fresh, G, 1.0, 10, None, key="k") is None
-    assert fresh._cache["krylov_failed"] and "k" not in fresh._cache["data_krylov"]
-    _solvers.count_sparse_solve(fresh)
-    _solvers.count_sparse_solve(fresh)
-    assert not _solvers.krylov_pays(fresh, 10, None, "other")
+    assert _solvers.solve_krylov(fresh, G, 1.0, 10, None) is None
+    assert fresh._cache["krylov_failed"] and "data_krylov" not in fresh._cache
+    _solvers.record_sparse_solve(fresh, G)
+    _solvers.record_sparse_solve(fresh, G)
+    assert not _solvers.krylov_pays(fresh, G, 10, None)
