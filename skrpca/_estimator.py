@@ -98,18 +98,21 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           Memory ``O(nnz(factor) + n_features * n_components)``; the pseudo-
           inverse is never formed.
         - ``"krylov"``: Rayleigh-Ritz in the block Krylov space
-          ``span{G, L^+ G, (L^+)^2 G, ...}`` of the data. It is the same
-          space for every ``mu`` (``G G^T`` maps into ``span G``), so the
-          basis is built once per data set, cached on the Laplacian, and
-          each further ``mu`` costs a small dense eigenproblem; the
-          residuals are checked exactly (``||M q - sigma q|| <= tol *
-          sigma``, ``tol=0`` meaning ``1e-10``), and ARPACK takes over if
-          they are not met within ``max(6 n_components, 600)`` vectors.
+          ``span{S, L^+ S, (L^+)^2 S, ...}``, where ``S`` spans the data of
+          recent fits on the Laplacian. It is the same space for every
+          ``mu`` and every data set inside ``S`` (``G G^T`` maps into
+          ``span S``), so one basis, cached on the Laplacian, serves every
+          fold of a cross-validation and the refit, and each further
+          problem costs a small dense eigenproblem; the residuals are
+          checked exactly (``||M q - sigma q|| <= tol * sigma``, ``tol=0``
+          meaning ``1e-10``), and ARPACK takes over if they are not met
+          within ``max(6 n_components, 600)`` vectors.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
           ``n_components`` is at least a third of ``n_features``;
           otherwise ``"arpack"`` for the first sparse fit on a Laplacian,
           and ``"krylov"`` from the second on (a grid search, a refit) as
-          long as its basis fits in 256 MiB (see ``docs/performance.md``).
+          long as its basis fits in 256 MiB with room for 12 block steps
+          as wide as the data (see ``docs/performance.md``).
 
         Both agree to the tolerance; ``solver_`` tells which ran. ARPACK's
         failure to converge raises :class:`~skrpca.ConvergenceError`.
