@@ -6,8 +6,8 @@ fold holds out two whole poses, so the score says how well the basis
 represents poses it has not seen. No scorer is passed: ``RegularizedPCA.score``
 (minus the mean ``A``-weighted squared reconstruction error) is maximized.
 Every clone of the estimator shares one ``Laplacian``, on which the sparse
-factorization and the nested solutions are cached, so the 101 fits cost a
-small multiple of one; ``n_components`` is listed largest first, so that
+factorization, one data Krylov basis for all the folds and the nested
+solutions are cached, so the 101 fits cost a small multiple of one; ``n_components`` is listed largest first, so that
 every smaller basis is nested in the first one computed for each fold.
 
 The example writes ``grid_search.png`` (the cross-validated RMS error

@@ -426,7 +426,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             use = solver == "krylov" or (
                 self.solver == "auto" and _solvers.krylov_pays(laplacian, G, n, forced)
             )
-            _solvers.record_sparse_solve(laplacian, G)
+            _solvers.record_sparse_solve(laplacian, G, n)
             if use:
                 result = _solvers.solve_krylov(laplacian, G, t, n, forced, tol=self.tol)
                 if result is not None:

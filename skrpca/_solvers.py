@@ -472,7 +472,7 @@ class DataKrylov:
             self._append(self.LB[:, self.size - self.last:self.size].copy())
 
     def solve(self, G, t, n_components, tol):
-        """Ritz pairs of ``M(t)`` for data ``G`` in the basis, or None if their residuals are too large."""
+        """Ritz pairs of ``M(t)`` for data ``G`` in the basis (None if not converged)."""
         p = self.size
         if p < n_components + 1:
             return None
@@ -552,16 +552,26 @@ def _union_span(span, G):
     return own if union.shape[1] > 2 * max(own.shape[1], 1) else union
 
 
-def record_sparse_solve(laplacian, G):
+def _krylov_fits(laplacian, G, n_components):
+    """Whether a basis for ``n_components`` pairs fits in ``KRYLOV_MAX_BYTES``
+    with room for ``KRYLOV_MIN_STEPS`` blocks as wide as ``G``."""
+    capacity = _krylov_capacity(laplacian, n_components)
+    return (2 * 8 * capacity * laplacian.n_vertices <= KRYLOV_MAX_BYTES
+            and KRYLOV_MIN_STEPS * G.shape[1] <= capacity)
+
+
+def record_sparse_solve(laplacian, G, n_components):
     """Record a sparse solve with data ``G`` on ``laplacian`` (read by :func:`krylov_pays`).
 
-    Counts the solve and adds ``span G`` to the data span kept there, from
-    which :func:`solve_krylov` builds its basis.
+    Counts the solve and, if a data Krylov basis for it would fit, adds
+    ``span G`` to the data span kept there, from which :func:`solve_krylov`
+    builds its basis.
     """
     with laplacian._lock:
         cache = laplacian._cache
         cache["sparse_solves"] = cache.get("sparse_solves", 0) + 1
-        cache["data_span"] = _union_span(cache.get("data_span"), G)
+        if _krylov_fits(laplacian, G, n_components):
+            cache["data_span"] = _union_span(cache.get("data_span"), G)
 
 
 def krylov_pays(laplacian, G, n_components, forced):
@@ -576,14 +586,12 @@ def krylov_pays(laplacian, G, n_components, forced):
     """
     if forced is not None and forced is not null_basis(laplacian):
         return False
-    capacity = _krylov_capacity(laplacian, n_components)
-    if 2 * 8 * capacity * laplacian.n_vertices > KRYLOV_MAX_BYTES:
-        return False
-    if KRYLOV_MIN_STEPS * G.shape[1] > capacity:
+    if not _krylov_fits(laplacian, G, n_components):
         return False
     with laplacian._lock:
         cache = laplacian._cache
         basis = cache.get("data_krylov")
+        capacity = _krylov_capacity(laplacian, n_components)
         if basis is not None and basis.serves(G, forced, capacity):
             return True
         if cache.get("krylov_failed", False):

@@ -326,6 +326,22 @@ def test_krylov_failure_is_remembered(problem, monkeypatch):
     monkeypatch.setattr(_solvers.DataKrylov, "solve", lambda self, *a: None)
     assert _solvers.solve_krylov(fresh, G, 1.0, 10, None) is None
     assert fresh._cache["krylov_failed"] and "data_krylov" not in fresh._cache
-    _solvers.record_sparse_solve(fresh, G)
-    _solvers.record_sparse_solve(fresh, G)
+    _solvers.record_sparse_solve(fresh, G, 10)
+    _solvers.record_sparse_solve(fresh, G, 10)
     assert not _solvers.krylov_pays(fresh, G, 10, None)
+
+def test_auto_skips_krylov_for_data_too_wide_for_its_basis(problem):
+    laplacian, _ = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    capacity = _solvers._krylov_capacity(fresh, 10)
+    width = capacity // _solvers.KRYLOV_MIN_STEPS  # the widest data that fit
+    rng = np.random.default_rng(13)
+    narrow = rng.normal(size=(fresh.n_vertices, width))
+    wide = rng.normal(size=(fresh.n_vertices, width + 1))
+    for _ in range(2):
+        _solvers.record_sparse_solve(fresh, wide, 10)
+    assert "data_span" not in fresh._cache  # nothing kept for a basis never built
+    assert not _solvers.krylov_pays(fresh, wide, 10, None)
+    _solvers.record_sparse_solve(fresh, narrow, 10)
+    assert _solvers._spans(fresh._cache["data_span"], narrow)
+    assert _solvers.krylov_pays(fresh, narrow, 10, None)
