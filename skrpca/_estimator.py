@@ -412,14 +412,22 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         if G is not None and data_key is None:
             data_key = (_fingerprint(G), _fingerprint(forced))
         if reuse:
-            return _nested_solutions(laplacian).solve(
+            def compute(size):
+                before, self._krylov_used = self._krylov_used, False
+                values, vectors = self._eig(
+                    solver, laplacian, G, t, size, forced, rng, data_key=data_key
+                )
+                used, self._krylov_used = self._krylov_used, before
+                return values, vectors, used
+
+            values, vectors, used = _nested_solutions(laplacian).solve(
                 (solver, self.tol, t, data_key),
                 n,
-                lambda size: self._eig(
-                    solver, laplacian, G, t, size, forced, rng, data_key=data_key
-                ),
+                compute,
                 limit=_solvers.max_components(laplacian, forced, solver),
             )
+            self._krylov_used = self._krylov_used or used  # also when reused
+            return values, vectors
         if solver == "dense":
             return _solvers.solve_dense(laplacian, G, t, n, forced)
         if G is not None and solver in ("arpack", "krylov"):
@@ -603,7 +611,8 @@ class _NestedSolutions:
     the last ``window`` requests on this Laplacian, so a grid search that
     tries small ``n_components`` first still solves each problem once. At
     most ``capacity`` problems and ``budget`` bytes of vectors are kept (the
-    most recent one always).
+    most recent one always), each with the label ``compute`` returned (here,
+    whether the data Krylov space computed it).
     """
 
     capacity = 8
@@ -611,7 +620,7 @@ class _NestedSolutions:
     window = 16
 
     def __init__(self):
-        self.entries = collections.OrderedDict()  # key -> (values, vectors)
+        self.entries = collections.OrderedDict()  # key -> (values, vectors, label)
         self.requests = collections.deque(maxlen=self.window)
         self.lock = threading.Lock()
 
@@ -622,18 +631,18 @@ class _NestedSolutions:
             hit = self.entries.get(key)
             if hit is not None and hit[0].size >= n:
                 self.entries.move_to_end(key)
-                return hit[0][:n], hit[1][:, :n]
-        values, vectors = compute(size)  # outside the lock: fits may run in threads
+                return hit[0][:n], hit[1][:, :n], hit[2]
+        values, vectors, label = compute(size)  # outside the lock: fits may run in threads
         with self.lock:
-            self.entries[key] = (values, vectors)
+            self.entries[key] = (values, vectors, label)
             self.entries.move_to_end(key)
             kept = sum(entry[1].nbytes for entry in self.entries.values())
             while len(self.entries) > 1 and (
                 len(self.entries) > self.capacity or kept > self.budget
             ):
-                _, (_, evicted) = self.entries.popitem(last=False)
+                _, (_, evicted, _) = self.entries.popitem(last=False)
                 kept -= evicted.nbytes
-        return values[:n], vectors[:, :n]
+        return values[:n], vectors[:, :n], label
 
 
 def _nested_solutions(laplacian):

@@ -396,6 +396,25 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
 
 
 # --- the block Krylov space of the data, shared by every mu and every fold ----------
+class _OutOfReach(Exception):
+    """The data miss a connected component whose eigenpairs may be among those wanted."""
+
+
+def _reaches_every_component(laplacian, start):
+    """Whether the columns of ``start`` have weight on every component that ``L^+`` acts on.
+
+    ``L^+`` is block diagonal over the connected components, so the Krylov space
+    of data that vanish on one (a part that never moves, once centered) never
+    reaches it, and its eigenpairs, those of ``t L^+`` there, are not in the space.
+    """
+    count, labels = laplacian._components()
+    if count == 1:
+        return True
+    weight = np.bincount(labels, weights=np.einsum("ij,ij->i", start, start), minlength=count)
+    size = np.bincount(labels, minlength=count)
+    return bool(np.all((weight > 1e-16 * start.shape[1]) | (size < 2)))
+
+
 class DataKrylov:
     """Block Krylov basis ``span{S, L^+ S, (L^+)^2 S, ...}`` of a data span ``S``.
 
@@ -428,10 +447,11 @@ class DataKrylov:
         self.lock = threading.Lock()  # one thread grows or reads the basis at a time
         self._append(span)
         self.n_start = self.size
+        self.reaches_all = _reaches_every_component(laplacian, self.B[:, :self.n_start])
 
     def serves(self, G, forced, capacity):
         """Whether this basis is for ``forced``, holds ``capacity`` vectors and spans ``G``."""
-        if (forced is None) != (self.forced is None):
+        if forced is not self.forced:
             return False
         n_forced = 0 if forced is None else forced.shape[1]
         if self.capacity < min(capacity, self.laplacian.n_vertices - n_forced):
@@ -448,7 +468,8 @@ class DataKrylov:
         recent = self.B[:, max(0, p - 2 * last):p]
         W = W - recent @ (recent.T @ W)
         W = _project_out(self.forced, W - basis @ (basis.T @ W))
-        Q, R = scipy.linalg.qr(W, mode="economic")
+        # Pivoted, so that the columns kept span W whatever the order of its dependent ones.
+        Q, R, _ = scipy.linalg.qr(W, mode="economic", pivoting=True)
         Q = Q[:, np.abs(np.diag(R)) > 1e-10 * scale]
         width = min(Q.shape[1], self.capacity - p)
         if width == 0:
@@ -483,6 +504,12 @@ class DataKrylov:
         H = 0.5 * (H + H.T)
         theta, Y = scipy.linalg.eigh(H, subset_by_index=[p - n_components, p - 1])
         theta, Y = theta[::-1], Y[:, ::-1]
+        if not self.reaches_all and t > 0:
+            # A connected component the data do not reach is invisible to the space;
+            # the eigenvalues of M(t) there are at most t / lambda_1.
+            lambda_1 = smallest_nonzero_eigenvalue(self.laplacian)
+            if lambda_1 is not None and theta[-1] < t / lambda_1:
+                raise _OutOfReach
         top = max(abs(theta[0]), np.finfo(float).tiny)
         bound = tol * np.abs(theta) + 1e-13 * top
 
@@ -523,7 +550,14 @@ def _span(G, rtol=1e-10):
     return U[:, singular > rtol * singular[0]]
 
 
-def _spans(basis, G, rtol=1e-9):
+# A data set counts as inside a span when its part outside is at most this fraction
+# of it: the rows of one fold lie in the span of a union of folds to 1e-15 (measured
+# on both horses), and a part as large as 1e-10 would keep the residuals of the
+# basis built on that span from ever meeting their 1e-10 test.
+SPAN_RTOL = 1e-13
+
+
+def _spans(basis, G, rtol=SPAN_RTOL):
     """Whether the orthonormal columns ``basis`` span ``G`` (to ``rtol`` relative)."""
     if basis.shape[0] != G.shape[0]:
         return False
@@ -548,7 +582,7 @@ def _union_span(span, G):
     # ``own`` is orthonormal, so the singular values of ``rest`` are the sines of the
     # angles between the spans: keep the directions numerically outside ``span``.
     U, sines, _ = np.linalg.svd(rest, full_matrices=False)
-    union = np.hstack([span, U[:, sines > 1e-8]])
+    union = np.hstack([span, U[:, sines > SPAN_RTOL]])
     return own if union.shape[1] > 2 * max(own.shape[1], 1) else union
 
 
@@ -605,12 +639,17 @@ def solve_krylov(laplacian, G, t, n_components, forced=None, *, tol=0.0):
     Uses the :class:`DataKrylov` basis cached on the Laplacian if it spans
     ``G``; otherwise builds one from the data span recorded there by
     :func:`record_sparse_solve` (the union of the data seen), or from ``span
-    G`` if that does not contain ``G``. Grows the basis until the Ritz pairs
-    of ``M(t)`` meet ``||M q - sigma q|| <= tol * sigma`` (``tol=0`` means
-    ``1e-10``), which bounds each eigenvalue's relative error by ``tol``.
-    Returns None, for the caller to use ARPACK, if that has not happened
-    within ``max(6 n_components, 600)`` basis vectors.
+    G`` if that does not contain ``G`` or is too wide. Grows the basis until
+    the Ritz pairs of ``M(t)`` meet ``||M q - sigma q|| <= tol * sigma``
+    (``tol=0`` means ``1e-10``): each is then an eigenpair of ``M(t)`` to
+    that relative accuracy. Returns None, for the caller to use ARPACK, if
+    that has not happened within ``max(6 n_components, 600)`` basis vectors,
+    if ``G`` is zero, or if the data miss a connected component on which
+    ``M(t)`` may have eigenvalues above those found (see
+    :func:`_reaches_every_component`).
     """
+    if forced is not None and forced is not null_basis(laplacian):
+        raise ValueError("solve_krylov takes forced=None or the null basis of the Laplacian.")
     tol = 1e-10 if tol == 0 else tol
     capacity = _krylov_capacity(laplacian, n_components)
     with laplacian._lock:
@@ -618,10 +657,13 @@ def solve_krylov(laplacian, G, t, n_components, forced=None, *, tol=0.0):
         basis = cache.get("data_krylov")
         if basis is None or not basis.serves(G, forced, capacity):
             span = cache.get("data_span")
-            if span is None or not _spans(span, G):
+            if (span is None or not _spans(span, G)
+                    or KRYLOV_MIN_STEPS * span.shape[1] > capacity):
                 span = _span(G)
             with _one_blas_pool("numpy"):
                 basis = DataKrylov(laplacian, span, forced, capacity)
+            if basis.n_start == 0:
+                return None  # no data (off the constants): nothing to build on
             cache["data_krylov"] = basis
     with basis.lock, _one_blas_pool("numpy"):
         # Block Lanczos needs a basis of a few times n_components; check from 3x on.
@@ -629,7 +671,10 @@ def solve_krylov(laplacian, G, t, n_components, forced=None, *, tol=0.0):
         basis.extend(max(0, int(np.ceil((3 * n_components - basis.size) / width))))
         step = max(1, int(np.ceil(n_components / width / 3)))
         while True:
-            result = basis.solve(G, t, n_components, tol)
+            try:
+                result = basis.solve(G, t, n_components, tol)
+            except _OutOfReach:
+                return None
             if result is not None:
                 return result
             if basis.exhausted or basis.size >= basis.capacity:

@@ -310,12 +310,14 @@ def test_auto_uses_krylov_from_the_second_sparse_fit(problem, monkeypatch):
     fresh = Laplacian(laplacian.stiffness, laplacian.mass)
     X = np.random.default_rng(9).normal(size=(6, fresh.n_vertices))
     monkeypatch.setattr(_solvers, "DENSE_MAX_VERTICES", 10)
-    models = [RegularizedPCA(20, mu=mu, laplacian=fresh, random_state=0).fit(X)
-              for mu in (0.5, 2.0, 3.0)]
+    models = [RegularizedPCA(n, mu=mu, laplacian=fresh, random_state=0).fit(X)
+              for n, mu in ((20, 0.5), (20, 2.0), (20, 3.0), (10, 2.0), (10, 0.5))]
     monkeypatch.undo()
-    assert [m.solver_ for m in models] == ["arpack", "krylov", "krylov"]
+    # The last two are nested in earlier solutions and say which solver computed them.
+    assert [m.solver_ for m in models] == ["arpack", "krylov", "krylov", "krylov", "arpack"]
     for model in models:
-        dense = RegularizedPCA(20, mu=model.mu, laplacian=fresh, solver="dense").fit(X)
+        dense = RegularizedPCA(model.n_components, mu=model.mu, laplacian=fresh,
+                               solver="dense").fit(X)
         np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
                                    rtol=1e-8)
 
@@ -345,3 +347,73 @@ def test_auto_skips_krylov_for_data_too_wide_for_its_basis(problem):
     _solvers.record_sparse_solve(fresh, narrow, 10)
     assert _solvers._spans(fresh._cache["data_span"], narrow)
     assert _solvers.krylov_pays(fresh, narrow, 10, None)
+
+
+@pytest.mark.parametrize("mu, n_components, solver", [(1e-3, 6, "krylov"),
+                                                       (10.0, 30, "arpack")])
+def test_krylov_never_misses_a_component_the_data_do_not_reach(two_spheres, monkeypatch, mu,
+                                                                n_components, solver):
+    # Every sample is the same on the second sphere: centered, the data vanish on
+    # it, and so does their Krylov space; at large mu the leading pairs live there.
+    V, F = two_spheres
+    laplacian = igl_laplacian(V, F)
+    moving = laplacian.component_labels == 0
+    X = np.tile(V[:, 0], (6, 1))
+    X[:, moving] += np.random.default_rng(14).normal(size=(6, moving.sum()))
+    monkeypatch.setattr(_solvers, "DENSE_MAX_VERTICES", 10)
+    fits = [RegularizedPCA(n_components, mu=value, laplacian=laplacian,
+                           random_state=0).fit(X) for value in (2 * mu, mu)]
+    monkeypatch.undo()
+    assert not laplacian._cache["data_krylov"].reaches_all
+    for model in fits:
+        dense = RegularizedPCA(n_components, mu=model.mu, laplacian=laplacian,
+                               solver="dense").fit(X)
+        np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
+                                   rtol=1e-8, atol=1e-12 * dense.explained_variance_[0])
+    # At small mu the pairs of the static sphere are not among the leading 6 (two
+    # constants and four data directions): the data Krylov space serves; at large mu
+    # they are among the leading 30, and ARPACK takes over.
+    assert fits[1].solver_ == solver
+
+
+def test_krylov_start_block_spans_data_whatever_the_order_of_its_columns(problem):
+    laplacian, _ = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    null = _solvers.null_basis(fresh)
+    rng = np.random.default_rng(15)
+    # A data span whose second direction is the constant: off the constants, the
+    # middle column of the start block vanishes and the later ones must survive.
+    span = np.linalg.qr(np.column_stack([rng.normal(size=fresh.n_vertices), null[:, 0],
+                                         rng.normal(size=(fresh.n_vertices, 2))]))[0]
+    basis = _solvers.DataKrylov(fresh, span, null, 100)
+    assert basis.n_start == 3
+    projected = span - null @ (null.T @ span)
+    assert _solvers._spans(basis.B[:, :3], projected)
+    assert basis.serves(span, null, 100)
+
+
+def test_krylov_rebuilds_for_data_just_outside_its_span(problem):
+    laplacian, G = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    _solvers.solve_krylov(fresh, G, 1.0, 10)
+    first = fresh._cache["data_krylov"]
+    start = first.B[:, :first.n_start]
+    rng = np.random.default_rng(16)
+    E = rng.normal(size=G.shape)
+    E -= start @ (start.T @ E)
+    near = G + 3e-10 * np.linalg.norm(G) * E / np.linalg.norm(E)
+    assert not first.serves(near, None, 10)  # too far out to converge in this basis
+    values, _ = _solvers.solve_krylov(fresh, near, 1.0, 10)
+    reference = np.linalg.eigvalsh(dense_operator(fresh, near, 1.0, None))[::-1][:10]
+    np.testing.assert_allclose(values, reference, rtol=1e-8)
+    assert "krylov_failed" not in fresh._cache
+
+
+def test_krylov_declines_zero_data_and_other_forced_subspaces(problem):
+    laplacian, G = problem
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    assert _solvers.solve_krylov(fresh, np.zeros_like(G), 1.0, 10) is None
+    assert "krylov_failed" not in fresh._cache and "data_krylov" not in fresh._cache
+    other = np.linalg.qr(np.random.default_rng(17).normal(size=(fresh.n_vertices, 2)))[0]
+    with pytest.raises(ValueError, match="forced=None or the null basis"):
+        _solvers.solve_krylov(fresh, G, 1.0, 10, other)
