@@ -104,9 +104,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           ``span S``), so one basis, cached on the Laplacian, serves every
           fold of a cross-validation and the refit, and each further
           problem costs a small dense eigenproblem; the residuals are
-          checked exactly (``||M q - sigma q|| <= tol * sigma``, ``tol=0``
-          meaning ``1e-10``), and ARPACK takes over if they are not met
-          within ``max(6 n_components, 600)`` vectors.
+          checked exactly (``||M q - sigma q|| <= tol * sigma + 1e-13 *
+          sigma_max``, ``tol=0`` meaning ``1e-10``), and ARPACK takes over
+          if they are not met within ``max(6 n_components, 600)`` vectors,
+          or if the data vanish on a connected component whose
+          eigenfunctions may be among those wanted.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
           ``n_components`` is at least a third of ``n_features``;
           otherwise ``"arpack"`` for the first sparse fit on a Laplacian,

@@ -27,7 +27,6 @@ system exactly; projecting it back onto the complement of the constants gives
 the pseudo-inverse.
 """
 
-import collections
 import contextlib
 import functools
 import threading
