@@ -506,7 +506,7 @@ class DataKrylov:
         if not self.reaches_all and t > 0:
             # A connected component the data do not reach is invisible to the space;
             # the eigenvalues of M(t) there are at most t / lambda_1.
-            lambda_1 = smallest_nonzero_eigenvalue(self.laplacian)
+            lambda_1 = smallest_nonzero_eigenvalue(self.laplacian, dense=False)
             if lambda_1 is not None and theta[-1] < t / lambda_1:
                 raise _OutOfReach
         top = max(abs(theta[0]), np.finfo(float).tiny)
