@@ -9,11 +9,12 @@ and back, and ``skrpca.datasets`` holds pose sets to try it on.
 """
 
 from ._cotangent import cotangent_laplacian
+from ._cv import RegularizedPCACV
 from ._estimator import RegularizedPCA
 from ._knn import knn_laplacian
 from ._laplacian import Laplacian, path_laplacian
 from ._scoring import explained_variance_score, generalization_score, specificity_score
-from ._solvers import ConvergenceError
+from ._operators import ConvergenceError
 from ._plotting import plot_mesh
 from ._shapes import (
     pose_groups,
@@ -32,6 +33,7 @@ __all__ = [
     "ConvergenceError",
     "Laplacian",
     "RegularizedPCA",
+    "RegularizedPCACV",
     "path_laplacian",
     "cotangent_laplacian",
     "knn_laplacian",

@@ -1,8 +1,5 @@
 """The RegularizedPCA estimator."""
 
-import collections
-import hashlib
-import threading
 from numbers import Integral, Real
 
 import numpy as np
@@ -16,7 +13,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, RealNotInt, StrOptions
 from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 
-from . import _solvers
+from . import _operators, _solvers
 from ._laplacian import Laplacian, path_laplacian
 
 __all__ = ["RegularizedPCA"]
@@ -98,24 +95,21 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           Memory ``O(nnz(factor) + n_features * n_components)``; the pseudo-
           inverse is never formed.
         - ``"krylov"``: Rayleigh-Ritz in the block Krylov space
-          ``span{S, L^+ S, (L^+)^2 S, ...}``, where ``S`` spans the data of
-          recent fits on the Laplacian. It is the same space for every
-          ``mu`` and every data set inside ``S`` (``G G^T`` maps into
-          ``span S``), so one basis, cached on the Laplacian, serves every
-          fold of a cross-validation and the refit, and each further
-          problem costs a small dense eigenproblem; the residuals are
-          checked exactly (``||M q - sigma q|| <= tol * sigma + 1e-13 *
-          sigma_max``, ``tol=0`` meaning ``1e-10``), and ARPACK takes over
-          if they are not met within ``max(6 n_components, 600)`` vectors,
-          or if the data vanish on a connected component whose
-          eigenfunctions may be among those wanted.
+          ``span{S, L^+ S, (L^+)^2 S, ...}`` of the span ``S`` of this
+          fit's data and a few random functions, with each pair accepted
+          only if a bound on its true residual meets
+          ``tol * sigma + 1e-13 * sigma_max`` (``tol=0`` meaning
+          ``1e-10``); ARPACK takes over if that fails within
+          ``max(6 n_components, 600)`` vectors. The same space serves every
+          ``mu``, which is what :class:`RegularizedPCACV` uses; for one fit
+          it is rarely faster than ARPACK.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
-          ``n_components`` is at least a third of ``n_features``;
-          otherwise ``"arpack"`` for the first sparse fit on a Laplacian,
-          and ``"krylov"`` from the second on (a grid search, a refit) as
-          long as its basis fits in 256 MiB with room for 12 block steps
-          as wide as the data (see ``docs/performance.md``).
+          ``n_components`` is at least a third of ``n_features``, otherwise
+          ``"arpack"``; decided from the shape of the problem alone.
 
+        A fit depends only on the parameters and ``X``: nothing is kept
+        between fits but the operator's own factorization, on the
+        ``Laplacian``.
         Both agree to the tolerance; ``solver_`` tells which ran. ARPACK's
         failure to converge raises :class:`~skrpca.ConvergenceError`.
 
@@ -125,8 +119,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         residuals (``0`` means ``1e-10``). Ignored by ``"dense"``.
 
     random_state : int, RandomState instance or None, default=None
-        Seeds the start vector of ARPACK. Pass an int for
-        reproducible output across calls.
+        Seeds the start vector of ARPACK and the random functions of
+        ``"krylov"``. Pass an int for reproducible output across calls.
 
     Attributes
     ----------
@@ -171,8 +165,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
     solver_ : str
         The solver that ran: ``"dense"``, ``"arpack"`` or ``"krylov"``; at ``mu = 0``,
-        ``"svd"`` (the thin SVD of the data), or ``"svd+dense"`` /
-        ``"svd+arpack"`` when components past the data rank were computed.
+        ``"svd"`` (the thin SVD of the data), or ``"svd+dense"``,
+        ``"svd+arpack"`` or ``"svd+krylov"`` when components past the data
+        rank were computed.
 
     n_features_in_ : int
         Number of features seen during fit.
@@ -321,31 +316,21 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     def _fit(self, X):
         X = validate_data(self, X, dtype=[np.float64, np.float32], reset=True)
         n_samples, n_features = X.shape
-        laplacian = self.laplacian if self.laplacian is not None else path_laplacian(n_features)
-        if laplacian.n_vertices != n_features:
-            raise ValueError(
-                f"X has n_features={n_features} columns but the laplacian has "
-                f"{laplacian.n_vertices} vertices; expected one column per vertex."
-            )
+        laplacian = _check_laplacian(self.laplacian, n_features)
         n_wanted = self._check_n_components(n_samples, n_features)
+        mean, G, total_variance, scale = _prepare(X, laplacian, self.center)
+        t = self.mu * scale
+        eig = _single_fit_eig(laplacian, G, self.tol,
+                              check_random_state(self.random_state), self.keep_constants)
 
-        X64 = X.astype(np.float64, copy=False)
-        mean = X64.mean(axis=0) if self.center else np.zeros(n_features)
-        sqrt_mass = np.sqrt(laplacian.mass)
-        G = ((X64 - mean) * sqrt_mass).T / np.sqrt(max(n_samples - 1, 1))
-        data_values = _gram_eigenvalues(G)
-        total_variance = float(data_values.sum())
-        sigma_1 = float(data_values[0]) if data_values.size else 0.0
+        def solve(n):
+            solver = _solvers.choose_solver(n_features, n, self.solver)
+            return _solvers.solve_problem(
+                laplacian, G, t, n, mu_zero=self.mu == 0,
+                keep_constants=self.keep_constants, eig=lambda *a: eig(solver, *a),
+                label=solver)
 
-        solver = self._choose_solver(n_features, n_wanted)
-        lambda_1 = _solvers.smallest_nonzero_eigenvalue(laplacian, dense=(solver == "dense"))
-        scale = (sigma_1 if sigma_1 > 0 else 1.0) * (lambda_1 if lambda_1 is not None else 1.0)
-        if lambda_1 is None:
-            scale = 0.0
-
-        rng = check_random_state(self.random_state)
-        self._krylov_used = False
-        values, Q, used = self._solve(laplacian, G, self.mu * scale, n_wanted, solver, rng)
+        values, Q, used = _dense_parts(solve(n_wanted))
         ratio = _variance_ratio(Q, G, total_variance)
         if isinstance(self.n_components, float):
             # Grow the basis until its span holds the requested fraction (or is complete).
@@ -353,35 +338,12 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             while (total_variance > 0 and ratio.sum() < self.n_components
                    and n_wanted < limit):
                 n_wanted = min(limit, 2 * n_wanted)
-                solver = self._choose_solver(n_features, n_wanted)
-                values, Q, used = self._solve(
-                    laplacian, G, self.mu * scale, n_wanted, solver, rng
-                )
+                values, Q, used = _dense_parts(solve(n_wanted))
                 ratio = _variance_ratio(Q, G, total_variance)
             n_keep = int(np.searchsorted(np.cumsum(ratio), self.n_components, side="right") + 1)
             n_keep = min(n_keep, len(values))
             values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]
-
-        components = (Q / sqrt_mass[:, None]).T
-        # Deterministic signs: the entry of largest magnitude of each row is positive.
-        rows = np.arange(components.shape[0])
-        signs = np.sign(components[rows, np.argmax(np.abs(components), axis=1)])
-        signs[signs == 0] = 1.0
-        components *= signs[:, None]
-
-        self.components_ = components
-        self.explained_variance_ = np.maximum(values, 0.0)
-        self.explained_variance_ratio_ = np.clip(ratio, 0.0, None)
-        self.mean_ = mean
-        self.prior_scale_ = float(scale)
-        self.n_components_ = components.shape[0]
-        self.n_samples_ = n_samples
-        self.laplacian_ = laplacian
-        if self._krylov_used:
-            used = "krylov"
-        elif used == "krylov":
-            used = "arpack"  # the data Krylov space did not converge: ARPACK took over
-        self.solver_ = used
+        _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used)
         return X
 
     def _check_n_components(self, n_samples, n_features):
@@ -400,100 +362,6 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 f"n_features={n_features}."
             )
         return self.n_components
-
-    def _choose_solver(self, n_features, n_wanted):
-        if self.solver != "auto":
-            return self.solver
-        if n_features <= _solvers.DENSE_MAX_VERTICES or 3 * n_wanted >= n_features:
-            return "dense"
-        return "arpack"
-
-    def _eig(self, solver, laplacian, G, t, n, forced, rng, *, reuse=False, data_key=None):
-        if n == 0:
-            return np.zeros(0), np.zeros((laplacian.n_vertices, 0))
-        if G is not None and data_key is None:
-            data_key = (_fingerprint(G), _fingerprint(forced))
-        if reuse:
-            def compute(size):
-                before, self._krylov_used = self._krylov_used, False
-                values, vectors = self._eig(
-                    solver, laplacian, G, t, size, forced, rng, data_key=data_key
-                )
-                used, self._krylov_used = self._krylov_used, before
-                return values, vectors, used
-
-            values, vectors, used = _nested_solutions(laplacian).solve(
-                (solver, self.tol, t, data_key),
-                n,
-                compute,
-                limit=_solvers.max_components(laplacian, forced, solver),
-            )
-            self._krylov_used = self._krylov_used or used  # also when reused
-            return values, vectors
-        if solver == "dense":
-            return _solvers.solve_dense(laplacian, G, t, n, forced)
-        if G is not None and solver in ("arpack", "krylov"):
-            use = solver == "krylov" or (
-                self.solver == "auto" and _solvers.krylov_pays(laplacian, G, n, forced)
-            )
-            _solvers.record_sparse_solve(laplacian, G, n)
-            if use:
-                result = _solvers.solve_krylov(laplacian, G, t, n, forced, tol=self.tol)
-                if result is not None:
-                    self._krylov_used = True
-                    return result
-        v0 = rng.uniform(-1, 1, laplacian.n_vertices)
-        return _solvers.solve_arpack(laplacian, G, t, n, forced, tol=self.tol, v0=v0)
-
-    def _solve(self, laplacian, G, t, n_wanted, solver, rng):
-        """Leading eigenpairs (values, symmetric-frame vectors) and the solver used."""
-        null = _solvers.null_basis(laplacian)
-        if self.mu > 0:
-            if not self.keep_constants:
-                return (*self._eig(solver, laplacian, G, t, n_wanted, None, rng, reuse=True),
-                        solver)
-            n_const = min(null.shape[1], n_wanted)
-            kept = null[:, :n_const]
-            kept_values = np.einsum("ij,ij->j", kept, G @ (G.T @ kept))
-            values, vectors = self._eig(
-                solver, laplacian, G, t, n_wanted - n_const, null, rng, reuse=True
-            )
-            return np.concatenate([kept_values, values]), np.hstack([kept, vectors]), solver
-
-        # mu = 0: A-weighted PCA from the thin SVD of G, then the mu -> 0+ limit.
-        U, singular, _ = np.linalg.svd(G, full_matrices=False)
-        values = singular**2
-        rank = int(np.sum(singular > singular[0] * max(G.shape) * np.finfo(float).eps)) if (
-            singular.size and singular[0] > 0
-        ) else 0
-        n_data = min(rank, n_wanted)
-        vectors = U[:, :n_data]
-        values = values[:n_data]
-        n_rest = n_wanted - n_data
-        if n_rest == 0:
-            return values, vectors, "svd"
-        data_span = U[:, :rank]
-        forced = data_span
-        extra = np.zeros((laplacian.n_vertices, 0))
-        if self.keep_constants:
-            remainder = _orthonormal_columns(null - data_span @ (data_span.T @ null))
-            extra = remainder[:, :n_rest]
-            forced = np.hstack([data_span, remainder])
-        n_prior = n_rest - extra.shape[1]
-        lambda_1 = _solvers.smallest_nonzero_eigenvalue(laplacian, dense=(solver == "dense"))
-        t_prior = 1.0 if lambda_1 is not None else 0.0
-        completion = (
-            "dense" if solver == "dense" or n_prior >= laplacian.n_vertices - forced.shape[1]
-            else "arpack"  # no data here, so no data Krylov space either
-        )
-        rest_values, rest_vectors = self._eig(
-            completion, laplacian, None, t_prior, n_prior, forced, rng
-        )
-        return (
-            np.concatenate([values, np.zeros(extra.shape[1] + n_prior)]),
-            np.hstack([vectors, extra, rest_vectors]),
-            f"svd+{completion}" if n_prior else "svd",
-        )
 
     # --- transforming --------------------------------------------------------------
     def _coordinates(self, X):
@@ -603,62 +471,78 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         return tags
 
 
-class _NestedSolutions:
-    """Leading eigenpairs of recent problems on one Laplacian, reused when nested.
-
-    The leading ``n`` eigenpairs of a problem are the first ``n`` of any
-    larger set, so a fit asking for fewer components than a previous fit of
-    the same problem (same data, ``mu``, constants and solver) takes them
-    from here. A fit also computes as many components as the largest of
-    the last ``window`` requests on this Laplacian, so a grid search that
-    tries small ``n_components`` first still solves each problem once. At
-    most ``capacity`` problems and ``budget`` bytes of vectors are kept (the
-    most recent one always), each with the label ``compute`` returned (here,
-    whether the data Krylov space computed it).
-    """
-
-    capacity = 8
-    budget = 1 << 30
-    window = 16
-
-    def __init__(self):
-        self.entries = collections.OrderedDict()  # key -> (values, vectors, label)
-        self.requests = collections.deque(maxlen=self.window)
-        self.lock = threading.Lock()
-
-    def solve(self, key, n, compute, limit):
-        with self.lock:
-            self.requests.append(n)
-            size = max(n, min(max(self.requests), limit))
-            hit = self.entries.get(key)
-            if hit is not None and hit[0].size >= n:
-                self.entries.move_to_end(key)
-                return hit[0][:n], hit[1][:, :n], hit[2]
-        values, vectors, label = compute(size)  # outside the lock: fits may run in threads
-        with self.lock:
-            self.entries[key] = (values, vectors, label)
-            self.entries.move_to_end(key)
-            kept = sum(entry[1].nbytes for entry in self.entries.values())
-            while len(self.entries) > 1 and (
-                len(self.entries) > self.capacity or kept > self.budget
-            ):
-                _, (_, evicted, _) = self.entries.popitem(last=False)
-                kept -= evicted.nbytes
-        return values[:n], vectors[:, :n], label
+def _check_laplacian(laplacian, n_features):
+    """The estimator's operator: ``laplacian``, or the chain over the features."""
+    if laplacian is None:
+        return path_laplacian(n_features)
+    if laplacian.n_vertices != n_features:
+        raise ValueError(
+            f"X has n_features={n_features} columns but the laplacian has "
+            f"{laplacian.n_vertices} vertices; expected one column per vertex."
+        )
+    return laplacian
 
 
-def _nested_solutions(laplacian):
-    return laplacian._cached("nested_solutions", _NestedSolutions)
+def _prepare(X, laplacian, center):
+    """Mean, data factor ``G``, total variance and prior scale of validated ``X``."""
+    n_samples, n_features = X.shape
+    X64 = X.astype(np.float64, copy=False)
+    mean = X64.mean(axis=0) if center else np.zeros(n_features)
+    G = ((X64 - mean) * np.sqrt(laplacian.mass)).T / np.sqrt(max(n_samples - 1, 1))
+    data_values = _gram_eigenvalues(G)
+    sigma_1 = float(data_values[0]) if data_values.size else 0.0
+    lambda_1 = laplacian._lambda_1()
+    if lambda_1 is None:
+        scale = 0.0
+    else:
+        scale = (sigma_1 if sigma_1 > 0 else 1.0) * lambda_1
+    return mean, G, float(data_values.sum()), float(scale)
 
 
-def _fingerprint(array):
-    """A digest of an array's shape and bytes (None for None)."""
-    if array is None:
-        return None
-    array = np.ascontiguousarray(array)
-    digest = hashlib.blake2b(array.tobytes(), digest_size=16)
-    digest.update(str(array.shape).encode())
-    return digest.hexdigest()
+def _single_fit_eig(laplacian, data, tol, rng, keep_constants):
+    """The eigen solver of one fit: ``eig(solver, G, t, n, forced)``."""
+    n_vertices = laplacian.n_vertices
+    state = {}
+
+    def eig(solver, G, t, n, forced):
+        n_forced = 0 if forced is None else forced.shape[1]
+        if n == 0:
+            return np.zeros(0), np.zeros((n_vertices, 0)), solver
+        if solver == "dense" or (G is None and n >= n_vertices - n_forced):
+            # (the completion at mu = 0 of a problem too small for ARPACK, too)
+            return (*_solvers.solve_dense(laplacian, G, t, n, forced), "dense")
+        if solver == "krylov":
+            if "basis" not in state:
+                start = _solvers.krylov_start(laplacian, data, _solvers.N_RANDOM, rng)
+                state["basis"] = _solvers.KrylovBasis(
+                    laplacian, start, constants=keep_constants,
+                    capacity=_solvers.krylov_capacity(n_vertices, n))
+            result = state["basis"].solve(G, t, n, forced, tol)
+            if result is not None:
+                return (*result, "krylov")
+        v0 = rng.uniform(-1, 1, n_vertices)
+        return (*_solvers.solve_arpack(laplacian, G, t, n, forced, tol=tol, v0=v0), "arpack")
+
+    return eig
+
+
+def _dense_parts(solution):
+    values, parts, used = solution
+    return values, _solvers.stack(parts), used
+
+
+def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, solver):
+    """Set the fitted attributes from symmetric-frame eigenpairs."""
+    components = _operators.flip_signs((Q / np.sqrt(laplacian.mass)[:, None]).T)
+    estimator.components_ = components
+    estimator.explained_variance_ = np.maximum(values, 0.0)
+    estimator.explained_variance_ratio_ = np.clip(ratio, 0.0, None)
+    estimator.mean_ = mean
+    estimator.prior_scale_ = float(scale)
+    estimator.n_components_ = components.shape[0]
+    estimator.n_samples_ = n_samples
+    estimator.laplacian_ = laplacian
+    estimator.solver_ = solver
 
 
 def _variance_ratio(Q, G, total_variance):
@@ -684,13 +568,3 @@ def _gram_eigenvalues(G):
     else:
         values = np.linalg.eigvalsh(G @ G.T)
     return np.clip(values[::-1], 0.0, None)
-
-
-def _orthonormal_columns(matrix, rtol=1e-10):
-    """Orthonormal basis of the column span of ``matrix`` (numerically nonzero part)."""
-    if matrix.shape[1] == 0:
-        return matrix
-    U, singular, _ = np.linalg.svd(matrix, full_matrices=False)
-    if singular.size == 0 or singular[0] == 0:
-        return U[:, :0]
-    return U[:, singular > rtol * max(1.0, singular[0])]

@@ -3,9 +3,20 @@
 import threading
 
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 
+from ._operators import (
+    DENSE_MAX_VERTICES,
+    ConvergenceError,
+    PinnedFactor,
+    flip_signs,
+    one_blas_pool,
+    project_out,
+    regularized_operator,
+)
 from ._validation import check_int, check_mass, check_stiffness
 
 __all__ = ["Laplacian", "path_laplacian"]
@@ -20,13 +31,16 @@ class Laplacian:
     ``A``-orthonormal. The null space of ``W`` must be the locally constant
     functions: one constant per connected component of the sparsity graph.
 
-    The object is validated once, at construction. It is immutable by
-    convention and is *shared*, never copied, by :func:`sklearn.base.clone`,
-    so that work that depends only on the operator (a sparse factorization,
-    the connected components, the smallest nonzero eigenvalue) is cached on
-    it and reused by every estimator that holds it, across a grid search.
-    Pickling keeps the matrices and drops the caches, which are rebuilt on
-    first use.
+    The object is validated once, at construction, and is immutable: its
+    arrays are read-only copies of the input. It is *shared*, never copied,
+    by :func:`sklearn.base.clone`, so that what depends only on the operator
+    (the connected components, a sparse factorization, the smallest nonzero
+    eigenvalue, the leading eigenpairs of :meth:`eigenbasis`) is computed
+    once and reused by every estimator that holds it, across a grid search.
+    Nothing that depends on data is kept on it: a fit is a function of its
+    parameters and data alone. ``nbytes`` tells what the cache holds and
+    :meth:`clear_cache` drops it. Pickling keeps the matrices and drops the
+    cache.
 
     Parameters
     ----------
@@ -41,11 +55,13 @@ class Laplacian:
     Attributes
     ----------
     stiffness : scipy.sparse.csr_matrix of shape (n_vertices, n_vertices)
-        The validated stiffness matrix.
+        The validated stiffness matrix (read-only arrays).
     mass : ndarray of shape (n_vertices,)
-        The validated lumped mass.
+        The validated lumped mass (read-only).
     n_vertices : int
         Number of vertices (or points, or features).
+    nbytes : int
+        Bytes held by the matrices and the cache.
     n_connected_components : int
         Number of connected components of the sparsity graph of ``W``; the
         dimension of the null space of ``W``.
@@ -71,8 +87,12 @@ class Laplacian:
     """
 
     def __init__(self, stiffness, mass):
-        self.stiffness = check_stiffness(stiffness)
-        self.mass = check_mass(mass, self.stiffness.shape[0])
+        stiffness = check_stiffness(stiffness)
+        mass = check_mass(mass, stiffness.shape[0])
+        for array in (stiffness.data, stiffness.indices, stiffness.indptr, mass):
+            array.setflags(write=False)
+        self._stiffness = stiffness
+        self._mass = mass
         self._init_cache()
 
     def _init_cache(self):
@@ -80,8 +100,16 @@ class Laplacian:
         self._lock = threading.RLock()
 
     @property
+    def stiffness(self):
+        return self._stiffness
+
+    @property
+    def mass(self):
+        return self._mass
+
+    @property
     def n_vertices(self):
-        return self.stiffness.shape[0]
+        return self._stiffness.shape[0]
 
     def _cached(self, key, compute):
         """Return ``self._cache[key]``, computing it once with ``compute()``."""
@@ -92,21 +120,42 @@ class Laplacian:
             return cache[key]
 
     def clear_cache(self):
-        """Drop cached factorizations and spectra (they are rebuilt on demand)."""
+        """Drop the cached factorization and spectra (they are rebuilt on demand)."""
         with self._lock:
             self._cache.clear()
+
+    @property
+    def nbytes(self):
+        """Bytes held: the matrices and what is cached on them.
+
+        The cache holds only what depends on the operator alone: the
+        connected components, the null-space basis, the pinned sparse
+        factorization (CHOLMOD's own storage estimated from the matrix), the
+        smallest nonzero eigenvalue and the eigenpairs of
+        :meth:`eigenbasis`.
+        """
+        total = self._mass.nbytes + sum(
+            a.nbytes for a in (self._stiffness.data, self._stiffness.indices,
+                               self._stiffness.indptr))
+        with self._lock:
+            for value in self._cache.values():
+                for item in value if isinstance(value, tuple) else (value,):
+                    total += int(getattr(item, "nbytes", 0))
+        return total
 
     def _components(self):
         def compute():
             count, labels = connected_components(
-                self.stiffness, directed=False, return_labels=True
+                self._stiffness, directed=False, return_labels=True
             )
             # Renumber in order of first appearance, so labels are deterministic.
             _, first = np.unique(labels, return_index=True)
             order = np.argsort(first)
             relabel = np.empty(count, dtype=np.intp)
             relabel[order] = np.arange(count)
-            return int(count), relabel[labels]
+            labels = relabel[labels]
+            labels.setflags(write=False)
+            return int(count), labels
 
         return self._cached("components", compute)
 
@@ -129,27 +178,160 @@ class Laplacian:
             is the identity.
         """
         count, labels = self._components()
-        areas = np.bincount(labels, weights=self.mass, minlength=count)
+        areas = np.bincount(labels, weights=self._mass, minlength=count)
         constants = np.zeros((self.n_vertices, count))
         constants[np.arange(self.n_vertices), labels] = 1.0 / np.sqrt(areas[labels])
         return constants
+
+    # --- operator-only caches --------------------------------------------------------
+    def _null_basis(self):
+        """Orthonormal basis of the null space of ``L`` in the symmetric frame."""
+
+        def compute():
+            basis = np.sqrt(self._mass)[:, None] * self.constant_functions()
+            basis.setflags(write=False)
+            return basis
+
+        return self._cached("null_basis", compute)
+
+    def _factor(self):
+        """The pinned sparse Cholesky factorization of the stiffness (validates it)."""
+        return self._cached(
+            "factor", lambda: PinnedFactor(self._stiffness, self._components()[1])
+        )
+
+    def _dense_size(self, k=1):
+        return self.n_vertices <= DENSE_MAX_VERTICES or 3 * k >= self.n_vertices
+
+    def _lambda_1(self):
+        """Smallest nonzero eigenvalue of ``W v = lambda A v``, or None if ``W = 0``.
+
+        Computed densely up to ``DENSE_MAX_VERTICES`` vertices, else by
+        ARPACK on ``L^+`` from a fixed start vector: a function of the
+        operator alone.
+        """
+
+        def compute():
+            count = self.n_connected_components
+            if count == self.n_vertices:
+                return None
+            self._factor()  # the one positive-semidefiniteness check
+            if self._dense_size():
+                values = scipy.linalg.eigh(self._dense_operator(), eigvals_only=True,
+                                           subset_by_index=[count, count])
+                return float(values[0])
+            values, _ = self._pinv_eigsh(1, return_vectors=False)
+            return float(1.0 / values[0])
+
+        return self._cached("lambda_1", compute)
+
+    def _dense_operator(self):
+        """``L = A^(-1/2) W A^(-1/2)`` as a dense array (small operators only)."""
+        inv_sqrt = 1.0 / np.sqrt(self._mass)
+        return self._stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+
+    def _pinv_eigsh(self, k, *, return_vectors=True):
+        """The ``k`` largest eigenpairs of ``L^+`` by ARPACK, from a fixed start vector."""
+        null = self._null_basis()
+        operator = regularized_operator(self, None, 1.0, None)
+        v0 = project_out(null, np.random.default_rng(0).uniform(-1, 1, (self.n_vertices, 1)))
+        try:
+            with one_blas_pool("scipy"):
+                result = eigsh(operator, k=k, which="LA", v0=v0[:, 0],
+                               ncv=min(self.n_vertices, max(2 * k + 1, 20)),
+                               return_eigenvectors=return_vectors)
+        except ArpackNoConvergence as exc:
+            raise ConvergenceError(
+                f"ARPACK did not converge for {k} Laplacian eigenpairs"
+            ) from exc
+        if not return_vectors:
+            return np.sort(result)[::-1], None
+        values, vectors = result
+        order = np.argsort(values)[::-1]
+        return values[order], project_out(null, vectors[:, order])
+
+    def eigenbasis(self, n_eigenpairs):
+        """The leading eigenpairs of the Laplace-Beltrami operator.
+
+        Solves ``W v = lambda A v`` for the ``n_eigenpairs`` smallest
+        eigenvalues: the locally constant functions first (eigenvalue 0, one
+        per connected component, as :meth:`constant_functions`), then the
+        others in increasing order. The vectors are ``A``-orthonormal and the
+        entry of largest magnitude of each is positive. This is the LBO basis
+        that ``RegularizedPCA`` tends to as ``mu`` grows.
+
+        Dense up to ``1000`` vertices (or for a third of them or more),
+        otherwise ARPACK on the pseudo-inverse through the cached sparse
+        factorization. The largest set computed is cached; a smaller request
+        returns its leading part (equal to a direct computation to the
+        solver's tolerance).
+
+        Parameters
+        ----------
+        n_eigenpairs : int
+            Number of eigenpairs, between 1 and ``n_vertices``.
+
+        Returns
+        -------
+        eigenvalues : ndarray of shape (n_eigenpairs,)
+            Increasing; read-only.
+        eigenvectors : ndarray of shape (n_vertices, n_eigenpairs)
+            One eigenfunction per column; read-only.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from skrpca import path_laplacian
+        >>> values, vectors = path_laplacian(50).eigenbasis(4)
+        >>> k = np.arange(4)  # the chain's spectrum is 4 sin(pi k / (2 n))^2
+        >>> bool(np.allclose(values, 4 * np.sin(np.pi * k / 100) ** 2))
+        True
+        >>> bool(np.allclose(vectors.T @ vectors, np.eye(4)))  # unit mass
+        True
+        """
+        k = check_int(n_eigenpairs, "n_eigenpairs", minimum=1, maximum=self.n_vertices)
+        with self._lock:
+            cached = self._cache.get("eigenbasis")
+            if cached is None or cached[0].size < k:
+                cached = self._compute_eigenbasis(k)
+                for array in cached:
+                    array.setflags(write=False)
+                self._cache["eigenbasis"] = cached
+        return cached[0][:k], cached[1][:, :k]
+
+    def _compute_eigenbasis(self, k):
+        count = self.n_connected_components
+        constants = self.constant_functions()[:, :k]
+        n_rest = k - constants.shape[1]
+        values = np.zeros(k)
+        vectors = np.empty((self.n_vertices, k))
+        vectors[:, :constants.shape[1]] = constants
+        if n_rest:
+            self._factor()
+            if self._dense_size(k):
+                rest_values, rest = scipy.linalg.eigh(
+                    self._dense_operator(), subset_by_index=[count, count + n_rest - 1])
+            else:
+                inverse, rest = self._pinv_eigsh(n_rest)
+                rest_values = 1.0 / inverse
+            values[count:] = rest_values
+            vectors[:, count:] = rest / np.sqrt(self._mass)[:, None]
+        return values, flip_signs(vectors.T).T
 
     # --- sharing and pickling -------------------------------------------------
     def __sklearn_clone__(self):
         return self
 
     def __getstate__(self):
-        return {"stiffness": self.stiffness, "mass": self.mass}
+        return {"stiffness": self._stiffness, "mass": self._mass}
 
     def __setstate__(self, state):
-        self.stiffness = state["stiffness"]
-        self.mass = state["mass"]
-        self._init_cache()
+        self.__init__(state["stiffness"], state["mass"])
 
     def __repr__(self):
         return (
-            f"Laplacian(n_vertices={self.n_vertices}, nnz={self.stiffness.nnz}, "
-            f"area={self.mass.sum():.6g})"
+            f"Laplacian(n_vertices={self.n_vertices}, nnz={self._stiffness.nnz}, "
+            f"area={self._mass.sum():.6g})"
         )
 
 

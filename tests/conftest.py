@@ -50,3 +50,13 @@ def two_spheres():
     V = np.vstack([bumpy(V1), bumpy(V2, seed=1) * 0.5 + 3.0])
     F = np.vstack([F1, F2 + len(V1)])
     return V, F
+
+
+def sphere_poses(level, seed, n_poses):
+    """A bumpy icosphere, its libigl Laplacian and ``n_poses`` scaled copies as samples."""
+    V, F = icosphere(level)
+    V = bumpy(V)
+    laplacian = igl_laplacian(V, F)
+    rng = np.random.default_rng(seed)
+    X = np.vstack([(V * (1 + 0.05 * rng.normal(size=3))).T for _ in range(n_poses)])
+    return V, F, laplacian, X

@@ -9,6 +9,7 @@ from conftest import igl_laplacian
 from sklearn.base import clone
 from sklearn.decomposition import PCA
 
+from skrpca import _solvers
 from skrpca import Laplacian, RegularizedPCA, path_laplacian
 
 
@@ -16,7 +17,7 @@ from skrpca import Laplacian, RegularizedPCA, path_laplacian
 def reference(laplacian, X, mu, n_components, *, center, keep_constants):
     """Solve ``A (C + mu s W^+) A p = sigma A p`` with generalized dense eigh.
 
-    Built from the definitions in the issue, not from the package: ``W^+`` by
+    Built from the definitions in the README, not from the package: ``W^+`` by
     ``np.linalg.pinv`` in the A inner product, the constants' complement by
     ``scipy.linalg.null_space``, the generalized problem by ``eigh(a, b)``.
     """
@@ -406,9 +407,57 @@ def test_fit_transform_solves_once(mesh_problem, monkeypatch):
     laplacian, X = mesh_problem
     model = RegularizedPCA(8, laplacian=laplacian, solver="dense")
     calls = []
-    original = RegularizedPCA._solve
-    monkeypatch.setattr(RegularizedPCA, "_solve",
-                        lambda self, *a: calls.append(1) or original(self, *a))
+    original = _solvers.solve_problem
+    monkeypatch.setattr(_solvers, "solve_problem",
+                        lambda *a, **k: calls.append(1) or original(*a, **k))
     Z = model.fit_transform(X)
     assert len(calls) == 1
     np.testing.assert_allclose(Z, model.transform(X))
+
+
+# --- a fit is a function of its parameters and X ----------------------------------------
+@pytest.fixture(scope="module")
+def large_mesh():
+    """A bumpy icosphere with 2562 vertices (past the dense solver) and pose-like data."""
+    from conftest import sphere_poses
+
+    return sphere_poses(4, seed=21, n_poses=4)
+
+
+@pytest.mark.parametrize("solver", ["dense", "arpack", "auto", "krylov"])
+def test_fit_does_not_depend_on_earlier_fits(large_mesh, solver):
+    V, F, laplacian, X = large_mesh
+    fresh = Laplacian(laplacian.stiffness, laplacian.mass)
+    A = dict(n_components=12, mu=0.1, solver=solver, random_state=0, center=False)
+    other = np.random.default_rng(22).normal(size=(7, fresh.n_vertices))
+    first = RegularizedPCA(laplacian=fresh, **A).fit(X)
+    for params in [dict(n_components=40, mu=3.0), dict(n_components=5, mu=0.0),
+                   dict(n_components=0.9, mu=1e-3)]:
+        RegularizedPCA(laplacian=fresh, solver="auto", random_state=1, **params).fit(other)
+    again = RegularizedPCA(laplacian=fresh, **A).fit(X)
+    alone = RegularizedPCA(laplacian=Laplacian(laplacian.stiffness, laplacian.mass), **A).fit(X)
+    expected = {"dense": "dense", "arpack": "arpack", "auto": "arpack", "krylov": "krylov"}
+    for model in (first, again):
+        assert model.solver_ == alone.solver_ == expected[solver]
+        if solver in ("dense", "arpack", "auto"):
+            np.testing.assert_array_equal(model.components_, alone.components_)
+            np.testing.assert_array_equal(model.explained_variance_, alone.explained_variance_)
+        else:
+            np.testing.assert_allclose(model.components_, alone.components_, atol=1e-7)
+        assert model.prior_scale_ == alone.prior_scale_
+
+
+def test_a_fitted_default_model_is_small():
+    import gc
+    import tracemalloc
+
+    X = np.random.default_rng(23).normal(size=(20, 1000))
+    gc.collect()
+    tracemalloc.start()
+    model = RegularizedPCA().fit(X)  # the dense solver, on the path Laplacian
+    gc.collect()
+    held, _ = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert model.solver_ == "dense"
+    assert held < 2 * 2**20, held  # components_ alone are 160 kB
+    assert model.laplacian_.nbytes < 2**20

@@ -53,16 +53,75 @@ def test_components_and_constant_functions():
 def test_clone_shares_and_pickle_drops_the_cache():
     lap = path_laplacian(30)
     X = np.random.default_rng(0).normal(size=(5, 30))
+    bare = lap.nbytes
     RegularizedPCA(5, laplacian=lap).fit(X)
-    assert lap._cache  # something was cached by the fit
+    assert set(lap._cache) == {"components", "factor", "lambda_1", "null_basis"}
+    assert lap.nbytes > bare
     assert clone(RegularizedPCA(laplacian=lap)).laplacian is lap
     assert lap.__sklearn_clone__() is lap
     again = pickle.loads(pickle.dumps(lap))
-    assert again._cache == {}
+    assert again._cache == {} and again.nbytes == bare
     assert (again.stiffness != lap.stiffness).nnz == 0
     np.testing.assert_array_equal(again.mass, lap.mass)
     lap.clear_cache()
-    assert lap._cache == {}
+    assert lap._cache == {} and lap.nbytes == bare
+
+
+def test_laplacian_is_immutable():
+    W = path_laplacian(5).stiffness
+    mass = np.full(5, 2.0)
+    lap = Laplacian(W, mass)
+    mass[0] = 7.0  # the input is copied
+    assert lap.mass[0] == 2.0
+    with pytest.raises(ValueError, match="read-only"):
+        lap.mass[:2] *= 3
+    with pytest.raises(ValueError, match="read-only"):
+        lap.stiffness.data[0] = 5.0
+    labels = lap.component_labels
+    labels[0] = 3  # a copy: writable
+    with pytest.raises(ValueError, match="read-only"):
+        lap._components()[1][0] = 3
+    with pytest.raises(AttributeError):
+        lap.mass = np.ones(5)
+    with pytest.raises(AttributeError):
+        lap.stiffness = W
+
+
+@pytest.mark.parametrize("n_vertices", [60, 1500])
+def test_eigenbasis_is_the_known_spectrum(n_vertices):
+    # The chain's eigenpairs: 4 sin(pi k / (2 n))^2 and the DCT-II basis.
+    lap = path_laplacian(n_vertices)
+    values, vectors = lap.eigenbasis(6)
+    k = np.arange(6)
+    np.testing.assert_allclose(values, 4 * np.sin(np.pi * k / (2 * n_vertices)) ** 2,
+                               rtol=1e-9, atol=1e-14)
+    i = np.arange(n_vertices)
+    dct = np.cos(np.pi * np.outer(i + 0.5, k) / n_vertices)
+    dct /= np.linalg.norm(dct, axis=0)
+    np.testing.assert_allclose(np.abs(np.sum(dct * vectors, axis=0)), 1.0, atol=1e-8)
+    assert np.all(vectors[np.argmax(np.abs(vectors), axis=0), k] > 0)
+    with pytest.raises(ValueError, match="read-only"):
+        vectors[0, 0] = 1.0
+    smaller_values, smaller = lap.eigenbasis(3)  # from the cached set
+    np.testing.assert_array_equal(smaller, vectors[:, :3])
+    assert lap.nbytes >= vectors.nbytes
+
+
+def test_eigenbasis_of_a_mesh_against_dense_eigh(two_spheres):
+    from conftest import igl_laplacian
+
+    lap = igl_laplacian(*two_spheres)
+    values, vectors = lap.eigenbasis(8)
+    expected = scipy.linalg.eigh(lap.stiffness.toarray(), np.diag(lap.mass),
+                                 eigvals_only=True)[:8]
+    np.testing.assert_allclose(values, expected, rtol=1e-9, atol=1e-10)
+    np.testing.assert_allclose(vectors[:, :2], lap.constant_functions())
+    np.testing.assert_allclose(vectors.T @ (lap.mass[:, None] * vectors), np.eye(8),
+                               atol=1e-9)
+    np.testing.assert_allclose(lap.stiffness @ vectors, lap.mass[:, None] * vectors * values,
+                               atol=1e-8)
+    with pytest.raises(ValueError, match="n_eigenpairs"):
+        lap.eigenbasis(lap.n_vertices + 1)
 
 
 def test_accepts_libigl_style_input():

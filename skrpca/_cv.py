@@ -1,0 +1,488 @@
+"""RegularizedPCACV: RegularizedPCA with mu and n_components chosen by cross-validation."""
+
+import time
+from numbers import Integral, Real
+
+import numpy as np
+from scipy.stats import rankdata
+from sklearn.base import (
+    BaseEstimator,
+    ClassNamePrefixFeaturesOutMixin,
+    TransformerMixin,
+    _fit_context,
+)
+from sklearn.metrics import check_scoring
+from sklearn.model_selection import check_cv
+from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import HasMethods, Interval, StrOptions
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+from . import _solvers
+from ._estimator import (
+    RegularizedPCA,
+    _check_laplacian,
+    _prepare,
+    _set_fitted,
+    _single_fit_eig,
+    _variance_ratio,
+)
+from ._laplacian import Laplacian
+
+__all__ = ["RegularizedPCACV"]
+
+
+class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEstimator):
+    """Regularized PCA with ``mu`` and ``n_components`` chosen by cross-validation.
+
+    Evaluates every pair of ``mus`` and ``n_components`` on every fold of
+    ``cv``, picks the best mean test score, refits
+    :class:`RegularizedPCA` with it on all of ``X`` and then transforms like
+    it. The result is that of ``GridSearchCV(RegularizedPCA(...), {"mu":
+    mus, "n_components": n_components}, cv=cv, scoring=scoring)``, to the
+    solver's tolerance, at a fraction of the cost, because the whole grid is
+    solved at once:
+
+    - the operator is factored once, and one block Krylov space, built from
+      the span of all the rows of ``X`` and a few random functions, holds
+      the solution of every fold and every ``mu`` (see
+      ``solver="krylov"`` of :class:`RegularizedPCA`); each problem then
+      costs a small dense eigenproblem, accepted only if a bound on its
+      true residual meets the tolerance, and solved by ARPACK otherwise;
+    - each problem is solved once, for the largest ``n_components``: the
+      leading components of a solution are the solution for fewer;
+    - with the default ``scoring`` the held-out scores are computed in the
+      coordinates of the Krylov basis, without forming the components.
+
+    Read more in the user guide (``docs/guide.md``).
+
+    Parameters
+    ----------
+    n_components : sequence of int, default=(10, 20, 50, 100)
+        The numbers of components to try, each between 1 and
+        ``n_features``.
+    mus : sequence of float, default=(1e-3, 1e-2, 1e-1, 1.0, 10.0)
+        The values of ``mu`` to try, each nonnegative.
+    laplacian : Laplacian or None, default=None
+        As in :class:`RegularizedPCA`.
+    center : bool, default=True
+        As in :class:`RegularizedPCA`.
+    keep_constants : bool, default=True
+        As in :class:`RegularizedPCA`.
+    whiten : bool, default=False
+        As in :class:`RegularizedPCA` (it does not change the default score).
+    cv : int, cross-validation generator or iterable, default=None
+        As in :class:`~sklearn.model_selection.GridSearchCV`: ``None`` is
+        5-fold :class:`~sklearn.model_selection.KFold`. For the rows x, y, z
+        of poses, pass :class:`~sklearn.model_selection.GroupKFold` and
+        ``groups=pose_groups(n_poses)`` to ``fit``.
+    scoring : str, callable, list, tuple, dict or None, default=None
+        As in :class:`~sklearn.model_selection.GridSearchCV`; ``None`` is
+        :meth:`RegularizedPCA.score`. Other scorers are called on a fitted
+        :class:`RegularizedPCA` per candidate and fold, which forms its
+        components: slower than the default.
+    refit : bool or str, default=True
+        Refit the best candidate on all of ``X``. With several metrics, the
+        name of the one that chooses.
+    solver : {"auto", "krylov", "arpack", "dense"}, default="auto"
+        How the problems of the grid are solved. ``"auto"`` is ``"dense"``
+        where :class:`RegularizedPCA` would be dense, otherwise ``"krylov"``
+        when one basis of ``max(8 max(n_components), 800)`` vectors fits in
+        1 GiB with room for 12 block steps as wide as the data, and
+        ``"arpack"`` (one solve per fold and ``mu``) when it does not.
+    tol : float, default=0.0
+        As in :class:`RegularizedPCA`.
+    random_state : int, RandomState instance or None, default=None
+        Seeds the random functions of the Krylov basis and ARPACK's start
+        vectors.
+
+    Attributes
+    ----------
+    mu_ : float
+        The chosen ``mu``.
+    n_components_ : int
+        The chosen number of components.
+    best_score_ : float
+        Mean cross-validated score of the chosen candidate.
+    best_params_ : dict
+        ``{"mu": mu_, "n_components": n_components_}``.
+    best_index_ : int
+        Index of the chosen candidate in ``cv_results_``.
+    best_estimator_ : RegularizedPCA
+        The chosen candidate fitted on all of ``X`` (if ``refit``); its
+        ``solver_`` says which solver computed it.
+    cv_results_ : dict of ndarray
+        With the keys of :class:`~sklearn.model_selection.GridSearchCV`
+        (``params``, ``param_mu``, ``param_n_components``,
+        ``split<k>_test_<score>``, ``mean_test_<score>``,
+        ``std_test_<score>``, ``rank_test_<score>``, ``mean_fit_time``,
+        ``std_fit_time``, ``mean_score_time``, ``std_score_time``), the
+        candidates in the same order, so that ``pandas.DataFrame(cv_results_)``
+        reads the same. The fit time of a candidate is that of the solve of
+        its fold and ``mu``, shared by every ``n_components``.
+    n_splits_ : int
+        Number of folds.
+    solver_ : str
+        How the grid was solved: ``"dense"``, ``"krylov"`` or ``"arpack"``
+        (``"krylov"`` also when ARPACK took over for some problems).
+    components_, explained_variance_, explained_variance_ratio_, mean_, prior_scale_
+        Those of ``best_estimator_``.
+    n_features_in_ : int
+        Number of features seen during fit.
+    feature_names_in_ : ndarray of shape (n_features_in_,)
+        Names of features seen during fit, when ``X`` has string column
+        names.
+
+    See Also
+    --------
+    RegularizedPCA : One fit, for given ``mu`` and ``n_components``.
+    sklearn.model_selection.GridSearchCV : The general search, over any
+        parameter and any pipeline.
+
+    Notes
+    -----
+    Use ``RegularizedPCACV`` to choose ``mu`` and ``n_components`` of a
+    ``RegularizedPCA``; use ``GridSearchCV`` when the search spans other
+    parameters or other steps of a pipeline (each of its fits is a plain,
+    independent ``RegularizedPCA`` fit that shares only the ``Laplacian``'s
+    factorization), as scikit-learn does with ``LassoCV`` and ``Lasso``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import RegularizedPCACV
+    >>> rng = np.random.default_rng(0)
+    >>> t = np.linspace(0, 1, 60)
+    >>> X = np.array([np.sin(2 * np.pi * (t - s)) for s in rng.uniform(size=12)])
+    >>> X += 0.05 * rng.normal(size=X.shape)
+    >>> search = RegularizedPCACV(n_components=(2, 4), mus=(0.0, 0.1), cv=3).fit(X)
+    >>> search.best_params_
+    {'mu': 0.1, 'n_components': 4}
+    >>> search.transform(X).shape
+    (12, 4)
+    """
+
+    _parameter_constraints: dict = {
+        "n_components": ["array-like"],
+        "mus": ["array-like"],
+        "laplacian": [Laplacian, None],
+        "center": ["boolean"],
+        "keep_constants": ["boolean"],
+        "whiten": ["boolean"],
+        "cv": ["cv_object"],
+        "scoring": [None, str, callable, list, tuple, dict, set],
+        "refit": ["boolean", str],
+        "solver": [StrOptions({"auto", "dense", "arpack", "krylov"})],
+        "tol": [Interval(Real, 0, None, closed="left")],
+        "random_state": ["random_state"],
+    }
+
+    def __init__(
+        self,
+        n_components=(10, 20, 50, 100),
+        mus=(1e-3, 1e-2, 1e-1, 1.0, 10.0),
+        *,
+        laplacian=None,
+        center=True,
+        keep_constants=True,
+        whiten=False,
+        cv=None,
+        scoring=None,
+        refit=True,
+        solver="auto",
+        tol=0.0,
+        random_state=None,
+    ):
+        self.n_components = n_components
+        self.mus = mus
+        self.laplacian = laplacian
+        self.center = center
+        self.keep_constants = keep_constants
+        self.whiten = whiten
+        self.cv = cv
+        self.scoring = scoring
+        self.refit = refit
+        self.solver = solver
+        self.tol = tol
+        self.random_state = random_state
+
+    def _model(self, mu, n_components):
+        return RegularizedPCA(
+            n_components, mu=mu, laplacian=self.laplacian, center=self.center,
+            keep_constants=self.keep_constants, whiten=self.whiten, solver=self.solver,
+            tol=self.tol, random_state=self.random_state)
+
+    def _check_grid(self, n_features):
+        ns = np.asarray(self.n_components).ravel()
+        if ns.size == 0 or not all(isinstance(n, Integral) and not isinstance(n, bool)
+                                   or (isinstance(n, np.integer)) for n in ns.tolist()):
+            raise TypeError(
+                f"n_components must be a non-empty sequence of int, got {self.n_components!r}.")
+        ns = [int(n) for n in ns.tolist()]
+        if min(ns) < 1 or max(ns) > n_features:
+            raise ValueError(
+                f"every n_components must be between 1 and n_features={n_features}, "
+                f"got {ns}.")
+        mus = np.asarray(self.mus, dtype=float).ravel() if len(self.mus) else np.zeros(0)
+        if mus.size == 0 or not np.all(np.isfinite(mus)) or np.any(mus < 0):
+            raise ValueError(
+                f"mus must be a non-empty sequence of finite values >= 0, got {self.mus!r}.")
+        return ns, [float(mu) for mu in mus]
+
+    @_fit_context(prefer_skip_nested_validation=True)
+    def fit(self, X, y=None, groups=None):
+        """Evaluate the grid on every fold, choose, and refit.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            One function on the vertices per row.
+        y : None
+            Ignored.
+        groups : array-like of shape (n_samples,), default=None
+            Group labels for the folds (for example ``pose_groups``).
+
+        Returns
+        -------
+        self : RegularizedPCACV
+            The fitted estimator.
+        """
+        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=True)
+        n_samples, n_features = X.shape
+        laplacian = _check_laplacian(self.laplacian, n_features)
+        ns, mus = self._check_grid(n_features)
+        n_max = max(ns)
+        splits = list(check_cv(self.cv).split(X, None, groups))
+        scorer = None if self.scoring is None else check_scoring(
+            self._model(mus[0], ns[0]), scoring=self.scoring)
+        grid = _Grid(self, laplacian, X, n_max)
+
+        candidates = [(mu, n) for mu in mus for n in ns]
+        scores, fit_times, score_times = {}, np.zeros((len(splits), len(candidates))), None
+        score_times = np.zeros_like(fit_times)
+        for k, (train, test) in enumerate(splits):
+            prepared = _prepare(X[train], laplacian, self.center)
+            for i, mu in enumerate(mus):
+                tic = time.perf_counter()
+                solution = grid.solve(prepared, train, mu, n_max)
+                elapsed = time.perf_counter() - tic
+                columns = slice(i * len(ns), (i + 1) * len(ns))
+                fit_times[k, columns] = elapsed
+                tic = time.perf_counter()
+                for name, values in grid.scores(solution, prepared, X[train], X[test], mu,
+                                                ns, scorer).items():
+                    scores.setdefault(name, np.zeros_like(fit_times))[k, columns] = values
+                score_times[k, columns] = (time.perf_counter() - tic) / len(ns)
+
+        self.cv_results_ = _results(candidates, scores, fit_times, score_times)
+        self.n_splits_ = len(splits)
+        self.solver_ = grid.label
+        refit_name = "score" if len(scores) == 1 else self.refit
+        if len(scores) > 1 and refit_name not in scores:
+            if self.refit is False:
+                refit_name = None
+            else:
+                raise ValueError(
+                    f"with several scores, refit must be False or one of {sorted(scores)}, "
+                    f"got {self.refit!r}.")
+        if refit_name is not None:
+            key = "score" if len(scores) == 1 else refit_name
+            self.best_index_ = int(np.argmin(self.cv_results_[f"rank_test_{key}"]))
+            self.best_score_ = float(self.cv_results_[f"mean_test_{key}"][self.best_index_])
+            self.mu_, self.n_components_ = candidates[self.best_index_]
+            self.best_params_ = {"mu": self.mu_, "n_components": self.n_components_}
+        if self.refit is not False and refit_name is not None:
+            best = self._model(self.mu_, self.n_components_)
+            prepared = _prepare(X, laplacian, self.center)
+            values, Q, used = grid.dense(
+                grid.solve(prepared, np.arange(n_samples), self.mu_, self.n_components_))
+            _, G, total, scale = prepared
+            best.n_features_in_ = n_features
+            if hasattr(self, "feature_names_in_"):
+                best.feature_names_in_ = self.feature_names_in_
+            _set_fitted(best, laplacian, values, Q, _variance_ratio(Q, G, total),
+                        prepared[0], scale, n_samples, used)
+            self.best_estimator_ = best
+        return self
+
+    # --- the refit model's interface ---------------------------------------------------
+    def _best(self):
+        check_is_fitted(self, "best_estimator_")
+        return self.best_estimator_
+
+    def transform(self, X):
+        """Coordinates of ``X`` in the chosen basis (see :meth:`RegularizedPCA.transform`).
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+
+        Returns
+        -------
+        X_new : ndarray of shape (n_samples, n_components_)
+        """
+        return self._best().transform(X)
+
+    def inverse_transform(self, X):
+        """Functions with the given coordinates (see :meth:`RegularizedPCA.inverse_transform`).
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_components_)
+
+        Returns
+        -------
+        X_original : ndarray of shape (n_samples, n_features)
+        """
+        return self._best().inverse_transform(X)
+
+    def score_samples(self, X):
+        """Per-sample score of the chosen model (see :meth:`RegularizedPCA.score_samples`).
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+
+        Returns
+        -------
+        scores : ndarray of shape (n_samples,)
+        """
+        return self._best().score_samples(X)
+
+    def score(self, X, y=None):
+        """Score of the chosen model (see :meth:`RegularizedPCA.score`).
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+        y : None
+            Ignored.
+
+        Returns
+        -------
+        score : float
+        """
+        return self._best().score(X)
+
+    def __getattr__(self, name):
+        # The fitted attributes of the chosen model, as RidgeCV exposes coef_.
+        if name in _FORWARDED and "best_estimator_" in self.__dict__:
+            return getattr(self.__dict__["best_estimator_"], name)
+        raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+    @property
+    def _n_features_out(self):
+        return self._best().components_.shape[0]
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.transformer_tags.preserves_dtype = ["float64", "float32"]
+        return tags
+
+
+_FORWARDED = {"components_", "explained_variance_", "explained_variance_ratio_", "mean_",
+              "prior_scale_", "laplacian_"}
+
+
+class _Grid:
+    """The solver of a grid: every fold and ``mu`` of one ``RegularizedPCACV`` fit."""
+
+    def __init__(self, search, laplacian, X, n_max):
+        self.search = search
+        self.laplacian = laplacian
+        self.rng = check_random_state(search.random_state)
+        n_features = X.shape[1]
+        self.sqrt_mass = np.sqrt(laplacian.mass)
+        rows = (X.astype(np.float64, copy=False) * self.sqrt_mass).T  # symmetric frame
+        solver = search.solver
+        if solver == "auto":
+            solver = _solvers.choose_solver(n_features, n_max, "auto")
+            if solver == "arpack" and _solvers.krylov_fits(
+                    n_features, n_max, X.shape[0] + _solvers.N_RANDOM):
+                solver = "krylov"
+        self.solver = solver
+        self.label = solver
+        self.basis = None
+        if solver == "krylov":
+            start = _solvers.krylov_start(laplacian, rows, _solvers.N_RANDOM, self.rng)
+            self.basis = _solvers.KrylovBasis(
+                laplacian, start, constants=search.keep_constants,
+                capacity=_solvers.krylov_capacity(n_features, n_max), rows=rows)
+        self.selection = None
+        self.eig = _single_fit_eig(laplacian, None, search.tol, self.rng,
+                                   search.keep_constants)
+
+    def _eig(self, G, t, n, forced):
+        if self.basis is not None and n < self.laplacian.n_vertices - 1:
+            data = self.selection if G is not None else None
+            result = self.basis.solve(data, t, n, forced, self.search.tol, dense=False)
+            if result is not None:
+                return (*result, "krylov")
+        solver = "arpack" if self.solver == "krylov" else self.solver
+        return self.eig(solver, G, t, n, forced)
+
+    def solve(self, prepared, rows, mu, n):
+        """The components of the training ``rows`` (indices into ``X``) at ``mu``."""
+        _, G, _, scale = prepared
+        self.selection = _solvers.RowSelection(rows, self.search.center)
+        return _solvers.solve_problem(
+            self.laplacian, G, mu * scale, n, mu_zero=mu == 0,
+            keep_constants=self.search.keep_constants, eig=self._eig, label=self.solver)
+
+    @staticmethod
+    def dense(solution):
+        values, parts, used = solution
+        return values, _solvers.stack(parts), used
+
+    def scores(self, solution, prepared, X_train, X_test, mu, ns, scorer):
+        """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
+        mean = prepared[0]
+        if scorer is None:
+            # -mean ||x - x_hat||_A^2 = -mean (||x - m||_A^2 - ||P^T A (x - m)||^2).
+            Y = ((X_test.astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
+            squared = np.einsum("ij,ij->j", Y, Y)
+            blocks = []
+            for part in solution[1]:
+                if isinstance(part, _solvers.InBasis):
+                    BtY = self.basis.B[:, :self.basis.size].T @ Y
+                    blocks.append(part.project(Y, BtY))
+                elif part.shape[1]:
+                    blocks.append(part.T @ Y)
+            Z = np.vstack(blocks) if blocks else np.zeros((0, Y.shape[1]))
+            captured = np.cumsum(Z**2, axis=0)
+            return {"score": [-float(np.mean(squared - captured[n - 1])) for n in ns]}
+        values, Q, used = self.dense(solution)
+        _, G, total, scale = prepared
+        ratio = _variance_ratio(Q, G, total)
+        out = {}
+        for j, n in enumerate(ns):
+            model = self.search._model(mu, n)
+            model.n_features_in_ = X_test.shape[1]
+            _set_fitted(model, self.laplacian, values[:n], Q[:, :n], ratio[:n], mean, scale,
+                        X_train.shape[0], used)
+            result = scorer(model, X_test)
+            for name, value in (result.items() if isinstance(result, dict)
+                                else [("score", result)]):
+                out.setdefault(name, [0.0] * len(ns))[j] = float(value)
+        return out
+
+
+def _results(candidates, scores, fit_times, score_times):
+    """``cv_results_`` in GridSearchCV's layout."""
+    results = {
+        "mean_fit_time": fit_times.mean(axis=0),
+        "std_fit_time": fit_times.std(axis=0),
+        "mean_score_time": score_times.mean(axis=0),
+        "std_score_time": score_times.std(axis=0),
+    }
+    for name, key in (("mu", 0), ("n_components", 1)):
+        results[f"param_{name}"] = np.ma.MaskedArray(
+            [c[key] for c in candidates], mask=False, dtype=object)
+    results["params"] = [{"mu": mu, "n_components": n} for mu, n in candidates]
+    for name, table in scores.items():
+        for k, row in enumerate(table):
+            results[f"split{k}_test_{name}"] = row
+        mean = table.mean(axis=0)
+        results[f"mean_test_{name}"] = mean
+        results[f"std_test_{name}"] = table.std(axis=0)
+        results[f"rank_test_{name}"] = rankdata(-mean, method="min").astype(np.int32)
+    return results

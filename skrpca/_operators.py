@@ -1,0 +1,235 @@
+"""Operator pieces of the regularized PCA problem, in the symmetric frame.
+
+The generalized problem ``A (C + t W^+) A p = sigma A p`` with ``P^T A P = I``
+becomes, for ``q = A^(1/2) p``, the ordinary symmetric problem
+
+    (G G^T + t L^+) q = sigma q,     Q^T Q = I,
+
+with ``G = A^(1/2) Xc^T / sqrt(n_samples - 1)`` (so ``G G^T = A^(1/2) C
+A^(1/2)``), ``L = A^(-1/2) W A^(-1/2)`` and ``L^+`` its Moore-Penrose
+pseudo-inverse: zero on the null space of ``L`` (``A^(1/2)`` times the
+locally constant functions) and the inverse of ``L`` on its orthogonal
+complement.
+
+``L^+`` is applied exactly and never formed densely past small problems: one
+vertex per connected component is pinned (its row and column removed), which
+leaves a symmetric positive definite matrix, factored once by CHOLMOD. For a
+right-hand side that is ``A``-orthogonal to the constants, the pinned
+solution solves the singular system; projecting it back onto the complement
+of the constants gives the pseudo-inverse.
+
+Nothing here keeps state beyond what it is built from.
+"""
+
+import contextlib
+import functools
+import threading
+
+import numpy as np
+from scipy.sparse.linalg import LinearOperator
+
+__all__ = [
+    "ConvergenceError",
+    "DENSE_MAX_VERTICES",
+    "PinnedFactor",
+    "apply_pinv",
+    "dense_pinv",
+    "flip_signs",
+    "one_blas_pool",
+    "project_out",
+    "regularized_operator",
+]
+
+# Up to this many vertices dense linear algebra (O(n^3) time, O(n^2) memory) is
+# used where a problem's shape allows it.
+DENSE_MAX_VERTICES = 1000
+
+
+class ConvergenceError(RuntimeError):
+    """An iterative eigensolver did not converge to the requested tolerance."""
+
+
+NOT_PSD = (
+    "stiffness is not positive semidefinite with the locally constant functions as its "
+    "only null space (one per connected component): the matrix left after pinning one "
+    "vertex per component is not positive definite."
+)
+
+
+class PinnedFactor:
+    """Cholesky factorization of ``W`` with one vertex per connected component removed.
+
+    ``solve(B)`` returns ``Z`` with ``W Z = B`` for every column of ``B`` that
+    sums to zero on each connected component, and ``Z = 0`` at the pinned
+    vertices.
+
+    Parameters
+    ----------
+    stiffness : scipy.sparse.csr_matrix of shape (n_vertices, n_vertices)
+    labels : ndarray of shape (n_vertices,)
+        Connected component of each vertex, numbered from 0.
+    """
+
+    def __init__(self, stiffness, labels):
+        from cholespy import CholeskySolverD, MatrixType
+
+        n_vertices = stiffness.shape[0]
+        count = int(labels.max()) + 1 if n_vertices else 0
+        # Pin, in each component, its vertex of largest diagonal entry: the most
+        # strongly coupled one, which keeps the reduced matrix well conditioned.
+        diagonal = stiffness.diagonal()
+        order = np.lexsort((-diagonal, labels))
+        pinned = order[np.searchsorted(labels[order], np.arange(count))]
+        keep = np.ones(n_vertices, dtype=bool)
+        keep[pinned] = False
+        self.keep = keep
+        self.n_free = int(keep.sum())
+        self._solver = None
+        if self.n_free:
+            reduced = stiffness[keep][:, keep].tocoo()
+            try:
+                self._solver = CholeskySolverD(
+                    self.n_free,
+                    np.ascontiguousarray(reduced.row, dtype=np.int32),
+                    np.ascontiguousarray(reduced.col, dtype=np.int32),
+                    np.ascontiguousarray(reduced.data, dtype=np.float64),
+                    MatrixType.COO,
+                )
+            except ValueError:
+                raise ValueError(NOT_PSD) from None
+        # CHOLMOD's factor is not visible to Python; count the reduced matrix twice.
+        self.nbytes = 2 * 12 * (stiffness.nnz + n_vertices) + keep.nbytes
+
+    def solve(self, rhs):
+        """``W^+``-type solve of the columns of ``rhs`` (see the class docstring)."""
+        rhs = np.asarray(rhs, dtype=np.float64)
+        out = np.zeros_like(rhs)
+        if self._solver is None:
+            return out
+        reduced = np.ascontiguousarray(rhs[self.keep])
+        solution = np.empty_like(reduced)
+        self._solver.solve(reduced, solution)
+        out[self.keep] = solution
+        return out
+
+
+def project_out(basis, vectors):
+    """``vectors - basis (basis^T vectors)``: remove the span of orthonormal ``basis``."""
+    if basis is None or basis.shape[1] == 0:
+        return vectors
+    return vectors - basis @ (basis.T @ vectors)
+
+
+def apply_pinv(laplacian, vectors):
+    """Apply ``L^+`` (symmetric frame) to the columns of ``vectors`` exactly.
+
+    Parameters
+    ----------
+    laplacian : Laplacian
+    vectors : ndarray of shape (n_vertices,) or (n_vertices, k)
+
+    Returns
+    -------
+    ndarray of the same shape
+    """
+    null = laplacian._null_basis()
+    sqrt_mass = np.sqrt(laplacian.mass)
+    one_dim = vectors.ndim == 1
+    y = vectors[:, None] if one_dim else vectors
+    y = project_out(null, y)
+    z = laplacian._factor().solve(sqrt_mass[:, None] * y)
+    x = project_out(null, sqrt_mass[:, None] * z)
+    return x[:, 0] if one_dim else x
+
+
+def dense_pinv(laplacian):
+    """``L^+`` as a dense symmetric matrix, from ``n_vertices`` solves (small problems)."""
+    pinv = apply_pinv(laplacian, np.eye(laplacian.n_vertices))
+    return 0.5 * (pinv + pinv.T)
+
+
+def regularized_operator(laplacian, G, t, forced=None):
+    """``Pi (G G^T + t L^+) Pi`` as a :class:`~scipy.sparse.linalg.LinearOperator`.
+
+    ``Pi = I - F F^T`` removes the span of the orthonormal columns ``forced``;
+    ``G`` may be None (no data) and ``t`` zero (no prior).
+    """
+    n_vertices = laplacian.n_vertices
+
+    def apply(v):
+        v = project_out(forced, v)
+        out = t * apply_pinv(laplacian, v) if t > 0 else np.zeros_like(v)
+        if G is not None:
+            out += G @ (G.T @ v)
+        return project_out(forced, out)
+
+    return LinearOperator(
+        (n_vertices, n_vertices),
+        matvec=lambda v: apply(v.reshape(-1, 1))[:, 0],
+        matmat=apply,
+        dtype=np.float64,
+    )
+
+
+# --- BLAS thread pools ------------------------------------------------------------
+@functools.lru_cache(maxsize=1)
+def _blas_pools():
+    """numpy's and scipy's BLAS libraries, when each ships its own (as the wheels do)."""
+    try:
+        from threadpoolctl import ThreadpoolController
+    except ImportError:  # pragma: no cover - a dependency of scikit-learn
+        return {}
+    pools = {}
+    for lib in ThreadpoolController().lib_controllers:
+        if lib.user_api != "blas":
+            continue
+        for owner in ("numpy", "scipy"):
+            if f"{owner}.libs" in lib.filepath or f"{owner}/.dylibs" in lib.filepath:
+                pools.setdefault(owner, []).append((lib, lib.num_threads))
+    return pools if len(pools) == 2 else {}
+
+
+# Concurrent fits (threads) share one setting: the first to enter sets it, the last
+# to leave restores it.
+_POOL_LOCK = threading.Lock()
+_POOL_STATE = {"depth": 0, "saved": []}
+
+
+@contextlib.contextmanager
+def one_blas_pool(keep):
+    """Run only the BLAS thread pool of ``keep`` ("numpy" or "scipy") multithreaded.
+
+    numpy and scipy wheels each bundle an OpenBLAS with its own thread pool.
+    An iteration that alternates between them (ARPACK's Fortran calls
+    scipy's; the operator, written with numpy, calls numpy's) leaves the idle
+    pool's threads spinning against the busy one's: on two cores that made
+    ARPACK three to four times slower. The other pool is held at one thread
+    for the duration.
+    """
+    with _POOL_LOCK:
+        if _POOL_STATE["depth"] == 0:
+            wanted = [(lib, threads if owner == keep else 1)
+                      for owner, libs in _blas_pools().items() for lib, threads in libs]
+            _POOL_STATE["saved"] = [(lib, lib.num_threads) for lib, _ in wanted]
+            for lib, threads in wanted:
+                lib.set_num_threads(threads)
+        _POOL_STATE["depth"] += 1
+    try:
+        yield
+    finally:
+        with _POOL_LOCK:
+            _POOL_STATE["depth"] -= 1
+            if _POOL_STATE["depth"] == 0:
+                for lib, threads in _POOL_STATE["saved"]:
+                    lib.set_num_threads(threads)
+
+
+def flip_signs(rows):
+    """Flip each row of ``rows`` (in place) so that its entry of largest magnitude is positive."""
+    if rows.size == 0:
+        return rows
+    index = np.arange(rows.shape[0])
+    signs = np.sign(rows[index, np.argmax(np.abs(rows), axis=1)])
+    signs[signs == 0] = 1.0
+    rows *= signs[:, None]
+    return rows

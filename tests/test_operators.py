@@ -1,0 +1,86 @@
+"""The pseudo-inverse, its factorization and the BLAS pool guard, against dense algebra."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from conftest import igl_laplacian
+
+from skrpca import Laplacian, RegularizedPCA, path_laplacian
+from skrpca import _operators
+
+
+@pytest.fixture(scope="module")
+def mesh_laplacian(small_mesh):
+    return igl_laplacian(*small_mesh)
+
+
+def numpy_pinv(laplacian):
+    inv_sqrt = 1 / np.sqrt(laplacian.mass)
+    L = laplacian.stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+    return np.linalg.pinv(L, rcond=1e-10, hermitian=True)
+
+
+def test_apply_pinv_is_the_pseudo_inverse(mesh_laplacian):
+    Y = np.random.default_rng(1).normal(size=(mesh_laplacian.n_vertices, 4))
+    expected = numpy_pinv(mesh_laplacian) @ Y
+    np.testing.assert_allclose(_operators.apply_pinv(mesh_laplacian, Y), expected, atol=1e-9)
+    np.testing.assert_allclose(_operators.apply_pinv(mesh_laplacian, Y[:, 0]), expected[:, 0],
+                               atol=1e-9)
+    np.testing.assert_allclose(_operators.dense_pinv(mesh_laplacian),
+                               numpy_pinv(mesh_laplacian), atol=1e-9)
+
+
+def test_apply_pinv_with_several_components():
+    # Two chains, one with an isolated vertex: three components.
+    W = sp.block_diag([path_laplacian(5).stiffness, path_laplacian(7).stiffness,
+                       sp.csr_matrix((1, 1))]).tocsr()
+    laplacian = Laplacian(W, np.linspace(0.5, 2.0, 13))
+    assert laplacian.n_connected_components == 3
+    Y = np.random.default_rng(2).normal(size=(13, 3))
+    np.testing.assert_allclose(_operators.apply_pinv(laplacian, Y),
+                               numpy_pinv(laplacian) @ Y, atol=1e-10)
+
+
+def test_regularized_operator_matches_its_dense_form(mesh_laplacian):
+    rng = np.random.default_rng(3)
+    n = mesh_laplacian.n_vertices
+    G = rng.normal(size=(n, 3))
+    forced = np.linalg.qr(rng.normal(size=(n, 2)))[0]
+    Pi = np.eye(n) - forced @ forced.T
+    expected = Pi @ (G @ G.T + 0.7 * numpy_pinv(mesh_laplacian)) @ Pi
+    op = _operators.regularized_operator(mesh_laplacian, G, 0.7, forced)
+    V = rng.normal(size=(n, 4))
+    np.testing.assert_allclose(op @ V, expected @ V, atol=1e-8)
+    np.testing.assert_allclose(op @ V[:, 0], expected @ V[:, 0], atol=1e-8)
+
+
+def test_indefinite_stiffness_is_reported_by_every_solver():
+    # Edge weights a, b, c of a triangle graph: symmetric, zero row sums and a
+    # nonnegative diagonal, but indefinite: x = (0, 1, -1) gives a + b + 4c < 0.
+    a, b, c = 1.0, 1.0, -0.9
+    W = np.array([[a + b, -a, -b], [-a, a + c, -c], [-b, -c, b + c]])
+    with pytest.raises(ValueError, match="not positive semidefinite"):
+        Laplacian(W, np.ones(3))._factor()
+    for solver in ["dense", "arpack", "krylov"]:
+        with pytest.raises(ValueError, match="not positive semidefinite"):
+            RegularizedPCA(1, laplacian=Laplacian(W, np.ones(3)), solver=solver).fit(
+                np.eye(3)[:2])
+
+
+def test_flip_signs_makes_the_largest_entry_positive():
+    rows = np.array([[0.1, -0.9, 0.2], [0.0, 0.0, 0.0], [0.5, 0.1, -0.2]])
+    flipped = _operators.flip_signs(rows.copy())
+    np.testing.assert_array_equal(flipped, [[-0.1, 0.9, -0.2], [0, 0, 0], [0.5, 0.1, -0.2]])
+
+
+def test_one_blas_pool_runs_at_a_time_and_restores():
+    pools = _operators._blas_pools()
+    if not pools:
+        pytest.skip("numpy and scipy share one BLAS here: nothing to balance")
+    before = {owner: [lib.num_threads for lib, _ in libs] for owner, libs in pools.items()}
+    with _operators.one_blas_pool("scipy"):
+        assert all(lib.num_threads == 1 for lib, _ in pools["numpy"])
+        assert [lib.num_threads for lib, _ in pools["scipy"]] == [
+            threads for _, threads in pools["scipy"]]
+    after = {owner: [lib.num_threads for lib, _ in libs] for owner, libs in pools.items()}
+    assert after == before
