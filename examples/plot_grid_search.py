@@ -1,14 +1,13 @@
-"""Tuning mu and n_components with GridSearchCV, cross-validated by pose.
+"""Tuning mu and n_components with RegularizedPCACV, cross-validated by pose.
 
 All 8 poses of the TOSCA horse, as 24 coordinate functions (``center=False``),
 in a 5 x 5 grid over ``mu`` and ``n_components`` with ``GroupKFold(4)``: each
 fold holds out two whole poses, so the score says how well the basis
 represents poses it has not seen. No scorer is passed: ``RegularizedPCA.score``
 (minus the mean ``A``-weighted squared reconstruction error) is maximized.
-Every clone of the estimator shares one ``Laplacian``, on which the sparse
-factorization, one data Krylov basis for all the folds and the nested
-solutions are cached, so the 101 fits cost a small multiple of one; ``n_components`` is listed largest first, so that
-every smaller basis is nested in the first one computed for each fold.
+``RegularizedPCACV`` solves the whole grid in one Krylov basis, for a small
+multiple of one fit; ``GridSearchCV(RegularizedPCA(...))`` gives the same
+scores for one fit per candidate and fold.
 
 The example writes ``grid_search.png`` (the cross-validated RMS error
 against ``mu``, one curve per ``n_components``) into the folder given as the
@@ -22,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
-from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.model_selection import GroupKFold
 
-from skrpca import RegularizedPCA, cotangent_laplacian, pose_groups, poses_to_samples
+from skrpca import RegularizedPCACV, cotangent_laplacian, pose_groups, poses_to_samples
 from skrpca.datasets import load_tosca_horse, make_articulated
 
 output = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
@@ -38,12 +37,12 @@ X = poses_to_samples(data.vertices)
 groups = pose_groups(len(data.vertices))
 laplacian = cotangent_laplacian((data.vertices[0], data.faces))
 
-grid = {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0], "n_components": [100, 80, 60, 40, 20]}
-search = GridSearchCV(RegularizedPCA(laplacian=laplacian, center=False, random_state=0),
-                      grid, cv=GroupKFold(4))
+grid = {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0], "n_components": [20, 40, 60, 80, 100]}
+search = RegularizedPCACV(grid["n_components"], grid["mu"], laplacian=laplacian,
+                          center=False, cv=GroupKFold(4), random_state=0)
 started = time.perf_counter()
 search.fit(X, groups=groups)
-print(f"{len(search.cv_results_['params']) * 4 + 1} fits in "
+print(f"{len(search.cv_results_['params'])} candidates x {search.n_splits_} folds in "
       f"{time.perf_counter() - started:.1f} s; best {search.best_params_}")
 
 # score = -mean_i sum_v mass_v (x_iv - x_hat_iv)^2 over the rows (x, y, z of the

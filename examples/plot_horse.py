@@ -9,7 +9,7 @@ projected onto 100 basis functions of
     but only the poses that are combinations of the training ones;
 (c) the regularized (hybrid) basis of ``RegularizedPCA``, with ``mu`` chosen
     by leave-one-pose-out cross-validation on the two training poses
-    (``GridSearchCV`` with ``LeaveOneGroupOut`` and the estimator's own
+    (``RegularizedPCACV`` with ``LeaveOneGroupOut`` and the estimator's own
     ``score``).
 
 The example writes ``horse_reconstructions.png`` (one test pose in the three
@@ -24,14 +24,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-import scipy.sparse as sp
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
-from scipy.sparse.linalg import eigsh
-from sklearn.model_selection import GridSearchCV, LeaveOneGroupOut
+from sklearn.model_selection import LeaveOneGroupOut
 
 from skrpca import (
     RegularizedPCA,
+    RegularizedPCACV,
     cotangent_laplacian,
     plot_mesh,
     pose_groups,
@@ -71,9 +70,7 @@ def errors(reconstructed):
 
 
 # (a) LBO eigenbasis: W v = lambda A v, A-orthonormal.
-_, eigenvectors = eigsh(laplacian.stiffness, n_components, M=sp.diags(mass), sigma=-1e-8,
-                        v0=np.ones(len(mass)))
-lbo = eigenvectors.T
+lbo = laplacian.eigenbasis(n_components)[1].T
 lbo_reconstructed = (X_test @ (mass[:, None] * lbo.T)) @ lbo
 
 # (b) PCA of the training poses: mu = 0, as many components as training rows.
@@ -81,10 +78,9 @@ pca = RegularizedPCA(len(X_train), mu=0.0, laplacian=laplacian, center=False).fi
 pca_reconstructed = pca.inverse_transform(pca.transform(X_test))
 
 # (c) mu by leave-one-pose-out CV: the three rows of a pose stay in one fold.
-search = GridSearchCV(
-    RegularizedPCA(n_components, laplacian=laplacian, center=False),
-    {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0]},
-    cv=LeaveOneGroupOut(),
+search = RegularizedPCACV(
+    (n_components,), (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0),
+    laplacian=laplacian, center=False, cv=LeaveOneGroupOut(),
 )
 search.fit(X_train, groups=pose_groups(len(train)))
 hybrid = search.best_estimator_

@@ -13,9 +13,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg
-import scipy.sparse as sp
-from scipy.sparse.linalg import eigsh
 from sklearn.model_selection import LeaveOneGroupOut
 from sklearn.utils import Bunch
 
@@ -43,7 +40,6 @@ _VIEWS = {
     "synthetic": ((1, 0, 0), (0, 0, 1)),
 }
 _MAX_SHOWN = 6  # test poses drawn in the reconstruction figure
-_DENSE_LBO_MAX = 2000  # up to this many vertices the LBO basis is solved densely
 
 
 @dataclass
@@ -165,18 +161,12 @@ def _resolve(tokens, names, what):
     return indices
 
 
-def _lbo_basis(laplacian, n_components):
-    """The first eigenfunctions of ``W v = lambda A v`` (rows, ``A``-orthonormal)."""
-    W, mass = laplacian.stiffness, laplacian.mass
-    n_vertices = W.shape[0]
-    if n_vertices <= _DENSE_LBO_MAX:
-        _, vectors = scipy.linalg.eigh(
-            W.toarray(), np.diag(mass), subset_by_index=[0, n_components - 1]
-        )
-    else:
-        v0 = np.random.default_rng(0).uniform(-1.0, 1.0, n_vertices)
-        _, vectors = eigsh(W, n_components, M=sp.diags(mass), sigma=-1e-8, v0=v0)
-    return vectors.T
+def _pose_error(estimator, X):
+    """Minus the mean relative RMS error of the poses in ``X`` (rows x, y, z of each)."""
+    poses = samples_to_poses(X)
+    reconstructed = samples_to_poses(_reconstruct(estimator, X))
+    return -float(np.mean(relative_rms_error(poses, reconstructed,
+                                             estimator.laplacian_.mass)))
 
 
 def _project(components, mass, X):
@@ -274,7 +264,7 @@ def run_demo(
     >>> sorted(result.errors)
     ['LBO', 'PCA', 'hybrid']
     """
-    from . import RegularizedPCA, cotangent_laplacian
+    from . import RegularizedPCA, RegularizedPCACV, cotangent_laplacian
     from ._validation import check_int
 
     started = time.perf_counter()
@@ -351,7 +341,7 @@ def run_demo(
 
     # (a) and (b): the two baselines.
     tic = time.perf_counter()
-    lbo = _lbo_basis(laplacian, n_components)
+    lbo = laplacian.eigenbasis(n_components)[1].T
     errors = {"LBO": errors_of(_project(lbo, mass, X_test))}
     n_pca = min(n_components, X_train.shape[0])
     pca = RegularizedPCA(n_pca, mu=0.0, laplacian=laplacian, center=False).fit(X_train)
@@ -363,25 +353,20 @@ def run_demo(
     # (c): mu by leave-one-pose-out cross-validation on the training poses.
     tic = time.perf_counter()
     groups = pose_groups(len(train_idx))
-    folds = list(LeaveOneGroupOut().split(X_train, groups=groups))
-    _print(verbose, f"[3/4] choosing mu: leave-one-pose-out CV, {len(folds)} folds x "
+    _print(verbose, f"[3/4] choosing mu: leave-one-pose-out CV, {len(train_idx)} folds x "
                     f"{len(mu_grid)} values")
-    cv_errors = np.empty(len(mu_grid))
-    for k, mu in enumerate(mu_grid):
-        fold_errors = []
-        for fit_rows, held_rows in folds:
-            model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, center=False)
-            model.fit(X_train[fit_rows])
-            held = samples_to_poses(X_train[held_rows])
-            fold_errors.append(relative_rms_error(
-                held, samples_to_poses(_reconstruct(model, X_train[held_rows])), mass
-            ))
-        cv_errors[k] = np.mean(np.concatenate(fold_errors))
-        _print(verbose, f"      mu = {mu:<8g} CV error {100 * cv_errors[k]:.3f}%")
-    chosen = int(np.argmin(cv_errors))
-    mu = float(mu_grid[chosen])
+    search = RegularizedPCACV((n_components,), tuple(mu_grid), laplacian=laplacian,
+                              center=False, cv=LeaveOneGroupOut(), scoring=_pose_error,
+                              refit=False, random_state=0)
+    search.fit(X_train, groups=groups)
+    cv_errors = -search.cv_results_["mean_test_score"]
+    for value, error in zip(mu_grid, cv_errors):
+        _print(verbose, f"      mu = {value:<8g} CV error {100 * error:.3f}%")
+    chosen = int(search.best_index_)
+    mu = float(search.mu_)
     timings["cross-validation"] = time.perf_counter() - tic
-    _print(verbose, f"      chosen mu = {mu:g} ({timings['cross-validation']:.1f} s)")
+    _print(verbose, f"      chosen mu = {mu:g} ({timings['cross-validation']:.1f} s, "
+                    f"{search.solver_})")
 
     # The hybrid on all training poses, for every mu (the curve), kept at the chosen one.
     tic = time.perf_counter()
