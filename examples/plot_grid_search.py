@@ -3,8 +3,10 @@
 All 8 poses of the TOSCA horse, as 24 coordinate functions (``center=False``),
 in a 5 x 5 grid over ``mu`` and ``n_components`` with ``GroupKFold(4)``: each
 fold holds out two whole poses, so the score says how well the basis
-represents poses it has not seen. No scorer is passed: ``RegularizedPCA.score``
-(minus the mean ``A``-weighted squared reconstruction error) is maximized.
+represents poses it has not seen. The score is ``generalization_score``, minus
+the mean ``A``-weighted RMS reconstruction error of the held-out coordinate
+functions (the default, the held-out log-likelihood, would also weigh the
+model's variances).
 ``RegularizedPCACV`` solves the whole grid in one Krylov basis, for a small
 multiple of one fit; ``GridSearchCV(RegularizedPCA(...))`` gives the same
 scores for one fit per candidate and fold.
@@ -23,7 +25,13 @@ import numpy as np
 from matplotlib.figure import Figure
 from sklearn.model_selection import GroupKFold
 
-from skrpca import RegularizedPCACV, cotangent_laplacian, pose_groups, poses_to_samples
+from skrpca import (
+    RegularizedPCACV,
+    cotangent_laplacian,
+    generalization_score,
+    pose_groups,
+    poses_to_samples,
+)
 from skrpca.datasets import load_tosca_horse, make_articulated
 
 output = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
@@ -39,26 +47,25 @@ laplacian = cotangent_laplacian((data.vertices[0], data.faces))
 
 grid = {"mu": [1e-3, 1e-2, 1e-1, 1.0, 10.0], "n_components": [20, 40, 60, 80, 100]}
 search = RegularizedPCACV(grid["n_components"], grid["mu"], laplacian=laplacian,
-                          center=False, cv=GroupKFold(4), random_state=0)
+                          center=False, cv=GroupKFold(4), scoring=generalization_score,
+                          random_state=0)
 started = time.perf_counter()
 search.fit(X, groups=groups)
 print(f"{len(search.cv_results_['params'])} candidates x {search.n_splits_} folds in "
       f"{time.perf_counter() - started:.1f} s; best {search.best_params_}")
 
-# score = -mean_i sum_v mass_v (x_iv - x_hat_iv)^2 over the rows (x, y, z of the
-# held-out poses); three rows make one pose, so sqrt(3 * -score / area) is the
-# RMS distance of a vertex to its reconstruction, here in % of the size of the shape.
-area = laplacian.mass.sum()
+# score = -mean RMS error of a held-out coordinate function, here in % of the size
+# of the shape.
 diagonal = np.linalg.norm(np.ptp(data.vertices[0], axis=0))
 scores = search.cv_results_["mean_test_score"].reshape(len(grid["mu"]), len(grid["n_components"]))
-rms = 100 * np.sqrt(3 * -scores / area) / diagonal
+rms = 100 * -scores / diagonal
 
 figure = Figure(figsize=(6, 4.2))
 ax = figure.subplots()
 for j, n_components in enumerate(grid["n_components"]):
     ax.semilogx(grid["mu"], rms[:, j], "o-", label=f"{n_components} components")
 ax.set_xlabel("mu")
-ax.set_ylabel("held-out RMS error (% of bounding-box diagonal)")
+ax.set_ylabel("held-out RMS error per coordinate (% of diagonal)")
 ax.set_title(f"GroupKFold(4) by pose, {data.vertices.shape[1]} vertices")
 ax.grid(True, which="both", alpha=0.3)
 ax.legend()

@@ -17,6 +17,7 @@ from ._scoring import explained_variance_score, generalization_score, specificit
 from ._operators import ConvergenceError
 from ._plotting import plot_mesh
 from ._shapes import (
+    patch_around,
     pose_groups,
     poses_to_samples,
     procrustes_align,
@@ -40,6 +41,7 @@ __all__ = [
     "poses_to_samples",
     "samples_to_poses",
     "pose_groups",
+    "patch_around",
     "procrustes_align",
     "relative_rms_error",
     "read_mesh",

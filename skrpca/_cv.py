@@ -21,6 +21,9 @@ from . import _solvers
 from ._estimator import (
     RegularizedPCA,
     _check_laplacian,
+    _log_likelihood,
+    _model_variances,
+    _noise_variance,
     _prepare,
     _set_fitted,
     _single_fit_eig,
@@ -50,7 +53,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
       true residual meets the tolerance, and solved by ARPACK otherwise;
     - each problem is solved once, for the largest ``n_components``: the
       leading components of a solution are the solution for fewer;
-    - with the default ``scoring`` the held-out scores are computed in the
+    - with the default ``scoring`` (the log-likelihood of
+      :meth:`RegularizedPCA.score`) the held-out scores are computed in the
       coordinates of the Krylov basis, without forming the components.
 
     Read more in the user guide (``docs/guide.md``).
@@ -300,7 +304,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             if hasattr(self, "feature_names_in_"):
                 best.feature_names_in_ = self.feature_names_in_
             _set_fitted(best, laplacian, values, Q, _variance_ratio(Q, G, total),
-                        prepared[0], scale, n_samples, used)
+                        prepared[0], scale, n_samples, used, total)
             self.best_estimator_ = best
         return self
 
@@ -437,19 +441,28 @@ class _Grid:
         """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
         mean = prepared[0]
         if scorer is None:
-            # -mean ||x - x_hat||_A^2 = -mean (||x - m||_A^2 - ||P^T A (x - m)||^2).
+            # The mean log-likelihood, from the coordinates in the basis.
             Y = ((X_test.astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
             squared = np.einsum("ij,ij->j", Y, Y)
             blocks = []
             for part in solution[1]:
                 if isinstance(part, _solvers.InBasis):
-                    BtY = self.basis.B[:, :self.basis.size].T @ Y
-                    blocks.append(part.project(Y, BtY))
+                    blocks.append(part.project(Y, self.basis.B[:, :self.basis.size].T @ Y))
                 elif part.shape[1]:
                     blocks.append(part.T @ Y)
-            Z = np.vstack(blocks) if blocks else np.zeros((0, Y.shape[1]))
-            captured = np.cumsum(Z**2, axis=0)
-            return {"score": [-float(np.mean(squared - captured[n - 1])) for n in ns]}
+            Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
+            values = np.maximum(solution[0], 0.0)
+            _, _, total, scale = prepared
+            t = mu * scale
+            trace = total + (t * self.laplacian._pinv_trace() if t > 0 else 0.0)
+            n_features = self.laplacian.n_vertices
+            scores = []
+            for n in ns:
+                noise = _noise_variance(trace, values[:n], n_features)
+                variances, noise = _model_variances(values[:n], noise)
+                scores.append(float(np.mean(_log_likelihood(
+                    squared, Z[:, :n], variances, noise, self.laplacian))))
+            return {"score": scores}
         values, Q, used = self.dense(solution)
         _, G, total, scale = prepared
         ratio = _variance_ratio(Q, G, total)
@@ -458,7 +471,7 @@ class _Grid:
             model = self.search._model(mu, n)
             model.n_features_in_ = X_test.shape[1]
             _set_fitted(model, self.laplacian, values[:n], Q[:, :n], ratio[:n], mean, scale,
-                        X_train.shape[0], used)
+                        X_train.shape[0], used, total)
             result = scorer(model, X_test)
             for name, value in (result.items() if isinstance(result, dict)
                                 else [("score", result)]):

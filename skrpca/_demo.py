@@ -17,6 +17,7 @@ from sklearn.model_selection import LeaveOneGroupOut
 from sklearn.utils import Bunch
 
 from ._shapes import (
+    patch_around,
     pose_groups,
     poses_to_samples,
     procrustes_align,
@@ -66,6 +67,11 @@ class DemoResult:
     errors : dict of str to ndarray
         Per test pose error of ``"LBO"``, ``"PCA"`` and ``"hybrid"`` (at ``mu``),
         as fractions of the bounding-box diagonal.
+    completion : dict of str to ndarray
+        Per test pose error, on a hidden patch of 15% of its vertices, of the
+        completion (:meth:`~skrpca.RegularizedPCA.complete`) by the LBO model
+        (``mu = 1e4``), PCA and the hybrid (at ``mu``), as fractions of the
+        bounding-box diagonal.
     timings : dict of str to float
         Seconds spent in each stage.
     files : list of pathlib.Path
@@ -81,6 +87,7 @@ class DemoResult:
     mu: float
     test_curve: np.ndarray
     errors: dict
+    completion: dict = field(default_factory=dict)
     timings: dict = field(default_factory=dict)
     files: list = field(default_factory=list)
 
@@ -90,19 +97,27 @@ class DemoResult:
 
     def table(self):
         """The per-pose error table, in percent of the bounding-box diagonal, as text."""
-        width = max(8, *(len(name) for name in self.test_names))
-        lines = [f"{'pose':<{width}}" + "".join(f"{method:>9}" for method in METHODS)]
-        for i, name in enumerate(self.test_names):
-            row = "".join(f"{100 * self.errors[method][i]:>8.3f}%" for method in METHODS)
-            lines.append(f"{name:<{width}}{row}")
         means = self.mean_errors()
-        lines.append(f"{'mean':<{width}}" + "".join(f"{100 * means[m]:>8.3f}%" for m in METHODS))
-        lines.append(
-            f"hybrid / LBO = {means['hybrid'] / means['LBO']:.2f}, "
+        return _pose_table(self.test_names, self.errors, 3) + (
+            f"\nhybrid / LBO = {means['hybrid'] / means['LBO']:.2f}, "
             f"hybrid / PCA = {means['hybrid'] / means['PCA']:.3f} "
             f"(mu = {self.mu:g}, chosen by leave-one-pose-out CV on the training poses)"
         )
-        return "\n".join(lines)
+
+    def completion_table(self):
+        """The per-pose completion error table, in percent of the diagonal, as text."""
+        return _pose_table(self.test_names, self.completion, 2)
+
+
+def _pose_table(names, errors, digits):
+    """Rows of per-pose errors (fractions) of each method in percent, and their mean."""
+    width = max(8, *(len(name) for name in names))
+    lines = [f"{'pose':<{width}}" + "".join(f"{method:>9}" for method in METHODS)]
+    rows = [(name, [errors[m][i] for m in METHODS]) for i, name in enumerate(names)]
+    rows.append(("mean", [np.mean(errors[m]) for m in METHODS]))
+    for name, values in rows:
+        lines.append(f"{name:<{width}}" + "".join(f"{100 * v:>8.{digits}f}%" for v in values))
+    return "\n".join(lines)
 
 
 def _print(verbose, message):
@@ -167,6 +182,17 @@ def _pose_error(estimator, X):
     reconstructed = samples_to_poses(_reconstruct(estimator, X))
     return -float(np.mean(relative_rms_error(poses, reconstructed,
                                              estimator.laplacian_.mass)))
+
+
+def _completion_error(model, pose, mask, mass):
+    """Area-weighted RMS error of the completed ``pose`` on its hidden ``mask``, relative
+    to the diagonal of its bounding box."""
+    partial = pose.copy()
+    partial[mask] = np.nan
+    X = poses_to_samples(partial[np.newaxis], allow_missing=True)
+    completed = samples_to_poses(model.complete(X))[0]
+    squared = np.sum((completed[mask] - pose[mask]) ** 2, axis=1)
+    return np.sqrt(squared @ mass[mask] / mass[mask].sum()) / np.linalg.norm(np.ptp(pose, axis=0))
 
 
 def _project(components, mass, X):
@@ -381,17 +407,32 @@ def run_demo(
         if k == chosen:
             errors["hybrid"] = per_pose
             reconstructions["hybrid"] = reconstructed
+            hybrid = model
         _print(verbose, f"      mu = {value:<8g} test error {100 * test_curve[k]:.3f}%")
     timings["hybrid"] = time.perf_counter() - tic
     _print(verbose, f"      ({timings['hybrid']:.1f} s)")
 
+    # Completion: each test pose with a patch of 15% of its vertices hidden.
+    tic = time.perf_counter()
+    lbo_model = RegularizedPCA(n_components, mu=1e4, laplacian=laplacian, center=False,
+                               random_state=0).fit(X_train)
+    centers = np.random.default_rng(0).integers(0, n_vertices, size=len(test_idx))
+    completion = {method: np.array([
+        _completion_error(model, pose, patch_around(pose, center), mass)
+        for pose, center in zip(test_poses, centers)])
+        for method, model in zip(METHODS, (lbo_model, pca, hybrid))}
+    timings["completion"] = time.perf_counter() - tic
+
     result = DemoResult(
         title=data.title, train_names=train_names, test_names=test_names,
         n_components=n_components, mu_grid=mu_grid, cv_errors=cv_errors, mu=mu,
-        test_curve=test_curve, errors=errors, timings=timings,
+        test_curve=test_curve, errors=errors, completion=completion, timings=timings,
     )
     _print(verbose, "\nrelative RMS error (percent of the bounding-box diagonal):")
     _print(verbose, result.table())
+    _print(verbose, "\ncompletion of a hidden patch of 15% of the vertices (error on the "
+                    "patch, percent of the diagonal;\nLBO model: mu = 1e4):")
+    _print(verbose, result.completion_table())
 
     if output is not None:
         folder = Path(output)

@@ -3,6 +3,8 @@
 from numbers import Integral, Real
 
 import numpy as np
+import scipy.linalg
+from scipy.sparse.linalg import LinearOperator
 from sklearn.base import (
     BaseEstimator,
     ClassNamePrefixFeaturesOutMixin,
@@ -13,7 +15,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, RealNotInt, StrOptions
 from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 
-from . import _operators, _solvers
+from . import _operators, _solvers, _validation
 from ._laplacian import Laplacian, path_laplacian
 
 __all__ = ["RegularizedPCA"]
@@ -153,6 +155,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         ``W`` is zero (every vertex its own component) ``lambda_1`` is taken
         as 1 and the prior is zero.
 
+    noise_variance_ : float
+        Variance of the isotropic remainder of the Gaussian model (see
+        Notes), computed on first use.
+
     n_components_ : int
         Number of components.
 
@@ -206,9 +212,14 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     components_.T)`` gives the coordinates ``P^T A (x - mean)``;
     ``inverse_transform(Z) = Z @ components_ + mean_`` maps back, so their
     composition is the ``A``-orthogonal projection ``P P^T A``.
-    ``score(X)`` is minus the mean ``A``-weighted squared reconstruction
-    error, ``-mean_i sum_v mass_v (x_iv - x_hat_iv)^2``, so that grid
-    searches maximize it with no scorer.
+    **The Gaussian model.** ``x ~ N(mean_, P diag(v) P^T + noise (A^-1 -
+    P P^T))`` with ``P = components_.T``, ``v = max(explained_variance_,
+    noise)`` and ``noise = noise_variance_``: probabilistic PCA built on the
+    fitted basis, exactly Tipping & Bishop's at ``mu = 0``. ``score`` is its
+    mean log-likelihood (so that grid searches maximize it with no scorer),
+    ``complete`` its posterior mean given the observed entries, ``sample``
+    draws from it. The reconstruction error is
+    :func:`~skrpca.generalization_score`.
 
     **dtypes.** The eigenproblem is solved in float64; float32 input gives
     float32 output from ``transform`` and ``inverse_transform``.
@@ -217,6 +228,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     ----------
     Y. Aflalo and R. Kimmel, "Regularized principal component analysis",
     Chinese Annals of Mathematics, Series B, 38(1), 2017, pp. 1-12.
+
+    M. E. Tipping and C. M. Bishop, "Probabilistic principal component
+    analysis", Journal of the Royal Statistical Society B, 61(3), 1999,
+    pp. 611-622.
 
     Examples
     --------
@@ -343,7 +358,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             n_keep = int(np.searchsorted(np.cumsum(ratio), self.n_components, side="right") + 1)
             n_keep = min(n_keep, len(values))
             values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]
-        _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used)
+        _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used,
+                    total_variance)
         return X
 
     def _check_n_components(self, n_samples, n_features):
@@ -422,8 +438,96 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             coordinates = coordinates * self._whitening_scale()
         return (coordinates @ self.components_ + self.mean_).astype(Z.dtype, copy=False)
 
+    # --- the Gaussian model ------------------------------------------------------------
+    @property
+    def noise_variance_(self):
+        """Variance of the isotropic remainder of the model, in the ``A`` inner product.
+
+        The mean of the discarded eigenvalues of the regularized covariance,
+        ``(trace(A^(1/2) (C + mu s W^+) A^(1/2)) - sum(explained_variance_))
+        / (n_features - n_components_)``; 0 when the basis is complete. At
+        ``mu = 0`` it is Tipping & Bishop's estimate. ``trace(W^+)`` (in the
+        ``A`` inner product) is computed once per Laplacian, on first use:
+        exactly up to 1000 vertices, else from the leading eigenvalues and a
+        Hutchinson estimate of the rest.
+        """
+        check_is_fitted(self)
+        cached = self.__dict__.get("_noise_variance")
+        if cached is None:
+            n_features, n_components = self.components_.shape[1], self.n_components_
+            t = self.mu * self.prior_scale_
+            trace = self._total_variance + (t * self.laplacian_._pinv_trace() if t > 0 else 0.0)
+            cached = _noise_variance(trace, self.explained_variance_, n_features)
+            self._noise_variance = cached
+        return cached
+
+    def _model_variances(self):
+        """Variances of the model along the components and of the remainder, floored."""
+        return _model_variances(self.explained_variance_, self.noise_variance_)
+
+    def get_covariance(self):
+        """The model's covariance, a dense ``(n_features, n_features)`` array.
+
+        ``P diag(v) P^T + noise (A^-1 - P P^T)``, with ``P = components_.T``,
+        ``v = max(explained_variance_, noise_variance_)`` and ``A^-1 =
+        diag(1 / mass)``. For large meshes use :meth:`covariance_operator`.
+
+        Returns
+        -------
+        cov : ndarray of shape (n_features, n_features)
+        """
+        variances, noise = self._model_variances()
+        P = self.components_.T
+        if self.n_components_ == P.shape[0]:  # a complete basis leaves no remainder
+            return (P * variances) @ P.T
+        cov = (P * (variances - noise)) @ P.T
+        cov[np.diag_indices_from(cov)] += noise / self.laplacian_.mass
+        return cov
+
+    def get_precision(self):
+        """The inverse of :meth:`get_covariance`, in closed form.
+
+        ``A P diag(1 / v) P^T A + (A - A P P^T A) / noise``.
+
+        Returns
+        -------
+        precision : ndarray of shape (n_features, n_features)
+        """
+        variances, noise = self._model_variances()
+        AP = self.laplacian_.mass[:, None] * self.components_.T
+        if self.n_components_ == AP.shape[0]:  # a complete basis leaves no remainder
+            return (AP / variances) @ AP.T
+        precision = (AP * (1.0 / variances - 1.0 / noise)) @ AP.T
+        precision[np.diag_indices_from(precision)] += self.laplacian_.mass / noise
+        return precision
+
+    def covariance_operator(self):
+        """The model's covariance as a matrix-free :class:`~scipy.sparse.linalg.LinearOperator`.
+
+        Applies ``P diag(v) P^T + noise (A^-1 - P P^T)`` in
+        ``O(n_features * n_components)`` per vector.
+
+        Returns
+        -------
+        operator : scipy.sparse.linalg.LinearOperator of shape (n_features, n_features)
+        """
+        variances, noise = self._model_variances()
+        P = self.components_.T
+        inv_mass = 1.0 / self.laplacian_.mass
+
+        def apply(V):
+            coefficients = P.T @ V
+            return P @ ((variances - noise)[:, None] * coefficients) + noise * inv_mass[:, None] * V
+
+        n = P.shape[0]
+        return LinearOperator((n, n), matvec=lambda v: apply(v.reshape(-1, 1))[:, 0],
+                              matmat=apply, rmatvec=lambda v: apply(v.reshape(-1, 1))[:, 0],
+                              dtype=np.float64)
+
     def score_samples(self, X):
-        """Minus the ``A``-weighted squared reconstruction error of each sample.
+        """Log-likelihood of each sample under the model.
+
+        ``x ~ N(mean_, get_covariance())``; see the user guide for the model.
 
         Parameters
         ----------
@@ -432,20 +536,23 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
         Returns
         -------
-        scores : ndarray of shape (n_samples,)
-            ``-sum_v mass_v (x_v - x_hat_v)^2`` per row, where ``x_hat`` is
-            the reconstruction ``inverse_transform(transform(x))``.
+        log_likelihood : ndarray of shape (n_samples,)
         """
         check_is_fitted(self)
         X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False)
-        residual = _reconstruction_residual(self, X)
-        return -(residual**2) @ self.laplacian_.mass
+        Y = (X.astype(np.float64, copy=False) - self.mean_) * np.sqrt(self.laplacian_.mass)
+        Z = Y @ (np.sqrt(self.laplacian_.mass)[:, None] * self.components_.T)
+        variances, noise = self._model_variances()
+        return _log_likelihood(np.einsum("ij,ij->i", Y, Y), Z, variances, noise,
+                               self.laplacian_)
 
     def score(self, X, y=None):
-        """Minus the mean ``A``-weighted squared reconstruction error.
+        """Mean log-likelihood of the samples under the model.
 
         Higher is better, so :class:`~sklearn.model_selection.GridSearchCV`
-        can tune ``mu`` and ``n_components`` with no scorer.
+        and :class:`RegularizedPCACV` tune ``mu`` and ``n_components`` with
+        no scorer; :func:`~skrpca.generalization_score` scores the
+        reconstruction error instead.
 
         Parameters
         ----------
@@ -460,6 +567,85 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             ``mean(score_samples(X))``.
         """
         return float(np.mean(self.score_samples(X)))
+
+    def sample(self, n_samples=1, random_state=None):
+        """Draw functions from the model.
+
+        Parameters
+        ----------
+        n_samples : int, default=1
+            Number of draws.
+        random_state : int, RandomState instance or None, default=None
+            Seeds the draws.
+
+        Returns
+        -------
+        X : ndarray of shape (n_samples, n_features)
+            ``mean_ + P (sqrt(v) z) + sqrt(noise) (A^(-1/2) e - P P^T A^(1/2) e)``
+            with ``z`` and ``e`` standard normal.
+        """
+        check_is_fitted(self)
+        n_samples = _validation.check_int(n_samples, "n_samples", minimum=1)
+        rng = check_random_state(random_state)
+        variances, noise = self._model_variances()
+        P = self.components_.T
+        sqrt_mass = np.sqrt(self.laplacian_.mass)
+        Z = rng.standard_normal((n_samples, len(variances))) * np.sqrt(variances)
+        E = rng.standard_normal((n_samples, P.shape[0]))
+        rest = E / sqrt_mass - ((E * sqrt_mass) @ P) @ P.T
+        return self.mean_ + Z @ P.T + np.sqrt(noise) * rest
+
+    def complete(self, X, *, return_std=False):
+        """Posterior mean of every entry of ``X`` given its observed entries.
+
+        ``NaN`` marks an entry that is not observed. Under the model each row
+        is ``mean_ + P w + e`` with ``w ~ N(0, diag(v - noise))`` and ``e ~
+        N(0, noise A^-1)``; the missing entries get the mean of the Gaussian
+        conditional given the observed ones, the observed entries keep their
+        values. A row with nothing observed gets ``mean_``. For the x, y, z
+        rows of partial poses use :func:`~skrpca.poses_to_samples` with
+        ``allow_missing=True``.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Functions with ``NaN`` where a value is not observed.
+        return_std : bool, default=False
+            Also return the posterior standard deviation of each entry (0 on
+            observed entries).
+
+        Returns
+        -------
+        X_completed : ndarray of shape (n_samples, n_features)
+        X_std : ndarray of shape (n_samples, n_features)
+            Only with ``return_std=True``.
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, dtype=[np.float64], reset=False,
+                          ensure_all_finite="allow-nan")
+        variances, noise = self._model_variances()
+        mass = self.laplacian_.mass
+        # w = sqrt(variances - noise) u with u ~ N(0, I): a well-conditioned posterior.
+        PS = self.components_.T * np.sqrt(np.maximum(variances - noise, 0.0))
+        completed = X.copy()
+        std = np.zeros_like(X)
+        missing = np.isnan(X)
+        patterns, inverse = np.unique(missing, axis=0, return_inverse=True)
+        for pattern, rows in zip(patterns, _groups(inverse.ravel(), len(patterns))):
+            if not pattern.any():
+                continue
+            observed = ~pattern
+            B = PS[observed] * (mass[observed] / noise)[:, None]  # D_o^-1 P_o S
+            K = np.eye(PS.shape[1]) + PS[observed].T @ B
+            factor = scipy.linalg.cho_factor(K)
+            residual = X[np.ix_(rows, observed)] - self.mean_[observed]
+            u = scipy.linalg.cho_solve(factor, B.T @ residual.T)
+            completed[np.ix_(rows, pattern)] = self.mean_[pattern] + (PS[pattern] @ u).T
+            if return_std:
+                spread = scipy.linalg.cho_solve(factor, PS[pattern].T)
+                variance = np.einsum("ij,ji->i", PS[pattern], spread) + noise / mass[pattern]
+                std[np.ix_(rows, pattern)] = np.sqrt(np.maximum(variance, 0.0))
+        return (completed, std) if return_std else completed
 
     @property
     def _n_features_out(self):
@@ -531,7 +717,8 @@ def _dense_parts(solution):
     return values, _solvers.stack(parts), used
 
 
-def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, solver):
+def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, solver,
+                total_variance):
     """Set the fitted attributes from symmetric-frame eigenpairs."""
     components = _operators.flip_signs((Q / np.sqrt(laplacian.mass)[:, None]).T)
     estimator.components_ = components
@@ -543,6 +730,49 @@ def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, 
     estimator.n_samples_ = n_samples
     estimator.laplacian_ = laplacian
     estimator.solver_ = solver
+    estimator._total_variance = float(total_variance)
+    estimator.__dict__.pop("_noise_variance", None)
+
+
+def _noise_variance(trace, explained_variance, n_features):
+    """Mean of the discarded eigenvalues, from the trace of the regularized covariance."""
+    n_components = len(explained_variance)
+    if n_components >= n_features:
+        return 0.0
+    return max(float(trace - np.sum(explained_variance)), 0.0) / (n_features - n_components)
+
+
+def _model_variances(explained_variance, noise):
+    """The model's variances ``max(explained_variance, noise)`` and its noise, floored.
+
+    The floor keeps the density proper: a kept constant with less sample
+    variance than the remainder gets the remainder's, and a model with no
+    remainder (``noise == 0``) gets ``eps`` times its largest variance.
+    """
+    largest = max(float(np.max(explained_variance, initial=0.0)), noise, np.finfo(float).tiny)
+    noise = max(noise, np.finfo(float).eps * largest)
+    return np.maximum(explained_variance, noise), noise
+
+
+def _log_likelihood(squared, Z, variances, noise, laplacian):
+    """Gaussian log-density of rows with ``||A^(1/2)(x - mean)||^2 = squared`` and
+    coordinates ``Z`` along the components (``variances``), remainder ``noise``."""
+    n_features = laplacian.n_vertices
+    n_components = len(variances)
+    log_det = np.sum(np.log(variances)) + (n_features - n_components) * np.log(noise)
+    mahalanobis = (Z**2) @ (1.0 / variances)
+    if n_components < n_features:  # a complete basis leaves no remainder
+        captured = np.einsum("ij,ij->i", Z, Z)
+        mahalanobis += np.maximum(squared - captured, 0.0) / noise
+    return -0.5 * (n_features * np.log(2 * np.pi) + log_det + mahalanobis
+                   - laplacian._log_mass_sum())
+
+
+def _groups(labels, n_groups):
+    """Indices of each label, for labels ``0 .. n_groups - 1``."""
+    order = np.argsort(labels, kind="stable")
+    bounds = np.searchsorted(labels[order], np.arange(n_groups + 1))
+    return [order[bounds[i]:bounds[i + 1]] for i in range(n_groups)]
 
 
 def _variance_ratio(Q, G, total_variance):
@@ -551,6 +781,12 @@ def _variance_ratio(Q, G, total_variance):
     if total_variance <= 0:
         return np.zeros_like(captured)
     return captured / total_variance
+
+
+def _squared_errors(estimator, X):
+    """``sum_v mass_v (x_v - x_hat_v)^2`` of each row of ``X`` (validated here)."""
+    X = validate_data(estimator, X, dtype=[np.float64, np.float32], reset=False)
+    return (_reconstruction_residual(estimator, X) ** 2) @ estimator.laplacian_.mass
 
 
 def _reconstruction_residual(estimator, X):

@@ -12,6 +12,8 @@ from ._operators import (
     DENSE_MAX_VERTICES,
     ConvergenceError,
     PinnedFactor,
+    apply_pinv,
+    dense_pinv,
     flip_signs,
     one_blas_pool,
     project_out,
@@ -20,6 +22,11 @@ from ._operators import (
 from ._validation import check_int, check_mass, check_stiffness
 
 __all__ = ["Laplacian", "path_laplacian"]
+
+# Past DENSE_MAX_VERTICES, trace(L^+) is the sum over this many leading eigenvalues
+# and a Hutchinson estimate, with this many probes, of the rest.
+PINV_TRACE_DEFLATION = 30
+PINV_TRACE_PROBES = 64
 
 
 class Laplacian:
@@ -224,6 +231,39 @@ class Laplacian:
             return float(1.0 / values[0])
 
         return self._cached("lambda_1", compute)
+
+    def _log_mass_sum(self):
+        """``sum(log(mass))``, the log-determinant of ``A``."""
+        return self._cached("log_mass_sum", lambda: float(np.sum(np.log(self._mass))))
+
+    def _pinv_trace(self):
+        """``trace(L^+) = sum_i 1 / lambda_i`` over the nonzero eigenvalues.
+
+        Exact (from ``n_vertices`` solves) up to ``DENSE_MAX_VERTICES``
+        vertices; past that, the leading ``PINV_TRACE_DEFLATION`` eigenvalues
+        exactly and a Hutchinson estimate of the rest, ``mean_j z_j^T Pi L^+
+        Pi z_j`` over ``PINV_TRACE_PROBES`` Rademacher vectors (a fixed seed)
+        with ``Pi`` removing the leading eigenfunctions (see the user guide
+        for its accuracy).
+        """
+
+        def compute():
+            count = self.n_connected_components
+            if count == self.n_vertices:
+                return 0.0
+            if self.n_vertices <= DENSE_MAX_VERTICES:
+                return float(np.trace(dense_pinv(self)))
+            k = min(PINV_TRACE_DEFLATION, self.n_vertices - count - 2)
+            values, vectors = self.eigenbasis(count + k)
+            leading = np.sqrt(self._mass)[:, None] * vectors[:, count:]  # symmetric frame
+            rng = np.random.default_rng(0)
+            probes = rng.choice([-1.0, 1.0], size=(self.n_vertices, PINV_TRACE_PROBES))
+            probes = project_out(leading, probes)
+            with one_blas_pool("numpy"):
+                rest = np.einsum("ij,ij->", probes, apply_pinv(self, probes))
+            return float(np.sum(1.0 / values[count:]) + rest / PINV_TRACE_PROBES)
+
+        return self._cached("pinv_trace", compute)
 
     def _dense_operator(self):
         """``L = A^(-1/2) W A^(-1/2)`` as a dense array (small operators only)."""

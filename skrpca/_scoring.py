@@ -11,10 +11,9 @@ how much what it generates looks like real shapes (specificity).
 """
 
 import numpy as np
-from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted
 
-from ._estimator import RegularizedPCA
+from ._estimator import RegularizedPCA, _squared_errors
 from ._validation import check_int
 
 __all__ = ["generalization_score", "explained_variance_score", "specificity_score"]
@@ -46,8 +45,8 @@ def generalization_score(estimator, X, y=None):
     For each row ``x`` the error is ``sqrt(sum_v mass_v (x_v - x_hat_v)^2 /
     area)``, in the units of ``X`` (for coordinate functions, a length), where
     ``x_hat = inverse_transform(transform(x))``. Unlike
-    :meth:`RegularizedPCA.score` (minus the mean squared error, not
-    normalized by the area), it can be compared across surfaces.
+    :meth:`RegularizedPCA.score` (a log-likelihood), it measures the
+    reconstruction alone, in units that compare across surfaces.
 
     Parameters
     ----------
@@ -73,7 +72,7 @@ def generalization_score(estimator, X, y=None):
     True
     """
     model, X = _final_step(estimator, X)
-    squared = -model.score_samples(X)
+    squared = _squared_errors(model, X)
     return float(-np.mean(np.sqrt(np.maximum(squared, 0.0) / model.laplacian_.mass.sum())))
 
 
@@ -108,7 +107,7 @@ def explained_variance_score(estimator, X, y=None):
     True
     """
     model, X = _final_step(estimator, X)
-    residual = -model.score_samples(X).sum()
+    residual = _squared_errors(model, X).sum()
     X = np.asarray(X, dtype=np.float64)
     total = _weighted_squared_norms(X - model.mean_, model.laplacian_.mass).sum()
     if total == 0:
@@ -119,8 +118,8 @@ def explained_variance_score(estimator, X, y=None):
 def specificity_score(estimator, X, y=None, *, n_draws=200, random_state=0):
     """Minus the mean A-weighted RMS distance from model draws to the nearest row of ``X``.
 
-    Draws ``n_draws`` functions ``mean_ + z @ components_`` with
-    ``z ~ N(0, diag(explained_variance_))`` and averages, over the draws,
+    Draws ``n_draws`` functions from the model
+    (:meth:`RegularizedPCA.sample`) and averages, over the draws,
     the RMS distance (as in :func:`generalization_score`) to the closest row
     of ``X``. A specific model generates only functions like the real ones.
     Pass it to model selection with :func:`functools.partial` to change
@@ -160,9 +159,7 @@ def specificity_score(estimator, X, y=None, *, n_draws=200, random_state=0):
         raise ValueError(
             f"X must have shape (n_samples, {model.n_features_in_}), got {X.shape}."
         )
-    rng = check_random_state(random_state)
-    z = rng.standard_normal((n_draws, model.n_components_)) * np.sqrt(model.explained_variance_)
-    draws = model.mean_ + z @ model.components_
+    draws = model.sample(n_draws, random_state=random_state)
     mass = model.laplacian_.mass
     # ||d - x||_A^2 = ||d||_A^2 - 2 d^T A x + ||x||_A^2, for all pairs at once.
     squared = (_weighted_squared_norms(draws, mass)[:, None] - 2 * (draws * mass) @ X.T

@@ -17,6 +17,7 @@ from sklearn.utils import Bunch
 from ._validation import check_int
 
 __all__ = [
+    "patch_around",
     "poses_to_samples",
     "samples_to_poses",
     "pose_groups",
@@ -27,8 +28,9 @@ __all__ = [
 ]
 
 
-def _check_poses(vertices, name="vertices"):
-    """Return ``vertices`` as a finite float (n_poses, n_vertices, 3) array."""
+def _check_poses(vertices, name="vertices", allow_missing=False):
+    """Return ``vertices`` as a finite float (n_poses, n_vertices, 3) array
+    (NaN allowed with ``allow_missing``)."""
     array = np.asarray(vertices)
     if array.dtype == object or not np.issubdtype(array.dtype, np.number):
         raise TypeError(f"{name} must hold real numbers, got dtype {array.dtype}.")
@@ -43,7 +45,10 @@ def _check_poses(vertices, name="vertices"):
         raise ValueError(f"{name} must hold at least one pose and one vertex, got {array.shape}.")
     if not np.issubdtype(array.dtype, np.floating):
         array = array.astype(np.float64)
-    if not np.all(np.isfinite(array)):
+    if allow_missing:
+        if np.any(np.isinf(array)):
+            raise ValueError(f"{name} has infinite coordinates (NaN marks a missing value).")
+    elif not np.all(np.isfinite(array)):
         raise ValueError(f"{name} has NaN or infinite coordinates.")
     return array
 
@@ -62,7 +67,7 @@ def _check_weights(weights, n_vertices):
     return weights
 
 
-def poses_to_samples(vertices):
+def poses_to_samples(vertices, *, allow_missing=False):
     """Stack the coordinate functions of each pose into the rows of ``X``.
 
     Row ``3 * p + c`` of ``X`` is coordinate ``c`` (``x``, ``y``, ``z``) of
@@ -75,6 +80,10 @@ def poses_to_samples(vertices):
     ----------
     vertices : array-like of shape (n_poses, n_vertices, 3)
         One surface in several poses, with one connectivity.
+    allow_missing : bool, default=False
+        Accept ``NaN`` coordinates, which mark vertices that are not
+        observed (a partial scan): the rows then go to
+        :meth:`RegularizedPCA.complete`.
 
     Returns
     -------
@@ -100,7 +109,7 @@ def poses_to_samples(vertices):
            [ 7., 10.],
            [ 8., 11.]])
     """
-    vertices = _check_poses(vertices)
+    vertices = _check_poses(vertices, allow_missing=allow_missing)
     n_poses, n_vertices, _ = vertices.shape
     return np.ascontiguousarray(vertices.transpose(0, 2, 1)).reshape(3 * n_poses, n_vertices)
 
@@ -147,6 +156,45 @@ def samples_to_poses(X):
         )
     n_rows, n_vertices = X.shape
     return np.ascontiguousarray(X.reshape(n_rows // 3, 3, n_vertices).transpose(0, 2, 1))
+
+
+def patch_around(vertices, center, fraction=0.15):
+    """The vertices nearest to one vertex: a patch to hide from a pose.
+
+    Parameters
+    ----------
+    vertices : array-like of shape (n_vertices, 3)
+        One pose.
+    center : int
+        The vertex the patch is centred on.
+    fraction : float, default=0.15
+        The fraction of the vertices in the patch, in ``(0, 1]``.
+
+    Returns
+    -------
+    mask : ndarray of shape (n_vertices,), dtype bool
+        ``True`` on the ``ceil(fraction * n_vertices)`` vertices nearest to
+        ``center`` (Euclidean distance; ties broken by index).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import patch_around
+    >>> vertices = np.array([[0.0, 0, 0], [1, 0, 0], [3, 0, 0], [0.5, 0, 0]])
+    >>> patch_around(vertices, 0, fraction=0.5)
+    array([ True, False, False,  True])
+    """
+    vertices = _check_poses(np.asarray(vertices)[np.newaxis], "vertices")[0]
+    n_vertices = len(vertices)
+    center = check_int(center, "center", minimum=0, maximum=n_vertices - 1)
+    fraction = float(fraction)
+    if not 0 < fraction <= 1:
+        raise ValueError(f"fraction must be in (0, 1], got {fraction}.")
+    size = int(np.ceil(fraction * n_vertices))
+    distances = np.linalg.norm(vertices - vertices[center], axis=1)
+    mask = np.zeros(n_vertices, dtype=bool)
+    mask[np.argsort(distances, kind="stable")[:size]] = True
+    return mask
 
 
 def pose_groups(n_poses):

@@ -253,3 +253,36 @@ def test_python_dash_m():
         capture_output=True, text=True, check=True,
     )
     assert "--n-components" in completed.stdout and "leave-one-pose-out" in completed.stdout
+
+
+def test_completion_errors_match_a_dense_conditional(run, shape):
+    result, _ = run
+    from skrpca import patch_around
+
+    V = shape.vertices
+    laplacian = cotangent_laplacian((V[0], shape.faces))
+    mass = laplacian.mass
+    X_train = poses_to_samples(V[:2])
+    models = {"PCA": RegularizedPCA(6, mu=0.0, laplacian=laplacian, center=False),
+              "hybrid": RegularizedPCA(N_COMPONENTS, mu=result.mu, laplacian=laplacian,
+                                       center=False)}
+    centers = np.random.default_rng(0).integers(0, V.shape[1], size=3)
+    for method, model in models.items():
+        cov = model.fit(X_train).get_covariance()
+        for i, (pose, center) in enumerate(zip(V[2:], centers)):
+            hidden = patch_around(pose, center)
+            seen = ~hidden
+            if method == "PCA":
+                # No remainder (6 components for 6 rows): the conditional mean is the
+                # A-weighted least-squares fit of the visible vertices in the basis.
+                P, root = model.components_.T, np.sqrt(mass[seen])[:, None]
+                w = np.linalg.lstsq(P[seen] * root, pose[seen] * root, rcond=None)[0]
+                completed = P[hidden] @ w
+            else:  # the model's mean is 0 (center=False)
+                gain = np.linalg.solve(cov[np.ix_(seen, seen)], cov[np.ix_(seen, hidden)]).T
+                completed = gain @ pose[seen]
+            expected = rms(pose[hidden], completed, mass[hidden])
+            expected *= np.linalg.norm(np.ptp(pose[hidden], axis=0))  # rms() divides by the
+            expected /= np.linalg.norm(np.ptp(pose, axis=0))  # patch's diagonal, not the pose's
+            assert result.completion[method][i] == pytest.approx(expected, rel=1e-5)
+    assert set(result.completion) == {"LBO", "PCA", "hybrid"}

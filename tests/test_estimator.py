@@ -10,7 +10,7 @@ from sklearn.base import clone
 from sklearn.decomposition import PCA
 
 from skrpca import _solvers
-from skrpca import Laplacian, RegularizedPCA, path_laplacian
+from skrpca import Laplacian, RegularizedPCA, generalization_score, path_laplacian
 
 
 # --- an independent reference, in the generalized (p) frame -------------------------
@@ -178,12 +178,12 @@ def test_transform_and_inverse_follow_the_formulas(mesh_problem):
     np.testing.assert_allclose(Z, (Y - model.mean_) @ (mass[:, None] * model.components_.T))
     np.testing.assert_allclose(model.inverse_transform(Z), Z @ model.components_ + model.mean_)
     np.testing.assert_allclose(model.fit_transform(X), model.transform(X), atol=1e-12)
-    # The projection is idempotent, and the score is minus the A-weighted error.
+    # The projection is idempotent; generalization_score is minus its A-weighted error.
     R = model.inverse_transform(model.transform(Y))
     np.testing.assert_allclose(model.inverse_transform(model.transform(R)), R, atol=1e-10)
     errors = ((Y - R) ** 2) @ mass
-    np.testing.assert_allclose(model.score_samples(Y), -errors)
-    assert model.score(Y) == pytest.approx(-errors.mean())
+    assert generalization_score(model, Y) == pytest.approx(
+        -np.mean(np.sqrt(errors / mass.sum())))
 
 
 def test_whiten_scales_coordinates_to_unit_variance():
@@ -461,3 +461,150 @@ def test_a_fitted_default_model_is_small():
     assert model.solver_ == "dense"
     assert held < 2 * 2**20, held  # components_ alone are 160 kB
     assert model.laplacian_.nbytes < 2**20
+
+
+# --- the Gaussian model -------------------------------------------------------------
+@pytest.mark.parametrize("n_components", [2, 5, 12])
+def test_mu_zero_is_probabilistic_pca(n_components):
+    # 12 features, 60 samples: the data rank is 12.
+    rng = np.random.default_rng(30)
+    X = rng.normal(size=(60, 12)) @ rng.normal(size=(12, 12)) + rng.normal(size=12)
+    model = RegularizedPCA(n_components, mu=0.0).fit(X)
+    pca = PCA(n_components, svd_solver="full").fit(X)
+    assert model.noise_variance_ == pytest.approx(pca.noise_variance_, rel=1e-8, abs=1e-12)
+    np.testing.assert_allclose(model.score_samples(X), pca.score_samples(X), rtol=1e-8)
+    assert model.score(X) == pytest.approx(pca.score(X), rel=1e-8)
+    np.testing.assert_allclose(model.get_covariance(), pca.get_covariance(), rtol=1e-8,
+                               atol=1e-10)
+    np.testing.assert_allclose(model.get_precision(), pca.get_precision(), rtol=1e-7,
+                               atol=1e-8 * np.abs(pca.get_precision()).max())
+
+
+def small_gaussian_problem(mesh_problem=None):
+    rng = np.random.default_rng(31)
+    if mesh_problem is None:
+        t = np.linspace(0, 1, 30)
+        X = np.array([np.sin(2 * np.pi * (t - s)) for s in rng.uniform(size=8)])
+        return None, X + 0.1 * rng.normal(size=X.shape)
+    laplacian, X = mesh_problem
+    return laplacian, X + 0.01 * rng.normal(size=X.shape)
+
+
+@pytest.mark.parametrize("on_mesh", [False, True])
+@pytest.mark.parametrize("keep_constants", [True, False])
+def test_score_samples_is_the_gaussian_log_density(mesh_problem, on_mesh, keep_constants):
+    from scipy.stats import multivariate_normal
+
+    laplacian, X = small_gaussian_problem(mesh_problem if on_mesh else None)
+    model = RegularizedPCA(6, mu=0.5, laplacian=laplacian, keep_constants=keep_constants,
+                           solver="dense").fit(X)
+    cov = model.get_covariance()
+    Y = X[:3] + 0.05
+    expected = multivariate_normal(model.mean_, cov).logpdf(Y)
+    np.testing.assert_allclose(model.score_samples(Y), expected, rtol=1e-8)
+    np.testing.assert_allclose(model.get_precision() @ cov, np.eye(len(cov)), atol=1e-6)
+    op = model.covariance_operator()
+    V = np.random.default_rng(32).normal(size=(len(cov), 3))
+    np.testing.assert_allclose(op @ V, cov @ V, atol=1e-10 * np.abs(cov).max())
+
+
+def dense_noise_variance(model, laplacian, X):
+    """The mean discarded eigenvalue of the dense regularized covariance."""
+    n_features = X.shape[1]
+    Xc = X - model.mean_
+    C = Xc.T @ Xc / (len(X) - 1)
+    inv_sqrt = 1 / np.sqrt(laplacian.mass)
+    L = laplacian.stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+    sqrt_mass = np.sqrt(laplacian.mass)
+    M = (sqrt_mass[:, None] * C * sqrt_mass[None, :]
+         + model.mu * model.prior_scale_ * np.linalg.pinv(L, rcond=1e-10, hermitian=True))
+    return (np.trace(M) - model.explained_variance_.sum()) / (n_features - model.n_components_)
+
+
+def test_noise_variance_is_the_mean_discarded_eigenvalue(mesh_problem, large_mesh):
+    laplacian, X = mesh_problem
+    model = RegularizedPCA(10, mu=0.3, laplacian=laplacian).fit(X)
+    assert model.noise_variance_ == pytest.approx(dense_noise_variance(model, laplacian, X),
+                                                  rel=1e-9)
+    # Past 1000 vertices trace(W^+) is estimated: within 2% of the dense value here.
+    _, _, laplacian, X = large_mesh
+    model = RegularizedPCA(20, mu=0.3, laplacian=laplacian, center=False,
+                           random_state=0).fit(X)
+    assert model.noise_variance_ == pytest.approx(dense_noise_variance(model, laplacian, X),
+                                                  rel=0.02)
+
+
+def test_sample_has_the_model_covariance():
+    laplacian, X = small_gaussian_problem()
+    model = RegularizedPCA(5, mu=0.5, solver="dense").fit(X)
+    draws = model.sample(20000, random_state=0)
+    assert draws.shape == (20000, X.shape[1])
+    cov = model.get_covariance()
+    error = np.linalg.norm(np.cov(draws, rowvar=False) - cov) / np.linalg.norm(cov)
+    assert error < 0.05
+    np.testing.assert_allclose(draws.mean(axis=0), model.mean_, atol=0.05)
+    np.testing.assert_array_equal(model.sample(3, random_state=1),
+                                  model.sample(3, random_state=1))
+    with pytest.raises(ValueError, match="n_samples"):
+        model.sample(0)
+
+
+def dense_conditional(model, x):
+    """Posterior mean and std of the missing entries of ``x`` from ``get_covariance``."""
+    cov = model.get_covariance()
+    missing = np.isnan(x)
+    o, m = ~missing, missing
+    gain = np.linalg.solve(cov[np.ix_(o, o)], cov[np.ix_(o, m)]).T
+    mean = model.mean_[m] + gain @ (x[o] - model.mean_[o])
+    variance = np.diag(cov[np.ix_(m, m)] - gain @ cov[np.ix_(o, m)])
+    return mean, np.sqrt(variance)
+
+
+@pytest.mark.parametrize("mu, n_components", [(0.0, 3), (0.5, 8)])
+def test_complete_is_the_gaussian_conditional(mesh_problem, mu, n_components):
+    # (at mu = 0 below the data rank, 5, so that the remainder has variance)
+    laplacian, X = small_gaussian_problem(mesh_problem)
+    model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, solver="dense").fit(X)
+    rng = np.random.default_rng(33)
+    Y = X[:4] + 0.01 * rng.normal(size=X[:4].shape)
+    Y[0, :40] = np.nan
+    Y[1, rng.choice(Y.shape[1], 60, replace=False)] = np.nan
+    Y[2, :40] = np.nan  # the pattern of row 0 again
+    Y[3] = np.nan
+    full = X[4:6].copy()
+    completed, std = model.complete(np.vstack([Y, full]), return_std=True)
+    for row in range(3):
+        mean, spread = dense_conditional(model, Y[row])
+        missing = np.isnan(Y[row])
+        np.testing.assert_allclose(completed[row, missing], mean, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(std[row, missing], spread, rtol=1e-6)
+        np.testing.assert_array_equal(completed[row, ~missing], Y[row, ~missing])
+        assert np.all(std[row, ~missing] == 0)
+    np.testing.assert_allclose(completed[3], model.mean_)
+    np.testing.assert_allclose(std[3], np.sqrt(np.diag(model.get_covariance())))
+    np.testing.assert_array_equal(completed[4:], full)
+    np.testing.assert_array_equal(model.complete(Y), completed[:4])
+
+
+def test_complete_and_fit_refuse_bad_input():
+    X = np.random.default_rng(34).normal(size=(6, 20))
+    model = RegularizedPCA(3, mu=0.1).fit(X)
+    with pytest.raises(ValueError, match="20 features"):
+        model.complete(np.full((1, 19), np.nan))
+    with pytest.raises(ValueError, match="infinity"):
+        model.complete(np.full((1, 20), np.inf))
+    with pytest.raises(ValueError, match="NaN"):
+        RegularizedPCA(3).fit(np.full((6, 20), np.nan))
+
+
+def test_the_likelihood_chooses_the_number_of_modes():
+    # Five smooth modes and isotropic noise: the held-out likelihood peaks at 5.
+    from sklearn.model_selection import GridSearchCV
+
+    rng = np.random.default_rng(35)
+    t = np.linspace(0, 1, 50)
+    modes = np.array([np.cos(np.pi * k * t) for k in range(1, 6)])
+    X = (rng.normal(size=(300, 5)) * [5, 4, 3, 2.5, 2]) @ modes
+    X += rng.normal(size=X.shape)
+    search = GridSearchCV(RegularizedPCA(mu=0.0), {"n_components": list(range(1, 16))}, cv=5)
+    assert search.fit(X).best_params_ == {"n_components": 5}

@@ -52,9 +52,7 @@ def test_explained_variance_fraction(fitted):
 
 def test_specificity_is_the_distance_from_draws_to_the_nearest_row(fitted):
     model, X, mass = fitted
-    rng = np.random.RandomState(3)
-    z = rng.standard_normal((50, model.n_components_)) * np.sqrt(model.explained_variance_)
-    draws = model.mean_ + z @ model.components_
+    draws = model.sample(50, random_state=3)
     distances = np.array([[np.sqrt(((d - x) ** 2) @ mass / mass.sum()) for x in X]
                           for d in draws])
     expected = -distances.min(axis=1).mean()

@@ -304,3 +304,31 @@ def test_read_meshes_rejects(tmp_path, poses):
         read_meshes([])
     with pytest.raises(TypeError, match="single path"):
         read_meshes(str(first))
+
+
+def test_patch_around_takes_the_nearest_vertices():
+    from skrpca import patch_around
+
+    rng = np.random.default_rng(40)
+    V = rng.normal(size=(200, 3))
+    mask = patch_around(V, 7, fraction=0.1)
+    assert mask.sum() == 20 and mask[7]
+    distances = np.linalg.norm(V - V[7], axis=1)
+    assert distances[mask].max() <= distances[~mask].min()
+    assert patch_around(V, 0, fraction=1.0).all()
+    with pytest.raises(ValueError, match=r"fraction must be in \(0, 1\]"):
+        patch_around(V, 0, fraction=0.0)
+    with pytest.raises(ValueError, match="center"):
+        patch_around(V, 200)
+
+
+def test_poses_to_samples_with_missing_vertices():
+    V = np.arange(12.0).reshape(2, 2, 3)
+    V[1, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        poses_to_samples(V)
+    X = poses_to_samples(V, allow_missing=True)
+    assert np.isnan(X[3:, 0]).all() and not np.isnan(X[:3]).any()
+    V[1, 1, 0] = np.inf
+    with pytest.raises(ValueError, match="infinite coordinates"):
+        poses_to_samples(V, allow_missing=True)
