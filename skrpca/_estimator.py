@@ -76,7 +76,12 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         connected component, the null space of ``W``) first in the basis
         and solve for the remaining components on their ``A``-orthogonal
         complement. This is the limit of the proper prior ``(W + eps A)^-1``
-        as ``eps -> 0``; it makes large ``mu`` give exactly the leading
+        as ``eps -> 0``, in which the constants have unbounded prior variance
+        and are ranked by the sample variance they hold: on a surface in
+        several pieces the kept constants are the leading eigenvectors of
+        the covariance restricted to the locally constant functions
+        (combinations of the pieces' indicators). It makes large ``mu`` give
+        exactly the leading
         Laplace-Beltrami eigenfunctions, constant included. ``False`` uses
         the pseudo-inverse as written in the paper: the constants get zero
         prior variance, and at large ``mu`` translations of the samples can
@@ -129,14 +134,23 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     components_ : ndarray of shape (n_components_, n_features)
         The basis, one function per row, ``A``-orthonormal:
         ``components_ @ (mass[:, None] * components_.T)`` is the identity.
-        The entry of largest magnitude of each row is positive.
+        The entry of largest magnitude of each row is positive (of entries
+        tied in magnitude to 1e-6, the first).
 
     explained_variance_ : ndarray of shape (n_components_,)
-        For the kept constants (first, when ``keep_constants`` and
-        ``mu > 0``): the sample variance along them (their prior variance
-        is unbounded). For the others: the eigenvalues ``sigma`` of the
+        For the ``n_constants_`` kept constants (first): the sample
+        variance along them, in decreasing order (their prior variance is
+        unbounded). For the others: the eigenvalues ``sigma`` of the
         problem, in decreasing order, i.e. the sample variance plus
-        ``mu * s`` times the prior variance along each component.
+        ``mu * s`` times the prior variance along each component. So the
+        whole array is not sorted when constants are kept: a scree plot or
+        a cumulative sum of ``explained_variance_ratio_`` should start after
+        ``n_constants_``, or sort.
+
+    n_constants_ : int
+        Number of leading components that are kept constants:
+        ``min(n_components_, n_connected_components)`` when
+        ``keep_constants`` and ``mu > 0``, else 0.
 
     explained_variance_ratio_ : ndarray of shape (n_components_,)
         Fraction of the total sample variance (``trace(A C)``) that lies
@@ -730,6 +744,9 @@ def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, 
     estimator.n_samples_ = n_samples
     estimator.laplacian_ = laplacian
     estimator.solver_ = solver
+    kept = estimator.mu > 0 and estimator.keep_constants
+    estimator.n_constants_ = min(components.shape[0], laplacian.n_connected_components) if (
+        kept) else 0
     estimator._total_variance = float(total_variance)
     estimator.__dict__.pop("_noise_variance", None)
 

@@ -224,12 +224,24 @@ def one_blas_pool(keep):
                     lib.set_num_threads(threads)
 
 
+# Entries within this fraction of a row's largest magnitude count as tied for it.
+SIGN_TIE_RTOL = 1e-6
+
+
 def flip_signs(rows):
-    """Flip each row of ``rows`` (in place) so that its entry of largest magnitude is positive."""
+    """Flip each row of ``rows`` (in place) so that its leading entry is positive.
+
+    The leading entry is the first, in index order, of the entries whose
+    magnitude is within ``SIGN_TIE_RTOL`` of the row's largest: the rule
+    does not depend on rounding where entries tie in magnitude, as the
+    mirror-image entries of an antisymmetric mode do.
+    """
     if rows.size == 0:
         return rows
-    index = np.arange(rows.shape[0])
-    signs = np.sign(rows[index, np.argmax(np.abs(rows), axis=1)])
+    magnitude = np.abs(rows)
+    largest = magnitude.max(axis=1, keepdims=True)
+    leading = np.argmax(magnitude >= (1 - SIGN_TIE_RTOL) * largest, axis=1)
+    signs = np.sign(rows[np.arange(rows.shape[0]), leading])
     signs[signs == 0] = 1.0
     rows *= signs[:, None]
     return rows

@@ -466,9 +466,13 @@ def solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, la
         if not keep_constants:
             values, vectors, used = eig(G, t, n_wanted, None)
             return values, [vectors], used
+        # The limit of the proper prior (W + eps A)^-1 as eps -> 0: the constants come
+        # first, as the leading eigenvectors of the covariance within their span.
         n_const = min(null.shape[1], n_wanted)
-        kept = null[:, :n_const]
-        kept_values = np.einsum("ij,ij->j", kept, G @ (G.T @ kept))
+        NG = null.T @ G
+        kept_values, rotation = np.linalg.eigh(NG @ NG.T)
+        kept_values = kept_values[::-1][:n_const]
+        kept = null @ rotation[:, ::-1][:, :n_const]
         if n_wanted == n_const:
             return kept_values, [kept], label
         values, vectors, used = eig(G, t, n_wanted - n_const, null)

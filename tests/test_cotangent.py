@@ -22,7 +22,9 @@ SPHERE_EIGENVALUES = np.repeat([2.0, 6.0, 12.0, 20.0], [3, 5, 7, 9])
 
 def sphere_spectrum_error(lap):
     """Mean relative error of the first 24 nonzero eigenvalues against l (l + 1)."""
-    values = eigsh(lap.stiffness, 25, M=sp.diags(lap.mass), sigma=-1e-8, which="LM")[0]
+    v0 = np.random.default_rng(0).uniform(-1, 1, lap.n_vertices)  # a fixed start
+    values = eigsh(lap.stiffness, 25, M=sp.diags(lap.mass), sigma=-1e-8, which="LM",
+                   v0=v0)[0]
     values = np.sort(values)[1:]
     return np.mean(np.abs(values - SPHERE_EIGENVALUES) / SPHERE_EIGENVALUES)
 

@@ -608,3 +608,73 @@ def test_the_likelihood_chooses_the_number_of_modes():
     X += rng.normal(size=X.shape)
     search = GridSearchCV(RegularizedPCA(mu=0.0), {"n_components": list(range(1, 16))}, cv=5)
     assert search.fit(X).best_params_ == {"n_components": 5}
+
+
+# --- surfaces in several pieces ------------------------------------------------------
+@pytest.fixture(scope="module")
+def three_spheres():
+    """Three disjoint spheres of radii 1, 0.5 and 0.25, and data that move them apart."""
+    from conftest import bumpy, icosphere
+
+    parts, faces, offset = [], [], 0
+    for k, (radius, level) in enumerate([(1.0, 2), (0.5, 1), (0.25, 1)]):
+        V, F = icosphere(level)
+        parts.append(bumpy(V, seed=k) * radius + 3.0 * k)
+        faces.append(F + offset)
+        offset += len(V)
+    V, F = np.vstack(parts), np.vstack(faces)
+    laplacian = igl_laplacian(V, F)
+    rng = np.random.default_rng(36)
+    labels = laplacian.component_labels
+    # The large sphere moves least: vertex order is not the order of the variances.
+    spread = np.array([0.1, 2.0, 1.0])[labels]
+    X = np.vstack([V[:, 0] + rng.normal(size=3)[labels] * spread
+                   + 0.05 * rng.normal(size=len(V)) for _ in range(6)])
+    return laplacian, X
+
+
+def proper_prior_limit(laplacian, X, mu, n_components, eps=1e-6):
+    """Leading eigenpairs of ``G G^T + t (L + eps I)^-1``, the proper prior, densely."""
+    model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, solver="dense").fit(X)
+    sqrt_mass = np.sqrt(laplacian.mass)
+    G = ((X - X.mean(axis=0)) * sqrt_mass).T / np.sqrt(len(X) - 1)
+    L = laplacian.stiffness.toarray() / np.outer(sqrt_mass, sqrt_mass)
+    t = mu * model.prior_scale_
+    M = G @ G.T + t * np.linalg.inv(L + eps * np.eye(len(L)))
+    values, vectors = np.linalg.eigh(M)
+    components = (vectors[:, ::-1][:, :n_components] / sqrt_mass[:, None]).T
+    return model, components, G
+
+
+@pytest.mark.parametrize("n_components", [2, 3, 5])
+def test_kept_constants_are_the_limit_of_the_proper_prior(three_spheres, n_components):
+    laplacian, X = three_spheres
+    model, reference, G = proper_prior_limit(laplacian, X, 0.1, n_components)
+    assert model.n_constants_ == min(n_components, 3)
+    # The same functions (up to sign), in the same order, to first order in eps.
+    overlap = np.abs(np.sum(model.components_ * laplacian.mass * reference, axis=1))
+    np.testing.assert_allclose(overlap, 1.0, atol=1e-3)
+    # The kept constants carry the sample variance along them, in decreasing order.
+    kept = model.components_[:model.n_constants_]
+    sample_variance = np.sum(((kept * laplacian.mass) @ (X - X.mean(axis=0)).T) ** 2,
+                             axis=1) / (len(X) - 1)
+    np.testing.assert_allclose(model.explained_variance_[:model.n_constants_], sample_variance,
+                               rtol=1e-10)
+    assert np.all(np.diff(model.explained_variance_[:model.n_constants_]) <= 0)
+    assert model.explained_variance_ratio_[0] > 0.5  # not an indicator of a still piece
+
+
+def test_signs_do_not_depend_on_rounding_for_antisymmetric_modes():
+    lap = path_laplacian(40)
+    x = np.linspace(-1, 1, 40)
+    X = np.array([np.sin(np.pi * x) * a + np.cos(np.pi * x / 2) * b
+                  for a, b in np.random.default_rng(37).normal(size=(6, 2))])
+    for solver in ["dense", "arpack"]:
+        model = RegularizedPCA(6, mu=0.5, laplacian=lap, solver=solver, random_state=0).fit(X)
+        rows = model.components_
+        magnitude = np.abs(rows)
+        first = np.argmax(magnitude >= (1 - 1e-6) * magnitude.max(axis=1, keepdims=True), axis=1)
+        assert np.all(rows[np.arange(len(rows)), first] > 0)
+        if solver == "dense":
+            dense = rows
+    np.testing.assert_allclose(rows, dense, atol=1e-6)

@@ -99,7 +99,12 @@ def test_eigenbasis_is_the_known_spectrum(n_vertices):
     dct = np.cos(np.pi * np.outer(i + 0.5, k) / n_vertices)
     dct /= np.linalg.norm(dct, axis=0)
     np.testing.assert_allclose(np.abs(np.sum(dct * vectors, axis=0)), 1.0, atol=1e-8)
-    assert np.all(vectors[np.argmax(np.abs(vectors), axis=0), k] > 0)
+    # Signs: of the entries tied for the largest magnitude (the two ends of a DCT
+    # mode), the first is positive.
+    magnitude = np.abs(vectors)
+    first = np.argmax(magnitude >= (1 - 1e-6) * magnitude.max(axis=0), axis=0)
+    assert np.all(vectors[first, k] > 0)
+    assert np.all(vectors[0, k] > 0)  # the chain's modes peak at both ends
     with pytest.raises(ValueError, match="read-only"):
         vectors[0, 0] = 1.0
     smaller_values, smaller = lap.eigenbasis(3)  # from the cached set

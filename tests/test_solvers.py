@@ -243,8 +243,11 @@ def test_solve_problem_places_the_kept_constants_first(two_spheres):
         laplacian, G, 1.0, 5, mu_zero=False, keep_constants=True, eig=eig, label="dense")
     Q = _solvers.stack(parts)
     null = laplacian._null_basis()
-    np.testing.assert_array_equal(Q[:, :2], null)
-    np.testing.assert_allclose(values[:2], np.sum((null.T @ G) ** 2, axis=1))
+    # The constants first: the leading eigenvectors of the covariance on their span.
+    np.testing.assert_allclose(null @ (null.T @ Q[:, :2]), Q[:, :2], atol=1e-12)
+    within = np.linalg.eigvalsh((null.T @ G) @ (null.T @ G).T)[::-1]
+    np.testing.assert_allclose(values[:2], within, rtol=1e-12)
+    np.testing.assert_allclose(Q[:, :2].T @ G @ G.T @ Q[:, :2], np.diag(within), atol=1e-10)
     M = dense_operator(laplacian, G, 1.0, null)
     np.testing.assert_allclose(values[2:], leading(M, 3, null), rtol=1e-10)
     assert used == "dense"
