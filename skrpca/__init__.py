@@ -11,6 +11,7 @@ and back, and ``skrpca.datasets`` holds pose sets to try it on.
 from ._cotangent import cotangent_laplacian
 from ._cv import RegularizedPCACV
 from ._estimator import RegularizedPCA
+from ._io import write_mesh
 from ._knn import knn_laplacian
 from ._laplacian import Laplacian, path_laplacian
 from ._scoring import explained_variance_score, generalization_score, specificity_score
@@ -46,6 +47,7 @@ __all__ = [
     "relative_rms_error",
     "read_mesh",
     "read_meshes",
+    "write_mesh",
     "plot_mesh",
     "datasets",
     "generalization_score",

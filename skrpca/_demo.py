@@ -16,6 +16,7 @@ import numpy as np
 from sklearn.model_selection import LeaveOneGroupOut
 from sklearn.utils import Bunch
 
+from ._io import write_mesh
 from ._shapes import (
     patch_around,
     pose_groups,
@@ -266,7 +267,9 @@ def run_demo(
         Rigidly align every pose to the first training pose first
         (:func:`~skrpca.procrustes_align`, weighted by its vertex areas).
     output : path-like or None, default="skrpca-demo"
-        Folder for ``errors.csv`` and the figures; ``None`` writes nothing.
+        Folder for ``errors.csv``, the figures, and ``meshes/``: each test
+        pose's reconstruction by each method as a PLY mesh with the error per
+        vertex (a scalar property ``error``); ``None`` writes nothing.
     figures : bool, default=True
         Draw the PNG figures (needs matplotlib; skipped with a message
         when it is not installed).
@@ -438,6 +441,10 @@ def run_demo(
         folder = Path(output)
         folder.mkdir(parents=True, exist_ok=True)
         result.files.append(_write_csv(result, folder / "errors.csv"))
+        reconstructed = {"LBO": _project(lbo, mass, X_test), "PCA": _reconstruct(pca, X_test),
+                         "hybrid": reconstructions["hybrid"]}
+        result.files += _write_meshes(folder / "meshes", test_names, test_poses, data.faces,
+                                      reconstructed)
         if figures:
             tic = time.perf_counter()
             try:
@@ -447,18 +454,31 @@ def run_demo(
             except ImportError as exc:
                 _print(verbose, f"figures skipped: {exc}")
             else:
-                reconstructions["LBO"] = _project(lbo, mass, X_test)
-                reconstructions["PCA"] = _reconstruct(pca, X_test)
-                shown = {m: samples_to_poses(r) for m, r in reconstructions.items()}
+                shown = {m: samples_to_poses(r) for m, r in reconstructed.items()}
                 view = data.view or _default_view(vertices[train_idx[0]])
                 result.files += _draw(result, train_poses, test_poses, shown, data.faces, view,
                                       folder)
                 timings["figures"] = time.perf_counter() - tic
                 _print(verbose, f"figures: {timings['figures']:.1f} s")
-        _print(verbose, "wrote " + ", ".join(str(path) for path in result.files))
+        meshes = [path for path in result.files if path.suffix == ".ply"]
+        others = [str(path) for path in result.files if path.suffix != ".ply"]
+        _print(verbose, "wrote " + ", ".join(others) + f" and {len(meshes)} meshes (PLY, "
+                        f"with the error per vertex) in {folder / 'meshes'}")
     timings["total"] = time.perf_counter() - started
     _print(verbose, f"done in {timings['total']:.1f} s")
     return result
+
+
+def _write_meshes(folder, names, poses, faces, reconstructed):
+    """Each test pose's reconstruction by each method, as PLY with the per-vertex error."""
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for method, X in reconstructed.items():
+        for name, pose, approx in zip(names, poses, samples_to_poses(X)):
+            error = np.linalg.norm(approx - pose, axis=1) / np.linalg.norm(np.ptp(pose, axis=0))
+            paths.append(write_mesh(folder / f"{name}-{method}.ply", approx, faces, error,
+                                    name="error"))
+    return paths
 
 
 def _write_csv(result, path):

@@ -111,8 +111,16 @@ def test_hybrid_represents_new_poses_better_than_either_basis(run):
     assert means["hybrid"] < 0.65 * means["PCA"]
 
 
-def test_files_written(run):
+def test_files_written(run, shape):
     result, folder = run
+    from skrpca import read_mesh
+
+    meshes = sorted((folder / "meshes").glob("*.ply"))
+    assert [p.name for p in meshes] == sorted(
+        f"{name}-{method}.ply" for name in result.test_names for method in ["LBO", "PCA", "hybrid"])
+    vertices, faces = read_mesh(folder / "meshes" / "pose-2-hybrid.ply")
+    np.testing.assert_array_equal(faces, shape.faces)
+    assert vertices.shape == shape.vertices[0].shape
     with open(folder / "errors.csv") as stream:
         rows = list(csv.reader(stream))
     assert rows[0] == ["pose", "LBO error", "PCA error", "hybrid error"]
@@ -147,7 +155,7 @@ def test_figures_skipped_without_matplotlib(shape, tmp_path, monkeypatch, capsys
         shape, n_components=10, mu_grid=[1.0], output=tmp_path, test=["pose-4"]
     )
     assert "figures skipped: plotting needs matplotlib" in capsys.readouterr().out
-    assert [path.name for path in result.files] == ["errors.csv"]
+    assert [path.name for path in result.files if path.suffix != ".ply"] == ["errors.csv"]
 
 
 def test_align_option_removes_a_rigid_motion(shape):
