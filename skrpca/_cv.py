@@ -20,6 +20,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from . import _solvers
 from ._estimator import (
     RegularizedPCA,
+    _Log,
     _check_laplacian,
     _log_likelihood,
     _model_variances,
@@ -98,6 +99,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     random_state : int, RandomState instance or None, default=None
         Seeds the random functions of the Krylov basis and ARPACK's start
         vectors.
+    verbose : int, default=0
+        0 prints nothing; 1 prints the stages with their times (the
+        factorization, ``lambda_1``, the Krylov basis, the grid, the refit);
+        2 also each fold and ``mu``, and the solvers' progress.
 
     Attributes
     ----------
@@ -178,6 +183,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         "solver": [StrOptions({"auto", "dense", "arpack", "krylov"})],
         "tol": [Interval(Real, 0, None, closed="left")],
         "random_state": ["random_state"],
+        "verbose": ["verbose"],
     }
 
     def __init__(
@@ -195,6 +201,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         solver="auto",
         tol=0.0,
         random_state=None,
+        verbose=0,
     ):
         self.n_components = n_components
         self.mus = mus
@@ -208,12 +215,13 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         self.solver = solver
         self.tol = tol
         self.random_state = random_state
+        self.verbose = verbose
 
-    def _model(self, mu, n_components):
+    def _model(self, mu, n_components, verbose=0):
         return RegularizedPCA(
             n_components, mu=mu, laplacian=self.laplacian, center=self.center,
             keep_constants=self.keep_constants, whiten=self.whiten, solver=self.solver,
-            tol=self.tol, random_state=self.random_state)
+            tol=self.tol, random_state=self.random_state, verbose=verbose)
 
     def _check_grid(self, n_features):
         ns = np.asarray(self.n_components).ravel()
@@ -258,17 +266,22 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         splits = list(check_cv(self.cv).split(X, None, groups))
         scorer = None if self.scoring is None else check_scoring(
             self._model(mus[0], ns[0]), scoring=self.scoring)
-        grid = _Grid(self, laplacian, X, n_max)
+        log = _Log(type(self).__name__, self.verbose)
+        log.operator(laplacian)
+        with log.stage(lambda: f"set-up ({grid.solver})"):
+            grid = _Grid(self, laplacian, X, n_max)
 
         candidates = [(mu, n) for mu in mus for n in ns]
         scores, fit_times, score_times = {}, np.zeros((len(splits), len(candidates))), None
         score_times = np.zeros_like(fit_times)
+        tic_grid = time.perf_counter()
         for k, (train, test) in enumerate(splits):
             prepared = _prepare(X[train], laplacian, self.center)
             for i, mu in enumerate(mus):
                 tic = time.perf_counter()
                 solution = grid.solve(prepared, train, mu, n_max)
                 elapsed = time.perf_counter() - tic
+                log(f"fold {k}, mu = {mu:g}: {elapsed:.2f} s ({solution[2]})", level=2)
                 columns = slice(i * len(ns), (i + 1) * len(ns))
                 fit_times[k, columns] = elapsed
                 tic = time.perf_counter()
@@ -277,6 +290,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
                     scores.setdefault(name, np.zeros_like(fit_times))[k, columns] = values
                 score_times[k, columns] = (time.perf_counter() - tic) / len(ns)
 
+        log(f"{len(splits)} folds x {len(mus)} mu x {len(ns)} n_components: "
+            f"{time.perf_counter() - tic_grid:.2f} s")
         self.cv_results_ = _results(candidates, scores, fit_times, score_times)
         self.n_splits_ = len(splits)
         self.solver_ = grid.label
@@ -295,10 +310,12 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             self.mu_, self.n_components_ = candidates[self.best_index_]
             self.best_params_ = {"mu": self.mu_, "n_components": self.n_components_}
         if self.refit is not False and refit_name is not None:
-            best = self._model(self.mu_, self.n_components_)
+            best = self._model(self.mu_, self.n_components_, self.verbose)
             prepared = _prepare(X, laplacian, self.center)
-            values, Q, used = grid.dense(
-                grid.solve(prepared, np.arange(n_samples), self.mu_, self.n_components_))
+            with log.stage(lambda: f"refit, mu = {self.mu_:g}, {self.n_components_} "
+                                   f"components ({used})"):
+                values, Q, used = grid.dense(
+                    grid.solve(prepared, np.arange(n_samples), self.mu_, self.n_components_))
             _, G, total, scale = prepared
             best.n_features_in_ = n_features
             if hasattr(self, "feature_names_in_"):
@@ -410,10 +427,11 @@ class _Grid:
             start = _solvers.krylov_start(laplacian, rows, _solvers.N_RANDOM, self.rng)
             self.basis = _solvers.KrylovBasis(
                 laplacian, start, constants=search.keep_constants,
-                capacity=_solvers.krylov_capacity(n_features, n_max), rows=rows)
+                capacity=_solvers.krylov_capacity(n_features, n_max), rows=rows,
+                verbose=search.verbose)
         self.selection = None
         self.eig = _single_fit_eig(laplacian, None, search.tol, self.rng,
-                                   search.keep_constants)
+                                   search.keep_constants, verbose=search.verbose)
 
     def _eig(self, G, t, n, forced):
         if self.basis is not None and n < self.laplacian.n_vertices - 1:

@@ -1,5 +1,7 @@
 """The RegularizedPCA estimator."""
 
+import contextlib
+import time
 from numbers import Integral, Real
 
 import numpy as np
@@ -128,6 +130,12 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     random_state : int, RandomState instance or None, default=None
         Seeds the start vector of ARPACK and the random functions of
         ``"krylov"``. Pass an int for reproducible output across calls.
+
+    verbose : int, default=0
+        0 prints nothing; 1 prints each stage of a fit with its time (the
+        factorization, ``lambda_1``, the eigen solve); 2 also the progress of
+        the iterative solvers (operator applications of ARPACK, basis sizes
+        and residual checks of ``"krylov"``).
 
     Attributes
     ----------
@@ -278,6 +286,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         "solver": [StrOptions({"auto", "dense", "arpack", "krylov"})],
         "tol": [Interval(Real, 0, None, closed="left")],
         "random_state": ["random_state"],
+        "verbose": ["verbose"],
     }
 
     def __init__(
@@ -292,6 +301,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         solver="auto",
         tol=0.0,
         random_state=None,
+        verbose=0,
     ):
         self.n_components = n_components
         self.mu = mu
@@ -302,6 +312,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         self.solver = solver
         self.tol = tol
         self.random_state = random_state
+        self.verbose = verbose
 
     # --- fitting -----------------------------------------------------------------
     @_fit_context(prefer_skip_nested_validation=True)
@@ -347,10 +358,13 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         n_samples, n_features = X.shape
         laplacian = _check_laplacian(self.laplacian, n_features)
         n_wanted = self._check_n_components(n_samples, n_features)
+        log = _Log(type(self).__name__, self.verbose)
+        log.operator(laplacian)
         mean, G, total_variance, scale = _prepare(X, laplacian, self.center)
         t = self.mu * scale
         eig = _single_fit_eig(laplacian, G, self.tol,
-                              check_random_state(self.random_state), self.keep_constants)
+                              check_random_state(self.random_state), self.keep_constants,
+                              verbose=self.verbose)
 
         def solve(n):
             solver = _solvers.choose_solver(n_features, n, self.solver)
@@ -359,7 +373,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 keep_constants=self.keep_constants, eig=lambda *a: eig(solver, *a),
                 label=solver)
 
-        values, Q, used = _dense_parts(solve(n_wanted))
+        with log.stage(lambda: f"eigen solve, {n_wanted} components ({used})"):
+            values, Q, used = _dense_parts(solve(n_wanted))
         ratio = _variance_ratio(Q, G, total_variance)
         if isinstance(self.n_components, float):
             # Grow the basis until its span holds the requested fraction (or is complete).
@@ -699,7 +714,33 @@ def _prepare(X, laplacian, center):
     return mean, G, float(data_values.sum()), float(scale)
 
 
-def _single_fit_eig(laplacian, data, tol, rng, keep_constants):
+class _Log:
+    """Stage timings of a fit, printed in scikit-learn's ``verbose`` style."""
+
+    def __init__(self, name, verbose):
+        self.name, self.verbose = name, verbose
+
+    def __call__(self, message, level=1):
+        if self.verbose >= level:
+            print(f"[{self.name}] {message}", flush=True)
+
+    @contextlib.contextmanager
+    def stage(self, describe, level=1):
+        tic = time.perf_counter()
+        yield
+        if self.verbose >= level:
+            self(f"{describe()}: {time.perf_counter() - tic:.2f} s", level)
+
+    def operator(self, laplacian):
+        """Factor the operator and compute ``lambda_1``, saying what was cached."""
+        for key, what, compute in (("factor", "factorization", laplacian._factor),
+                                   ("lambda_1", "lambda_1", laplacian._lambda_1)):
+            cached = key in laplacian._cache
+            with self.stage(lambda: what + (" (cached on the Laplacian)" if cached else "")):
+                compute()
+
+
+def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
     """The eigen solver of one fit: ``eig(solver, G, t, n, forced)``."""
     n_vertices = laplacian.n_vertices
     state = {}
@@ -716,12 +757,13 @@ def _single_fit_eig(laplacian, data, tol, rng, keep_constants):
                 start = _solvers.krylov_start(laplacian, data, _solvers.N_RANDOM, rng)
                 state["basis"] = _solvers.KrylovBasis(
                     laplacian, start, constants=keep_constants,
-                    capacity=_solvers.krylov_capacity(n_vertices, n))
+                    capacity=_solvers.krylov_capacity(n_vertices, n), verbose=verbose)
             result = state["basis"].solve(G, t, n, forced, tol)
             if result is not None:
                 return (*result, "krylov")
         v0 = rng.uniform(-1, 1, n_vertices)
-        return (*_solvers.solve_arpack(laplacian, G, t, n, forced, tol=tol, v0=v0), "arpack")
+        return (*_solvers.solve_arpack(laplacian, G, t, n, forced, tol=tol, v0=v0,
+                                       verbose=verbose), "arpack")
 
     return eig
 

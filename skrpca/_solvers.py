@@ -21,7 +21,7 @@ and null basis) and keep nothing.
 
 import numpy as np
 import scipy.linalg
-from scipy.sparse.linalg import ArpackNoConvergence, eigsh
+from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
 from ._operators import (
     DENSE_MAX_VERTICES,
@@ -95,13 +95,14 @@ def solve_dense(laplacian, G, t, n_components, forced=None):
     return _descending(values, vectors)
 
 
-def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None):
+def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None, verbose=0):
     """Leading eigenpairs by implicitly restarted Lanczos (ARPACK).
 
     The operator is applied matrix-free: one solve with the pinned
     factorization and two thin products per iteration. Same parameters and
     returns as :func:`solve_dense`, plus ARPACK's tolerance ``tol`` (0 means
-    machine precision) and start vector ``v0``.
+    machine precision), start vector ``v0``, and ``verbose`` (2 prints the
+    number of operator applications).
 
     Raises
     ------
@@ -118,6 +119,15 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
     if t > 0:
         laplacian._factor()  # factor before the iteration starts
     op = regularized_operator(laplacian, G, t, forced)
+    applications = [0]
+    if verbose >= 2:
+        inner = op
+
+        def counted(v):
+            applications[0] += 1 if v.ndim == 1 else v.shape[1]
+            return inner @ v
+
+        op = LinearOperator(inner.shape, matvec=counted, matmat=counted, dtype=np.float64)
     if v0 is not None:
         v0 = project_out(forced, v0[:, None])[:, 0]
     ncv = min(n_vertices - n_forced, max(2 * n_components + 1, 20))
@@ -129,6 +139,9 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
             f"ARPACK did not converge for {n_components} eigenpairs "
             f"({len(exc.eigenvalues)} converged); raise tol or use solver='dense'."
         ) from exc
+    if verbose >= 2:
+        print(f"[ARPACK] {n_components} pairs, ncv={ncv}: {applications[0]} operator "
+              f"applications", flush=True)
     return _descending(values, project_out(forced, vectors))
 
 
@@ -192,10 +205,13 @@ class KrylovBasis:
         Data (symmetric frame) inside ``span start`` whose coordinates
         ``B^T rows`` the basis keeps, so that problems whose ``G`` is a
         :class:`RowSelection` of them cost no product with ``B``.
+    verbose : int, default=0
+        2 prints each residual check.
     """
 
-    def __init__(self, laplacian, start, *, constants, capacity, rows=None):
+    def __init__(self, laplacian, start, *, constants, capacity, rows=None, verbose=0):
         self.laplacian = laplacian
+        self.verbose = verbose
         self.null = laplacian._null_basis() if constants else None
         n_vertices = laplacian.n_vertices
         n_null = 0 if self.null is None else self.null.shape[1]
@@ -347,7 +363,11 @@ class KrylovBasis:
         if outside:
             bound += outside * np.linalg.norm(C.T @ coefficients, axis=0)
         top = max(abs(theta[0]), np.finfo(float).tiny)
-        if np.all(bound <= tol * np.abs(theta) + 1e-13 * top):
+        allowed = tol * np.abs(theta) + 1e-13 * top
+        if self.verbose >= 2:
+            print(f"[Krylov] {p} vectors, {n_components} pairs: largest residual bound "
+                  f"{np.max(bound / allowed):.2g} x the tolerance", flush=True)
+        if np.all(bound <= allowed):
             return theta, coefficients
         return None
 

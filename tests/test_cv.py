@@ -181,3 +181,12 @@ def test_a_laplacian_of_another_size_is_refused():
     X = np.random.default_rng(7).normal(size=(9, 30))
     with pytest.raises(ValueError, match="the laplacian has 31 vertices"):
         RegularizedPCACV((2,), (0.1,), laplacian=path_laplacian(31)).fit(X)
+
+
+def test_verbose_prints_the_stages(capsys):
+    X = np.random.default_rng(8).normal(size=(9, 30))
+    RegularizedPCACV((2, 3), (0.0, 0.1), cv=3, verbose=2).fit(X)
+    out = capsys.readouterr().out
+    for stage in ["factorization", "lambda_1", "set-up (dense)", "fold 2, mu = 0.1",
+                  "3 folds x 2 mu x 2 n_components", "refit"]:
+        assert f"[RegularizedPCACV] {stage}" in out

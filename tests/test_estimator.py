@@ -678,3 +678,20 @@ def test_signs_do_not_depend_on_rounding_for_antisymmetric_modes():
         if solver == "dense":
             dense = rows
     np.testing.assert_allclose(rows, dense, atol=1e-6)
+
+
+def test_verbose_prints_the_stages(capsys):
+    X = np.random.default_rng(38).normal(size=(6, 1200))
+    lap = path_laplacian(1200)
+    RegularizedPCA(5, mu=0.1, laplacian=lap, random_state=0).fit(X)
+    assert capsys.readouterr().out == ""
+    RegularizedPCA(5, mu=0.1, laplacian=lap, random_state=0, verbose=1).fit(X)
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split(":")[0] for line in lines] == [
+        "[RegularizedPCA] factorization (cached on the Laplacian)",
+        "[RegularizedPCA] lambda_1 (cached on the Laplacian)",
+        "[RegularizedPCA] eigen solve, 5 components (arpack)"]
+    RegularizedPCA(5, mu=0.1, laplacian=lap, solver="arpack", random_state=0, verbose=2).fit(X)
+    assert "operator applications" in capsys.readouterr().out
+    RegularizedPCA(5, mu=0.1, laplacian=lap, solver="krylov", random_state=0, verbose=2).fit(X)
+    assert "x the tolerance" in capsys.readouterr().out
