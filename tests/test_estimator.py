@@ -695,3 +695,65 @@ def test_verbose_prints_the_stages(capsys):
     assert "operator applications" in capsys.readouterr().out
     RegularizedPCA(5, mu=0.1, laplacian=lap, solver="krylov", random_state=0, verbose=2).fit(X)
     assert "x the tolerance" in capsys.readouterr().out
+
+
+# --- properties on random small meshes ----------------------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+def random_surface(seed, n_vertices):
+    """A random height field over a Delaunay triangulation of random points."""
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(size=(n_vertices, 2))
+    F = Delaunay(xy).simplices
+    V = np.column_stack([xy, 0.3 * np.sin(3 * xy[:, 0]) * np.cos(2 * xy[:, 1])])
+    X = rng.normal(size=(5, n_vertices)) + np.sin(4 * V[:, 0])
+    return V, F, X
+
+
+def fit_on(V, F, X, mu):
+    from skrpca import cotangent_laplacian
+
+    laplacian = cotangent_laplacian((V, F))
+    return RegularizedPCA(4, mu=mu, laplacian=laplacian, solver="dense").fit(X), laplacian
+
+
+def same_up_to_sign(A, B, atol):
+    signs = np.sign(np.sum(A * B, axis=1))[:, None]
+    np.testing.assert_allclose(A, signs * B, atol=atol)
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), n_vertices=st.integers(12, 60),
+       mu=st.sampled_from([0.0, 0.3, 5.0]))
+def test_properties_on_random_meshes(seed, n_vertices, mu):
+    V, F, X = random_surface(seed, n_vertices)
+    model, laplacian = fit_on(V, F, X, mu)
+    mass = laplacian.mass
+    P = model.components_
+    np.testing.assert_allclose(P @ (mass[:, None] * P.T), np.eye(len(P)), atol=1e-8)
+    R = model.inverse_transform(model.transform(X))
+    np.testing.assert_allclose(model.inverse_transform(model.transform(R)), R, atol=1e-8)
+    scale = max(np.abs(P).max(), 1.0)
+    # Relabelling the vertices (V and F together) relabels the components.
+    perm = np.random.default_rng(seed).permutation(n_vertices)
+    inverse = np.argsort(perm)
+    relabelled, _ = fit_on(V[perm], inverse[F], X[:, perm], mu)
+    same_up_to_sign(relabelled.components_, P[:, perm], 1e-6 * scale)
+    # A rigid motion changes nothing.
+    angle = 0.7
+    rotation = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0],
+                         [0, 0, 1]])
+    moved, _ = fit_on(V @ rotation.T + [1.0, -2.0, 0.5], F, X, mu)
+    same_up_to_sign(moved.components_, P, 1e-6 * scale)
+    # Scaling the shape by c scales the mass by c^2: the components by 1/c, the
+    # variances by c^2, the projections not at all (mu is dimensionless).
+    c = 2.5
+    scaled, _ = fit_on(c * V, F, X, mu)
+    same_up_to_sign(c * scaled.components_, P, 1e-6 * scale)
+    np.testing.assert_allclose(scaled.explained_variance_, c**2 * model.explained_variance_,
+                               rtol=1e-6, atol=1e-9 * c**2 * model.explained_variance_.max())
+    np.testing.assert_allclose(scaled.inverse_transform(scaled.transform(X)), R, atol=1e-6)
