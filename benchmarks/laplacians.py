@@ -221,7 +221,7 @@ def plot(results, path):
             n, error = np.array(points).T
             style, label = styles[name]
             ax.loglog(n, 100 * error, style, label=label)
-    ax.axhline(2.0, color="gray", lw=0.8, ls="-.", label="2% target")
+    ax.axhline(2.0, color="gray", lw=0.8, ls="-.", label="2% error")
     ax.set_xlabel("number of points / vertices")
     ax.set_ylabel("mean relative error of eigenvalues 1-24 (%)")
     ax.set_title("Unit sphere: discrete spectrum against l(l+1)")

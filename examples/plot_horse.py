@@ -9,8 +9,8 @@ projected onto 100 basis functions of
     but only the poses that are combinations of the training ones;
 (c) the regularized (hybrid) basis of ``RegularizedPCA``, with ``mu`` chosen
     by leave-one-pose-out cross-validation on the two training poses
-    (``RegularizedPCACV`` with ``LeaveOneGroupOut`` and the estimator's own
-    ``score``).
+    (``RegularizedPCACV`` with ``LeaveOneGroupOut`` and the held-out
+    reconstruction error, ``generalization_score``).
 
 The example writes ``horse_reconstructions.png`` (one test pose in the three
 bases, coloured by the distance to the true pose) and ``horse_error_vs_mu.png``
@@ -32,6 +32,7 @@ from skrpca import (
     RegularizedPCA,
     RegularizedPCACV,
     cotangent_laplacian,
+    generalization_score,
     plot_mesh,
     pose_groups,
     poses_to_samples,
@@ -81,6 +82,7 @@ pca_reconstructed = pca.inverse_transform(pca.transform(X_test))
 search = RegularizedPCACV(
     (n_components,), (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0),
     laplacian=laplacian, center=False, cv=LeaveOneGroupOut(),
+    scoring=generalization_score,
 )
 search.fit(X_train, groups=pose_groups(len(train)))
 hybrid = search.best_estimator_

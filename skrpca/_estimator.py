@@ -57,10 +57,14 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           holds that fraction of the sample variance (the cumulative sum of
           ``explained_variance_ratio_``). At ``mu = 0`` this is PCA's rule.
 
-    mu : float, default=1.0
+    mu : float, default=0.01
         Weight of the smoothness prior, dimensionless (see ``prior_scale_``):
         at ``mu = 1`` the smoothest prior direction weighs as much as the
-        strongest data direction. Typical grids span ``1e-3`` to ``1e3``.
+        strongest data direction. On pose sets the error of new shapes is
+        flat for ``mu <= 0.01`` and rises past ``0.1``, hence the default;
+        noisy samples of smooth fields want more (the prior denoises them).
+        Choose it by cross-validation (:class:`RegularizedPCACV` with
+        ``scoring=generalization_score``); see the user guide.
 
     laplacian : Laplacian or None, default=None
         The operator of the surface the rows of ``X`` live on, with
@@ -293,7 +297,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         self,
         n_components=None,
         *,
-        mu=1.0,
+        mu=0.01,
         laplacian=None,
         center=True,
         keep_constants=True,
