@@ -9,11 +9,14 @@ For bumpy icospheres of 10k, 40k, 160k and 650k vertices and 30 samples
 - ``refit``: a second fit with another mu on the same Laplacian (the
   factorization is cached on it);
 - ``lbo``: ``scipy.sparse.linalg.eigsh(W, 100, M=A, sigma=-1e-8)``, the LBO
-  basis alone, as spectral-geometry code computes it today (SuperLU);
+  basis alone, as spectral-geometry code usually computes it (SuperLU);
+- ``lbo_chol``: the same ``eigsh`` shift-invert with a CHOLMOD factor of
+  ``W - sigma A`` (cholespy) as ``OPinv``: the fastest LBO basis measured here;
 - ``alg1``: the paper's Algorithm 1, ARPACK on the sparse + low-rank
   operator with an exact pseudo-inverse by a factor-once SuperLU solve;
 
-with the ratios against ``lbo`` and each run's peak resident memory. Every
+with the ratios of ``fit`` and ``refit`` against both LBO baselines and each
+run's peak resident memory. Every
 measurement runs in its own process (so peak memory is its own), with a
 time limit; ``-`` marks a run that did not finish within it.
 
@@ -33,7 +36,7 @@ import time
 
 import numpy as np
 
-METHODS = ["fit", "refit", "lbo", "alg1"]
+METHODS = ["fit", "refit", "lbo", "lbo_chol", "alg1"]
 
 
 def make_problem(level, n_samples):
@@ -68,6 +71,22 @@ def run_child(method, level, n_components, n_samples):
             model.set_params(mu=0.1).fit(X)
     elif method == "lbo":
         eigsh(W.tocsc(), n_components, M=sp.diags(mass).tocsc(), sigma=-1e-8)
+    elif method == "lbo_chol":
+        from cholespy import CholeskySolverD, MatrixType
+
+        sigma = -1e-8
+        shifted = (W - sigma * sp.diags(mass)).tocoo()
+        solver = CholeskySolverD(shifted.shape[0], shifted.row.astype(np.int32),
+                                 shifted.col.astype(np.int32), shifted.data, MatrixType.COO)
+
+        def solve(b):
+            b = np.ascontiguousarray(b, dtype=np.float64)
+            x = np.empty_like(b)
+            solver.solve(b, x)
+            return x
+
+        opinv = LinearOperator(W.shape, matvec=solve, dtype=np.float64)
+        eigsh(W.tocsc(), n_components, M=sp.diags(mass).tocsc(), sigma=sigma, OPinv=opinv)
     elif method == "alg1":
         # Algorithm 1 of the paper: a + b with a = U D^2 U^T y (low rank) and
         # b = W^+ y, here exact in the A inner product by pinning a vertex and
@@ -132,8 +151,9 @@ def main():
         return
 
     rows = []
-    header = (f"{'n':>8} | " + " | ".join(f"{m + ' s':>9}" for m in args.methods)
-              + " | fit/lbo | refit/lbo | alg1/lbo | peak GiB (fit, lbo, alg1)")
+    header = (f"{'n':>8} | " + " | ".join(f"{m + ' s':>10}" for m in args.methods)
+              + " | fit/lbo | refit/lbo | fit/lbo_chol | refit/lbo_chol | alg1/lbo"
+              + " | peak GiB (fit, lbo, lbo_chol)")
     print(f"RegularizedPCA(n_components={args.n_components}, mu=1), {args.n_samples} samples, "
           "bumpy icospheres")
     print(header)
@@ -148,14 +168,15 @@ def main():
         def fmt(x, spec=".2f"):
             return "-" if x is None else format(x, spec)
 
-        def ratio(m):
-            a, b = seconds.get(m), seconds.get("lbo")
+        def ratio(m, baseline="lbo"):
+            a, b = seconds.get(m), seconds.get(baseline)
             return None if a is None or b is None else a / b
 
-        print(f"{n:>8} | " + " | ".join(f"{fmt(seconds[m]):>9}" for m in args.methods)
+        print(f"{n:>8} | " + " | ".join(f"{fmt(seconds[m]):>10}" for m in args.methods)
               + f" | {fmt(ratio('fit')):>7} | {fmt(ratio('refit')):>9} | "
+              f"{fmt(ratio('fit', 'lbo_chol')):>12} | {fmt(ratio('refit', 'lbo_chol')):>14} | "
               f"{fmt(ratio('alg1')):>8} | "
-              f"{fmt(peaks.get('fit'))}, {fmt(peaks.get('lbo'))}, {fmt(peaks.get('alg1'))}",
+              f"{fmt(peaks.get('fit'))}, {fmt(peaks.get('lbo'))}, {fmt(peaks.get('lbo_chol'))}",
               flush=True)
     if args.plot:
         import matplotlib
@@ -165,7 +186,8 @@ def main():
 
         fig, ax = plt.subplots(figsize=(6, 4.5))
         labels = {"fit": "RegularizedPCA fit", "refit": "refit, new mu",
-                  "lbo": "LBO only: eigsh, sigma",
+                  "lbo": "LBO only: eigsh, sigma (SuperLU)",
+                  "lbo_chol": "LBO only: eigsh, sigma, CHOLMOD OPinv",
                   "alg1": "Algorithm 1 (ARPACK + SuperLU)"}
         for m in args.methods:
             points = [(r["n"], r["seconds"][m]) for r in rows if r["seconds"][m] is not None]
