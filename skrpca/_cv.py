@@ -133,8 +133,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     solver_ : str
         How the grid was solved: ``"dense"``, ``"krylov"`` or ``"arpack"``
         (``"krylov"`` also when ARPACK took over for some problems).
-    components_, explained_variance_, explained_variance_ratio_, mean_, prior_scale_
-        Those of ``best_estimator_``.
+    components_ : ndarray of shape (n_components_, n_features)
+        Those of ``best_estimator_``, as are ``explained_variance_``,
+        ``explained_variance_ratio_``, ``mean_``, ``prior_scale_``,
+        ``noise_variance_``, ``n_constants_`` and ``laplacian_``.
     n_features_in_ : int
         Number of features seen during fit.
     feature_names_in_ : ndarray of shape (n_features_in_,)
@@ -226,7 +228,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     def _check_grid(self, n_features):
         ns = np.asarray(self.n_components).ravel()
         if ns.size == 0 or not all(isinstance(n, Integral) and not isinstance(n, bool)
-                                   or (isinstance(n, np.integer)) for n in ns.tolist()):
+                                   for n in ns.tolist()):
             raise TypeError(
                 f"n_components must be a non-empty sequence of int, got {self.n_components!r}.")
         ns = [int(n) for n in ns.tolist()]
@@ -272,7 +274,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             grid = _Grid(self, laplacian, X, n_max)
 
         candidates = [(mu, n) for mu in mus for n in ns]
-        scores, fit_times, score_times = {}, np.zeros((len(splits), len(candidates))), None
+        scores = {}
+        fit_times = np.zeros((len(splits), len(candidates)))
         score_times = np.zeros_like(fit_times)
         tic_grid = time.perf_counter()
         for k, (train, test) in enumerate(splits):
@@ -384,6 +387,39 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         """
         return self._best().score(X)
 
+    def complete(self, X, *, return_std=False):
+        """Posterior mean of missing entries under the chosen model (see
+        :meth:`RegularizedPCA.complete`).
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Functions with ``NaN`` where a value is not observed.
+        return_std : bool, default=False
+            Also return the posterior standard deviation of each entry.
+
+        Returns
+        -------
+        X_completed : ndarray of shape (n_samples, n_features)
+        X_std : ndarray of shape (n_samples, n_features)
+            Only with ``return_std=True``.
+        """
+        return self._best().complete(X, return_std=return_std)
+
+    def sample(self, n_samples=1, random_state=None):
+        """Draw functions from the chosen model (see :meth:`RegularizedPCA.sample`).
+
+        Parameters
+        ----------
+        n_samples : int, default=1
+        random_state : int, RandomState instance or None, default=None
+
+        Returns
+        -------
+        X : ndarray of shape (n_samples, n_features)
+        """
+        return self._best().sample(n_samples, random_state=random_state)
+
     def __getattr__(self, name):
         # The fitted attributes of the chosen model, as RidgeCV exposes coef_.
         if name in _FORWARDED and "best_estimator_" in self.__dict__:
@@ -401,7 +437,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
 
 
 _FORWARDED = {"components_", "explained_variance_", "explained_variance_ratio_", "mean_",
-              "prior_scale_", "laplacian_"}
+              "prior_scale_", "laplacian_", "noise_variance_", "n_constants_"}
 
 
 class _Grid:

@@ -190,3 +190,15 @@ def test_verbose_prints_the_stages(capsys):
     for stage in ["factorization", "lambda_1", "set-up (dense)", "fold 2, mu = 0.1",
                   "3 folds x 2 mu x 2 n_components", "refit"]:
         assert f"[RegularizedPCACV] {stage}" in out
+
+
+def test_the_chosen_model_completes_and_samples():
+    X = np.random.default_rng(9).normal(size=(10, 30))
+    search = RegularizedPCACV((2, 4), (0.0, 0.5), cv=2, random_state=0).fit(X)
+    partial = X[:2].copy()
+    partial[:, :5] = np.nan
+    np.testing.assert_array_equal(search.complete(partial),
+                                  search.best_estimator_.complete(partial))
+    np.testing.assert_array_equal(search.sample(3, random_state=0),
+                                  search.best_estimator_.sample(3, random_state=0))
+    assert search.noise_variance_ == search.best_estimator_.noise_variance_
