@@ -1,7 +1,10 @@
 """A Laplacian for point clouds: local Voronoi cells in estimated tangent planes."""
 
+import warnings
+
 import numpy as np
 import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ._laplacian import Laplacian
@@ -35,6 +38,20 @@ _FLAT_TURN = 1e-12
 # the sine of the angle between them is never below this.
 _MIN_SINE = 1e-12
 
+# A neighbourhood whose convex hull has an area below this fraction of its
+# squared radius is collinear up to rounding: its cell is not clipped to it.
+_SOLID = 1e-9
+
+# A cell clipped by the hull of its neighbourhood is built again from this
+# many times as many neighbours: a cell in a sparse part of a closed surface
+# then gets the neighbours that bound it, and a cell on the boundary of an
+# open cloud a hull closer to the cloud's own.
+_GROWTH = 4
+
+# Points closer together than this fraction of the distance to their
+# n_neighbors-th neighbour are merged into one site (as exact duplicates are).
+_MERGE = 1e-6
+
 
 def _points_of(points):
     """The (n_points, 3) array of ``points``, reading open3d clouds without importing open3d."""
@@ -47,12 +64,13 @@ def _points_of(points):
     return points
 
 
-def _tangent_coordinates(P, centers, neighbors):
+def _tangent_coordinates(P, centers, neighbors, n_plane=None):
     """Coordinates of each point's neighbours in its estimated tangent plane.
 
     ``centers`` are the points, ``P[neighbors]`` their neighbours. The plane is
     spanned by the two leading principal axes of the neighbourhood (the point
-    and its neighbours); coordinates are taken relative to the point. Each
+    and its first ``n_plane`` neighbours, all by default); coordinates are
+    taken relative to the point. Each
     neighbourhood is scaled by a power of two (exactly) to a largest offset
     coordinate in [0.5, 1), so that no square of an offset under- or
     overflows. Returns ``x, y`` of shape (n_centers, n_neighbors) in these
@@ -62,7 +80,8 @@ def _tangent_coordinates(P, centers, neighbors):
     offsets = P[neighbors] - centers[:, None, :]
     _, exponent = np.frexp(np.abs(offsets).max(axis=(1, 2)))
     offsets = np.ldexp(offsets, -exponent[:, None, None])
-    centered = offsets - offsets.sum(axis=1, keepdims=True) / (neighbors.shape[1] + 1)
+    near = offsets[:, :n_plane]
+    centered = near - near.sum(axis=1, keepdims=True) / (near.shape[1] + 1)
     covariance = np.matmul(centered.transpose(0, 2, 1), centered)
     _, axes = np.linalg.eigh(covariance)  # ascending eigenvalues
     planar = np.matmul(offsets, axes[:, :, [2, 1]])
@@ -170,52 +189,130 @@ def _not_convex(ax, ay, count):
     return valid & flat, valid
 
 
-def _cell_error(i, problem):
+def _cell_error(first, row, problem):
+    """The error for the cell of row ``row``; ``first`` is row 0's point index, or all rows'."""
+    i = int(first[row]) if np.ndim(first) else first + int(row)
     return ValueError(
         f"cannot build the tangent-plane Voronoi cell of point {i}: {problem}. A point cloud "
         "Laplacian needs a neighbourhood that spans a plane around each point."
     )
 
 
+def _at_least_three(removable):
+    """``removable``, but never leaving a row with fewer than three entries."""
+
+    def guarded(ax, ay, count):
+        drop, valid = removable(ax, ay, count)
+        drop &= (count - drop.sum(axis=1) >= 3)[:, None]
+        return drop, valid
+
+    return guarded
+
+
+def _sort_by_angle(ax, ay, kept, others):
+    """Sort each row by angle around the origin (entries not kept last), ties by norm."""
+    angle = np.where(kept, np.arctan2(ay, ax), 4.0)
+    order = np.lexsort((ax * ax + ay * ay, angle), axis=1)
+    return [np.take_along_axis(a, order, axis=1) for a in (ax, ay, *others)]
+
+
+def _local_hulls(x, y):
+    """Convex hull of the origin and its neighbours ``(x, y)``, row by row.
+
+    The hull is found like the cell in :func:`_local_voronoi`: the points
+    are sorted by angle around their centroid, which is inside the hull, and
+    the points that make no left turn are removed. Returns the centroid
+    ``(gx, gy)`` (n_rows,), the half-planes ``nx * zx + ny * zy <= h`` of the
+    hull edges (outward normals, not normalized) as (n_rows, width) arrays
+    with their ``count`` per row, and ``solid``: the rows whose hull has an
+    area above ``_SOLID`` times the squared neighbourhood radius. The hull of
+    a collinear neighbourhood is not solid.
+    """
+    n_rows = x.shape[0]
+    px = np.concatenate([np.zeros((n_rows, 1)), x], axis=1)
+    py = np.concatenate([np.zeros((n_rows, 1)), y], axis=1)
+    gx, gy = px.mean(axis=1), py.mean(axis=1)
+    rx, ry = _sort_by_angle(px - gx[:, None], py - gy[:, None], np.ones(px.shape, bool), ())
+    count = np.full(n_rows, px.shape[1])
+    (rx, ry), count = _prune((rx, ry), count, _at_least_three(_same_ray))
+    (rx, ry), count = _prune((rx, ry), count, _at_least_three(_not_convex))
+    valid = np.arange(rx.shape[1]) < count[:, None]
+    sx, sy = _shift(rx, count, 1), _shift(ry, count, 1)
+    # Counterclockwise edge from (rx, ry) to (sx, sy): its outward normal is (ey, -ex).
+    nx, ny = np.where(valid, sy - ry, 0.0), np.where(valid, rx - sx, 0.0)
+    h = nx * (rx + gx[:, None]) + ny * (ry + gy[:, None])
+    area = 0.5 * np.sum(np.where(valid, rx * sy - ry * sx, 0.0), axis=1)
+    radius2 = np.max(x * x + y * y, axis=1)
+    solid = area > _SOLID * radius2
+    return gx, gy, nx, ny, h, count, solid
+
+
 def _local_voronoi(x, y, neighbors, first=0):
     """Voronoi cell of the origin among the projected neighbours, row by row.
 
     The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
-    over the neighbours ``q = (x, y)``, written ``{z : a . z <= 1}`` with the
-    polar-dual point ``a = 2 q / |q|^2``; its edges belong to the vertices of
-    the convex hull of the dual points. Four half-planes at the neighbourhood
-    radius bound the cell of a point on the boundary of the cloud. Of dual
-    points on one ray only the farthest is kept, and hull points on a chord
-    (zero-length edges) are removed, so consecutive cell half-planes are never
-    parallel. ``first`` is the index of row 0 in messages.
+    over the neighbours ``q = (x, y)``, clipped to the convex hull of the
+    origin and its neighbours (which only changes the cells of points on or
+    near the boundary of an open cloud) and to a square at the neighbourhood
+    radius (which only bounds the cells of collinear neighbourhoods, whose
+    hull has no area). Around a point ``c`` inside the cell every half-plane
+    ``n . z <= h`` reads ``a . (z - c) <= 1`` with the polar-dual point
+    ``a = n / (h - n . c)``; the cell's edges belong to the vertices of the
+    convex hull of the dual points. ``c`` is the origin unless it is within a
+    quarter of the nearest neighbour's distance of the hull's boundary; then
+    it is moved towards the centroid of the neighbourhood by at most that
+    much. Of dual points on one ray only the farthest is kept, and hull points
+    on a chord (zero-length edges) are removed, so consecutive cell
+    half-planes are never parallel. ``first`` is the index of row 0 in
+    messages.
 
-    Returns the cell areas (n_points,) and, for every cell edge shared with a
+    Returns the cell areas (n_points,); for every cell edge shared with a
     neighbour, the triplets ``(row, neighbour, weight)`` with weight
-    ``edge length / distance``.
+    ``edge length / distance``; and the rows whose cell has an edge on the
+    hull of the neighbourhood (n_points,).
     """
     n_points, n_neighbors = x.shape
     squared = x * x + y * y
     radius2 = squared.max(axis=1, keepdims=True)
     usable = squared > (_MIN_PROJECTED**2) * radius2
     if not np.all(usable.any(axis=1)):
-        i = first + int(np.flatnonzero(~usable.any(axis=1))[0])
         raise _cell_error(
-            i, f"all its {n_neighbors} neighbours project onto it in the estimated tangent plane"
+            first, np.flatnonzero(~usable.any(axis=1))[0], f"all its {n_neighbors} neighbours project onto it in the estimated tangent plane"
         )
-    scale = np.where(usable, 2.0 / np.where(usable, squared, 1.0), 0.0)
-    bound = 1.0 / np.sqrt(radius2)
-    zero = np.zeros_like(bound)
-    ax = np.concatenate([scale * x, bound, zero, -bound, zero], axis=1)
-    ay = np.concatenate([scale * y, zero, bound, zero, -bound], axis=1)
-    label = np.concatenate([neighbors, np.full((n_points, 4), -1)], axis=1)
-    kept = np.concatenate([usable, np.ones((n_points, 4), dtype=bool)], axis=1)
-    # Sort by angle (ignored neighbours last), ties by distance from the origin.
-    angle = np.where(kept, np.arctan2(ay, ax), 4.0)
-    order = np.lexsort((ax * ax + ay * ay, angle), axis=1)
-    ax, ay, label = (np.take_along_axis(a, order, axis=1) for a in (ax, ay, label))
+    gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(x, y)
+    in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
+    # Distance of the origin from the hull's boundary, and of the nearest neighbour.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
+    nearest = np.sqrt(np.min(np.where(usable, squared, np.inf), axis=1))
+    step = 0.25 * nearest
+    moved = solid & (margin < step)
+    towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)), 0.0)
+    cx, cy = (towards * gx)[:, None], (towards * gy)[:, None]
+
+    radius = np.sqrt(radius2)
+    zero, one = np.zeros_like(radius), np.ones_like(radius)
+    nx = np.concatenate([x, hx, one, zero, -one, zero], axis=1)
+    ny = np.concatenate([y, hy, zero, one, zero, -one], axis=1)
+    h = np.concatenate([0.5 * squared, hh, radius, radius, radius, radius], axis=1)
+    kept = np.concatenate([usable, in_hull, np.ones((n_points, 4), dtype=bool)], axis=1)
+    inverse_distance = np.concatenate(
+        [np.where(usable, 1.0 / np.sqrt(np.where(usable, squared, 1.0)), 0.0),
+         np.zeros(hx.shape), np.zeros((n_points, 4))], axis=1)
+    label = np.concatenate([neighbors, np.full(hx.shape, -1), np.full((n_points, 4), -2)], axis=1)
+    offset = h - (nx * cx + ny * cy)
+    inside = ~kept | (offset > 0)
+    if not inside.all():
+        raise _cell_error(first, np.flatnonzero(~inside.all(axis=1))[0], "no point strictly inside its cell was found")
+    with np.errstate(divide="ignore"):
+        scale = np.where(kept, 1.0 / np.where(kept, offset, 1.0), 0.0)
+    ax, ay, label, inverse_distance = _sort_by_angle(
+        scale * nx, scale * ny, kept, (label, inverse_distance)
+    )
     count = kept.sum(axis=1)
-    (ax, ay, label), count = _prune((ax, ay, label), count, _same_ray)
-    (ax, ay, label), count = _prune((ax, ay, label), count, _not_convex)
+    arrays = (ax, ay, label, inverse_distance)
+    arrays, count = _prune(arrays, count, _same_ray)
+    (ax, ay, label, inverse_distance), count = _prune(arrays, count, _not_convex)
 
     # Vertex k of the cell is where the lines of hull points k and k + 1 meet.
     valid = np.arange(ax.shape[1]) < count[:, None]
@@ -224,22 +321,23 @@ def _local_voronoi(x, y, neighbors, first=0):
     sine2 = _MIN_SINE**2 * (ax * ax + ay * ay) * (bx * bx + by * by)
     degenerate = valid & ~((det > 0) & (det * det > sine2))
     if degenerate.any():
-        i = first + int(np.flatnonzero(degenerate.any(axis=1))[0])
-        raise _cell_error(i, "two consecutive half-planes of its cell are parallel")
+        row = np.flatnonzero(degenerate.any(axis=1))[0]
+        raise _cell_error(first, row, "two consecutive half-planes of its cell are parallel")
     det = np.where(valid, det, 1.0)
     vx = np.where(valid, (by - ay) / det, 0.0)
     vy = np.where(valid, (ax - bx) / det, 0.0)
     ux, uy = _shift(vx, count, -1), _shift(vy, count, -1)
     area = 0.5 * np.sum(np.where(valid, ux * vy - uy * vx, 0.0), axis=1)
     shared = valid & (label >= 0)
-    # Edge of hull point k runs from vertex k - 1 to vertex k; |a| = 2 / distance.
-    weight = np.hypot(vx - ux, vy - uy)[shared] * np.hypot(ax, ay)[shared] * 0.5
+    # Edge of hull point k runs from vertex k - 1 to vertex k.
+    weight = np.hypot(vx - ux, vy - uy)[shared] * inverse_distance[shared]
     rows = np.nonzero(shared)[0]
     bad = ~(np.isfinite(area) & (area > 0))
     if bad.any() or not np.all(np.isfinite(weight)):
-        i = first + int(np.flatnonzero(bad)[0] if bad.any() else rows[~np.isfinite(weight)][0])
-        raise _cell_error(i, "its area or an edge length is not a finite positive number")
-    return area, rows, label[shared], weight
+        row = np.flatnonzero(bad)[0] if bad.any() else rows[~np.isfinite(weight)][0]
+        raise _cell_error(first, row, "its area or an edge length is not a finite positive number")
+    clipped = np.any(valid & (label == -1), axis=1)
+    return area, rows, label[shared], weight, clipped
 
 
 def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
@@ -257,10 +355,11 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         Point positions, or an ``open3d.geometry.PointCloud`` (or
         ``open3d.t.geometry.PointCloud``). open3d is never imported.
     n_neighbors : int, default=30
-        Number of nearest neighbours per point, at least 3 and less than
-        ``n_points``. They estimate the tangent plane and must surround the
-        point's Voronoi cell: about 6 neighbours form the cell on average,
-        and fewer than about 20 neighbours miss some.
+        Number of nearest neighbours per point, at least 3. They estimate the
+        tangent plane and must surround the point's Voronoi cell: about 6
+        neighbours form the cell on average, and fewer than about 20
+        neighbours miss some. A cloud of no more than ``n_neighbors``
+        distinct points uses all of them, with a warning.
     n_jobs : int, default=None
         Threads for the nearest-neighbour query (scipy's ``cKDTree``
         ``workers``). ``None`` means 1 and ``-1`` all cores.
@@ -276,10 +375,16 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         If ``points`` is not numeric or ``n_neighbors`` or ``n_jobs`` is not
         an integer.
     ValueError
-        If ``points`` has the wrong shape, is not finite, holds two points at
-        the same position (or too close to tell apart), or has no more than
-        ``n_neighbors`` points; or if a cell area is too small or too large
-        for double precision (rescale the points).
+        If ``points`` has the wrong shape, is not finite or holds fewer than
+        3 distinct points; or if a cell area is too small or too large for
+        double precision (rescale the points).
+
+    Warns
+    -----
+    UserWarning
+        If points coincide (or nearly: closer than ``1e-6`` times the
+        distance to their ``n_neighbors``-th neighbour) and are merged, or if
+        the cloud has no more than ``n_neighbors`` distinct points.
 
     See Also
     --------
@@ -299,8 +404,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        for all points at once: the polar-dual points ``2 q_j / |q_j|^2`` are
        sorted by angle and the points that are no hull vertex are removed in
        vectorized passes; the hull vertices are the half-planes that bound
-       the cell. Four more half-planes at the distance of the farthest
-       neighbour bound the cell of a point on the boundary of the cloud.
+       the cell. The cell is clipped to the convex hull of the point and its
+       neighbours, which changes only the cells on or near the boundary of
+       an open cloud; such a cell is built again from ``4 * n_neighbors``
+       neighbours, whose hull is closer to the cloud's own.
     3. The mass of ``p_i`` is the cell's area, and
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
@@ -315,19 +422,28 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     eigenvalues of ``W v = lambda diag(mass) v`` are within 0.2% (8000
     points) and 0.05% (32000 points) of ``l (l + 1)``, mean relative error.
 
-    Degenerate clouds give a finite operator: a planar cloud is an open
-    surface whose boundary cells are bounded as above (their areas overestimate
-    the true ones by up to the neighbourhood radius); a collinear cloud gives
-    strip-shaped cells of that width. A neighbour whose projection falls on
-    the point itself (across a thin sheet) is ignored. Of neighbours in one
+    An open cloud gets free (Neumann) boundary conditions, and its masses sum
+    to the area of the region the points span, as a mesh through them would:
+    an ``8 x 8`` grid of unit spacing has area ``7 x 7 = 49``, its corner
+    cells ``0.5 x 0.5``. On uniform random points of the unit square the
+    masses sum to 0.989 (2000 points) and 0.993 (8000 points), and the first
+    15 nonzero Neumann eigenvalues ``pi**2 (i**2 + j**2)`` are within 1.0%
+    and 0.8%, mean relative error.
+
+    Degenerate clouds give a finite operator: a collinear cloud gives
+    strip-shaped cells as wide as the neighbourhood. A neighbour whose
+    projection falls on the point itself (across a thin sheet) is ignored. Of neighbours in one
     direction from the point (collinear ones, as on a grid) only the nearest
     bounds the cell, and a half-plane that only touches a cell vertex gets no
     edge, so a regular grid gives its Delaunay cotangent Laplacian to
     rounding: weight 1 to the four axis neighbours of a square grid and none
     to the diagonal ones. Lengths are rescaled by powers of two internally, so
     the result does not depend on the units as long as the cell areas are
-    normal doubles (otherwise a ``ValueError`` asks to rescale). Two points at
-    one position raise a ``ValueError``: merge them first.
+    normal doubles (otherwise a ``ValueError`` asks to rescale). Points at one
+    position (or nearly) are merged into one site, with a warning: its cell
+    is computed once, and each of its ``m`` points gets ``1 / m`` of the
+    cell's area and is joined to the points of a neighbouring site with
+    ``1 / m`` of the weight (shared out again among that site's points).
 
     References
     ----------
@@ -364,55 +480,135 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         n_jobs = check_int(n_jobs, "n_jobs")
         if n_jobs == 0:
             raise ValueError("n_jobs must be a nonzero integer or None, got 0.")
-    if n_points <= n_neighbors:
-        raise ValueError(
-            f"points must hold more than n_neighbors={n_neighbors} points, got {n_points}."
-        )
+    workers = 1 if n_jobs is None else n_jobs
 
     # Scale by a power of two (exactly) so that no coordinate difference and no
     # squared distance overflows, whatever the units.
     _, exponent = np.frexp(np.abs(P).max())
     P = np.ldexp(P, -exponent)
 
-    tree = cKDTree(P)
-    distances, neighbors = tree.query(P, n_neighbors + 1, workers=1 if n_jobs is None else n_jobs)
-    if np.any(distances[:, 1] == 0):
-        i = int(np.flatnonzero(distances[:, 1] == 0)[0])
-        j = int(neighbors[i, 1] if neighbors[i, 1] != i else neighbors[i, 0])
-        i, j = min(i, j), max(i, j)
-        if np.array_equal(P[i], P[j]):
-            raise ValueError(
-                f"points {i} and {j} are at the same position; a point cloud Laplacian needs "
-                "distinct points. Merge duplicates first, e.g. np.unique(points, axis=0)."
-            )
-        raise ValueError(
-            f"points {i} and {j} are too close together to tell apart at the scale of the "
-            "cloud (their distance underflows in double precision); merge them first."
+    site_of, sites, tree, neighbors = _sites(P, n_neighbors, workers)
+    n_sites = sites.size
+    Q = P[sites]
+    if n_sites < n_points:
+        warnings.warn(
+            f"{n_points - n_sites} points coincide with another point (or lie closer to it "
+            f"than {_MERGE:g} times their neighbourhood radius) and were merged with it: the "
+            f"{n_points} points give {n_sites} sites. Points at one site share its cell: "
+            "each gets an equal part of its area and of its weights.",
+            UserWarning,
+            stacklevel=2,
         )
-    # Column 0 is the point itself (distance 0, and no other point is at 0).
-    neighbors = neighbors[:, 1:]
+    k = neighbors.shape[1]
+    if k < n_neighbors:
+        warnings.warn(
+            f"n_neighbors={n_neighbors} but the cloud has only {n_sites} distinct points; "
+            f"using n_neighbors={k}.",
+            UserWarning,
+            stacklevel=2,
+        )
 
-    mass = np.empty(n_points)
-    rows, cols, weights = [], [], []
-    for start in range(0, n_points, _BLOCK):
-        block = neighbors[start : start + _BLOCK]
-        x, y, scale = _tangent_coordinates(P, P[start : start + _BLOCK], block)
-        area, r, c, w = _local_voronoi(x, y, block, first=start)
-        with np.errstate(over="ignore"):
-            mass[start : start + _BLOCK] = np.ldexp(area, 2 * (scale + exponent))
-        rows.append(r + start)
-        cols.append(c)
-        weights.append(w)
+    mass, rows, cols, weights, clipped = _cells(Q, np.arange(n_sites), neighbors, sites)
+    grown = min(_GROWTH * k, n_sites - 1)
+    if clipped.any() and grown > k:
+        redo = np.flatnonzero(clipped)
+        more = tree.query(Q[redo], grown + 1, workers=workers)[1][:, 1:]
+        redo_mass, redo_rows, redo_cols, redo_weights, _ = _cells(Q, redo, more, sites, n_plane=k)
+        mass[redo] = redo_mass
+        keep = ~clipped[rows]
+        rows = np.concatenate([rows[keep], redo_rows])
+        cols = np.concatenate([cols[keep], redo_cols])
+        weights = np.concatenate([weights[keep], redo_weights])
+    with np.errstate(over="ignore"):
+        mass = np.ldexp(mass, 2 * exponent)
     bad = ~((mass >= np.finfo(np.float64).tiny) & (mass <= np.finfo(np.float64).max))
     if bad.any():
-        i = int(np.flatnonzero(bad)[0])
+        i = int(sites[np.flatnonzero(bad)[0]])
         raise ValueError(
-            f"the cell area of point {i} ({mass[i]:.3g}) is outside the range of double "
+            f"the cell area of point {i} ({mass[bad][0]:.3g}) is outside the range of double "
             "precision: the points are too closely spaced or too far apart. Rescale them "
             "first, e.g. points / np.abs(points).max()."
         )
-    rows, cols, weights = (np.concatenate(a) for a in (rows, cols, weights))
-    half = sp.csr_matrix((weights, (rows, cols)), shape=(n_points, n_points))
+    half = sp.csr_matrix((weights, (rows, cols)), shape=(n_sites, n_sites))
     off_diagonal = (half + half.T) * 0.5
+    if n_sites < n_points:
+        # Site s is shared by its n_s points: each gets mass / n_s, and points
+        # at sites s and t are joined with weight w_st / (n_s n_t).
+        multiplicity = np.bincount(site_of, minlength=n_sites)
+        share = sp.csr_matrix(
+            (1.0 / multiplicity[site_of], (np.arange(n_points), site_of)),
+            shape=(n_points, n_sites),
+        )
+        off_diagonal = (share @ off_diagonal @ share.T).tocsr()
+        mass = (mass / multiplicity)[site_of]
     stiffness = sp.diags(np.asarray(off_diagonal.sum(axis=1)).ravel()) - off_diagonal
     return Laplacian(stiffness.tocsr(), mass)
+
+
+def _sites(P, n_neighbors, workers):
+    """Merge coincident and nearly coincident points; query the sites' neighbours.
+
+    Returns the site of each point (n_points,), the index of the first point
+    of each site (n_sites,), numbered in order of first appearance, the
+    KD-tree of the sites, and the neighbours of each site among the sites
+    (n_sites, k), without the site itself, with ``k = min(n_neighbors,
+    n_sites - 1)``.
+    """
+    n_points = P.shape[0]
+    _, first, site_of = np.unique(P, axis=0, return_index=True, return_inverse=True)
+    site_of = site_of.ravel()
+    for _ in range(2):
+        # Renumber the sites in order of first appearance.
+        order = np.argsort(first, kind="stable")
+        relabel = np.empty(order.size, dtype=np.intp)
+        relabel[order] = np.arange(order.size)
+        sites, site_of = first[order], relabel[site_of]
+        n_sites = sites.size
+        if n_sites < 3:
+            raise ValueError(
+                f"points must hold at least 3 distinct points for a surface, got {n_sites} "
+                f"(of {n_points} points)."
+            )
+        k = min(n_neighbors, n_sites - 1)
+        tree = cKDTree(P[sites])
+        distances, neighbors = tree.query(P[sites], k + 1, workers=workers)
+        close = distances[:, 1:] <= _MERGE * distances[:, -1:]
+        if not close.any():
+            break
+        pairs = np.nonzero(close)
+        graph = sp.coo_matrix(
+            (np.ones(pairs[0].size), (pairs[0], neighbors[:, 1:][pairs])),
+            shape=(n_sites, n_sites),
+        )
+        _, group = connected_components(graph, directed=False)
+        first = np.full(group.max() + 1, n_points)
+        np.minimum.at(first, group, sites)
+        site_of = group[site_of]
+    else:  # pragma: no cover - a second merge of sites never leaves close pairs
+        raise ValueError("points could not be merged into distinct sites.")
+    # Column 0 is the site itself: no other site is at distance 0.
+    return site_of, sites, tree, neighbors[:, 1:]
+
+
+def _cells(Q, centers, neighbors, names, n_plane=None):
+    """Cell areas (in the units of ``Q``), weight triplets and clipped rows of ``centers``.
+
+    ``names`` are the point indices of the sites, for messages.
+    """
+    n_centers = centers.size
+    mass = np.empty(n_centers)
+    clipped = np.empty(n_centers, dtype=bool)
+    rows, cols, weights = [], [], []
+    for start in range(0, n_centers, _BLOCK):
+        block = neighbors[start : start + _BLOCK]
+        x, y, scale = _tangent_coordinates(Q, Q[centers[start : start + _BLOCK]], block, n_plane)
+        area, r, c, w, cut = _local_voronoi(
+            x, y, block, first=names[centers[start : start + _BLOCK]]
+        )
+        with np.errstate(over="ignore"):
+            mass[start : start + _BLOCK] = np.ldexp(area, 2 * scale)
+        clipped[start : start + _BLOCK] = cut
+        rows.append(centers[start : start + _BLOCK][r])
+        cols.append(c)
+        weights.append(w)
+    return mass, *(np.concatenate(a) for a in (rows, cols, weights)), clipped

@@ -1,9 +1,12 @@
 """Tests of the point-cloud Laplacian against Delaunay/Voronoi (qhull) and l(l+1)."""
 
+import warnings
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from scipy.spatial import Delaunay, Voronoi
+from scipy.sparse.linalg import eigsh
+from scipy.spatial import ConvexHull, Delaunay, Voronoi
 from test_cotangent import sphere_spectrum_error
 
 from skrpca import Laplacian, cotangent_laplacian, knn_laplacian
@@ -41,6 +44,16 @@ def cylinder_grid(n_around, n_along):
     return np.column_stack([np.cos(angle).ravel(), np.sin(angle).ravel(), z.ravel()])
 
 
+def assert_valid_operator(lap):
+    """Finite, symmetric, PSD with zero row sums, and a positive mass."""
+    W = lap.stiffness.toarray()
+    assert np.all(np.isfinite(W)) and np.all(np.isfinite(lap.mass)) and np.all(lap.mass > 0)
+    assert np.array_equal(W, W.T)
+    np.testing.assert_allclose(W @ np.ones(len(W)), 0, atol=1e-12 * np.abs(W).max())
+    assert np.all(W[~np.eye(len(W), dtype=bool)] <= 0)
+    assert np.linalg.eigvalsh(W)[0] >= -1e-12 * np.abs(W).max()
+
+
 def random_rotation(seed):
     return np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))[0]
 
@@ -54,6 +67,58 @@ def test_sphere_spectrum_meets_the_target_and_does_not_grow_with_n():
     assert errors[8000] < 0.02
     assert errors[32000] < 0.02
     assert errors[32000] <= errors[8000]
+
+
+def square_neumann_error(lap, n_eigenvalues=15):
+    """Mean relative error of the first nonzero eigenvalues against pi^2 (i^2 + j^2)."""
+    i, j = np.meshgrid(np.arange(8), np.arange(8))
+    expected = np.sort(np.pi**2 * (i**2 + j**2).ravel())[1 : n_eigenvalues + 1]
+    values = eigsh(lap.stiffness, n_eigenvalues + 1, M=sp.diags(lap.mass), sigma=-1e-6)[0]
+    values = np.sort(values)[1:]
+    return np.mean(np.abs(values - expected) / expected)
+
+
+def square_points(n_points, seed):
+    """Uniform random points of the unit square in the plane z = 0."""
+    xy = np.random.default_rng(seed).uniform(0, 1, (n_points, 2))
+    return np.column_stack([xy, np.zeros(n_points)])
+
+
+@pytest.mark.parametrize("n_points", [2000, 8000])
+def test_open_square_mass_and_neumann_spectrum(n_points):
+    # Free boundary: the Neumann eigenvalues of the unit square, pi^2 (i^2 + j^2).
+    P = square_points(n_points, seed=n_points)
+    lap = knn_laplacian(P)
+    hull = ConvexHull(P[:, :2]).volume
+    assert 0.98 * hull < lap.mass.sum() <= hull * (1 + 1e-12)
+    np.testing.assert_allclose(lap.mass.sum(), 1.0, rtol=0.02)
+    error = square_neumann_error(lap)
+    assert error < 0.03
+    robust_laplacian = pytest.importorskip("robust_laplacian")
+    L, M = robust_laplacian.point_cloud_laplacian(P)
+    assert error < square_neumann_error(Laplacian(L, M))
+
+
+@pytest.mark.parametrize("rotated", [False, True])
+def test_pixel_grid_mass_is_the_area_it_spans(rotated):
+    # An 8 x 8 grid of unit spacing spans [0, 7]^2: cells are clipped to it, so
+    # the corner cells are 0.5 x 0.5, the other boundary cells 1 x 0.5, and a
+    # boundary edge gets half the weight of an interior one (a side of 0.5 at
+    # distance 1), as the cotangent Laplacian of the grid's triangulation does.
+    n = 8
+    P = square_grid(n)
+    if rotated:
+        P = P @ random_rotation(20).T + [1.0, 2.0, 3.0]
+    lap = knn_laplacian(P)
+    expected = np.ones((n, n))
+    expected[[0, -1], :] *= 0.5
+    expected[:, [0, -1]] *= 0.5
+    np.testing.assert_allclose(lap.mass, expected.ravel(), rtol=1e-12)
+    np.testing.assert_allclose(lap.mass.sum(), 49.0, rtol=1e-12)
+    W = lap.stiffness.toarray()
+    np.testing.assert_allclose([W[0, 1], W[0, n], W[1, 2], W[1, n + 1]], [-0.5, -0.5, -0.5, -1],
+                               rtol=1e-12)
+    np.testing.assert_allclose(W[0, n + 1], 0, atol=1e-12)
 
 
 def test_identities_on_the_sphere():
@@ -153,12 +218,7 @@ def test_structured_clouds_give_valid_operators(name, n_neighbors):
     P = structured_clouds()[name]
     with np.errstate(divide="raise", invalid="raise", over="raise"):
         lap = knn_laplacian(P, n_neighbors=n_neighbors)
-    W = lap.stiffness.toarray()
-    assert np.all(np.isfinite(W)) and np.all(np.isfinite(lap.mass)) and np.all(lap.mass > 0)
-    assert np.array_equal(W, W.T)
-    np.testing.assert_allclose(W @ np.ones(len(P)), 0, atol=1e-12 * np.abs(W).max())
-    assert np.all(W[~np.eye(len(P), dtype=bool)] <= 0)
-    assert np.linalg.eigvalsh(W)[0] >= -1e-12 * np.abs(W).max()
+    assert_valid_operator(lap)
     assert lap.n_connected_components == 1
 
 
@@ -207,10 +267,10 @@ def test_collinear_cloud_gives_a_finite_chain():
 
 
 def test_thin_double_sheet_ignores_the_point_across():
-    # Two grids 1e-13 apart: each point's twin projects onto the point itself.
+    # Two grids 1e-4 apart: each point's twin projects onto the point itself.
     g = np.arange(8.0)
     grid = np.array([[x, y, 0.0] for x in g for y in g])
-    P = np.vstack([grid, grid + [0, 0, 1e-13]])
+    P = np.vstack([grid, grid + [0, 0, 1e-4]])
     lap = knn_laplacian(P, n_neighbors=16)
     assert np.all(np.isfinite(lap.stiffness.data)) and np.all(lap.mass > 0)
     center = 3 * 8 + 3
@@ -220,16 +280,71 @@ def test_thin_double_sheet_ignores_the_point_across():
 # --- invalid input ------------------------------------------------------------
 
 
-def test_duplicate_points_raise():
-    P = sphere_points(100, seed=6)
+def test_duplicate_points_share_the_cell_of_their_position():
+    P = sphere_points(400, seed=6)
     P[70] = P[20]
-    with pytest.raises(ValueError, match="points 20 and 70 are at the same position"):
+    with pytest.warns(UserWarning, match=r"1 points coincide .* 400 points give 399 sites"):
+        lap = knn_laplacian(P)
+    reference = knn_laplacian(np.delete(P, 70, axis=0))  # point 20 keeps its index
+    np.testing.assert_allclose(lap.mass[[20, 70]], reference.mass[20] / 2, rtol=1e-12)
+    np.testing.assert_allclose(lap.mass.sum(), reference.mass.sum(), rtol=1e-12)
+    W, W0 = lap.stiffness.toarray(), reference.stiffness.toarray()
+    others = np.delete(np.arange(400), 70)
+    # Each copy is joined to the cell's neighbours with half the weight, not to its twin.
+    np.testing.assert_allclose(W[20, others], np.where(others == 20, W0[20, 20], W0[20]) / 2,
+                               rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(W[70], W[20][np.r_[0:20, 70, 21:70, 20, 71:400]], rtol=1e-12)
+    assert W[20, 70] == 0
+    keep = np.ones(400, dtype=bool)
+    keep[[20, 70]] = False
+    np.testing.assert_allclose(W[np.ix_(keep, keep)], W0[np.ix_(keep[others], keep[others])],
+                               rtol=1e-12, atol=1e-15)
+    assert lap.n_connected_components == 1
+
+
+def test_many_copies_of_one_point_are_merged():
+    P = np.vstack([sphere_points(200, seed=16), np.repeat([[0.0, 0.0, 1.0]], 50, axis=0)])
+    with pytest.warns(UserWarning, match=r"49 points coincide .* 250 points give 201 sites"):
+        lap = knn_laplacian(P)
+    assert_valid_operator(lap)
+    np.testing.assert_allclose(lap.mass[200:], lap.mass[200], rtol=1e-12)
+    np.testing.assert_allclose(lap.mass.sum(), 4 * np.pi, rtol=0.05)
+
+
+@pytest.mark.parametrize("gap, merged", [(1e-170, True), (1e-9, True), (1e-4, False)])
+def test_nearly_coincident_points(gap, merged):
+    # Spacing about 0.15: a gap below 1e-6 of the neighbourhood radius is merged.
+    P = sphere_points(600, seed=14)
+    P[70] = P[20] + [gap, 0.0, 0.0]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        lap = knn_laplacian(P)
+    assert any("coincide" in str(w.message) for w in caught) == merged
+    assert_valid_operator(lap)
+    if merged:
+        assert lap.mass[20] == lap.mass[70]
+    else:
+        assert lap.stiffness[20, 70] < 0
+
+
+def test_clouds_smaller_than_n_neighbors_use_all_points():
+    P = sphere_points(12, seed=7)
+    with pytest.warns(UserWarning, match=r"n_neighbors=30 but the cloud has only 12 distinct "
+                                         r"points; using n_neighbors=11"):
+        lap = knn_laplacian(P)
+    assert_valid_operator(lap)
+    # Three points: the triangle's own Voronoi cells, clipped to the triangle.
+    triangle = np.array([[0.0, 0, 0], [4, 0, 0], [0, 3, 0]])
+    with pytest.warns(UserWarning, match="using n_neighbors=2"):
+        lap = knn_laplacian(triangle, n_neighbors=3)
+    assert_valid_operator(lap)
+    np.testing.assert_allclose(lap.mass.sum(), 6.0, rtol=1e-12)
+
+
+@pytest.mark.parametrize("P", [np.zeros((5, 3)), np.repeat([[0.0, 0, 0], [1, 0, 0]], 3, axis=0)])
+def test_fewer_than_three_distinct_points_raise(P):
+    with pytest.raises(ValueError, match=r"at least 3 distinct points for a surface, got"):
         knn_laplacian(P)
-
-
-def test_too_few_points_raise():
-    with pytest.raises(ValueError, match=r"more than n_neighbors=30 points, got 30"):
-        knn_laplacian(sphere_points(30, seed=7))
 
 
 @pytest.mark.parametrize(
@@ -273,10 +388,3 @@ def test_a_point_whose_neighbours_all_project_onto_it_raises():
         _local_voronoi(x, y, neighbors, first=10)
     area, *_ = _local_voronoi(x[:1], y[:1], neighbors[:1])
     np.testing.assert_allclose(area, 1.0, rtol=1e-12)
-
-
-def test_points_too_close_to_tell_apart_raise():
-    P = np.random.default_rng(14).uniform(-1, 1, (100, 3))
-    P[20], P[70] = 0.0, [1e-170, 0.0, 0.0]
-    with pytest.raises(ValueError, match="points 20 and 70 are too close together to tell apart"):
-        knn_laplacian(P)
