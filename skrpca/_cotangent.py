@@ -1,5 +1,6 @@
 """The cotangent Laplacian of a triangle mesh."""
 
+import numbers
 import os
 import warnings
 
@@ -20,6 +21,10 @@ __all__ = ["cotangent_laplacian"]
 _MAX_COT = 1e8
 
 _MASS_TYPES = ("voronoi", "barycentric")
+
+# A vertex used by no face gets this fraction of the mean vertex mass: it is a
+# connected component of its own, and barely weighs in inner products.
+_UNUSED_MASS = 1e-8
 
 
 def _is_open3d(mesh, attributes):
@@ -62,24 +67,55 @@ def _warn_coincident(V):
         )
 
 
-def _corner_geometry(V, F):
-    """Per-corner cotangents, squared opposite edge lengths and triangle areas.
+def _edges(V, F):
+    """Edge vectors and lengths: edge ``c`` of a face is opposite its corner ``c``.
 
     Corner ``c`` of face ``f`` is vertex ``F[f, c]``; its opposite edge joins
-    ``F[f, c + 1]`` and ``F[f, c + 2]`` (indices mod 3). Returns arrays of
-    shape (n_faces, 3) for the cotangents, the squared lengths and the
-    obtuse-corner flags, and of shape (n_faces,) for the areas.
+    ``F[f, c + 1]`` and ``F[f, c + 2]`` (indices mod 3). Returns the three
+    (n_faces, 3) arrays of edge vectors and the (n_faces, 3) lengths.
     """
     P0, P1, P2 = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    # e[c] is the edge opposite corner c.
-    e = (P2 - P1, P0 - P2, P1 - P0)
-    squared = np.column_stack([np.einsum("fi,fi->f", x, x) for x in e])
-    # -(e[c + 1] . e[c + 2]) = |a| |b| cos(angle at corner c), a and b its two edges.
-    dots = -np.column_stack(
-        [np.einsum("fi,fi->f", e[(c + 1) % 3], e[(c + 2) % 3]) for c in range(3)]
-    )
-    cross = np.cross(e[1], e[2])
-    double_area = np.sqrt(np.einsum("fi,fi->f", cross, cross))
+    vectors = (P2 - P1, P0 - P2, P1 - P0)
+    return vectors, np.column_stack([np.sqrt(np.einsum("fi,fi->f", e, e)) for e in vectors])
+
+
+def _mollification(lengths, mollify):
+    """The length ``epsilon`` to add to every edge, and the faces that need it.
+
+    Every triangle then satisfies each triangle inequality with a margin of
+    at least ``mollify`` times the mean edge length (Sharp & Crane 2020,
+    section 4.5); ``epsilon`` is 0 if they all do already.
+    """
+    margin = lengths.sum(axis=1) - 2 * lengths.max(axis=1)
+    delta = mollify * lengths.mean()
+    needy = margin < delta
+    return (float(delta - margin.min()) if needy.any() else 0.0), needy
+
+
+def _corner_geometry(lengths, vectors=None):
+    """Per-corner cotangents, squared opposite edge lengths and triangle areas.
+
+    From the edge ``vectors`` of :func:`_edges` where given; otherwise from
+    the edge lengths alone (the intrinsic geometry, Kahan's form of Heron's
+    formula for the area), which is less accurate for needles thinner than
+    about ``1e-8`` of their length. Returns (n_faces, 3) arrays of
+    cotangents, squared lengths and obtuse-corner flags, and the (n_faces,)
+    areas.
+    """
+    squared = lengths * lengths
+    if vectors is None:
+        # |a| |b| cos(angle at corner c), a and b its two edges (law of cosines).
+        dots = 0.5 * (squared[:, [1, 2, 0]] + squared[:, [2, 0, 1]] - squared)
+        c, b, a = np.sort(lengths, axis=1).T  # a >= b >= c
+        product = (a + (b + c)) * (c - (a - b)) * (c + (a - b)) * (a + (b - c))
+        double_area = 0.5 * np.sqrt(np.maximum(product, 0.0))
+    else:
+        e = vectors
+        dots = -np.column_stack(
+            [np.einsum("fi,fi->f", e[(c + 1) % 3], e[(c + 2) % 3]) for c in range(3)]
+        )
+        cross = np.cross(e[1], e[2])
+        double_area = np.sqrt(np.einsum("fi,fi->f", cross, cross))
     floor = squared.sum(axis=1) * (0.5 / _MAX_COT)
     safe = np.maximum(double_area, floor)
     safe[safe == 0] = 1.0  # all three corners at one point: every dot product is 0
@@ -98,10 +134,9 @@ def _voronoi_mass_corners(cot, squared, area, obtuse):
     return np.where(has_obtuse[:, None], fallback, voronoi)
 
 
-def _assemble(V, F, mass):
-    """Stiffness (CSR) and lumped mass of a validated mesh."""
-    n_vertices = V.shape[0]
-    cot, squared, area, obtuse = _corner_geometry(V, F)
+def _assemble(n_vertices, F, lengths, vectors, mass):
+    """Stiffness (CSR) and lumped mass of a validated mesh (see _corner_geometry)."""
+    cot, squared, area, obtuse = _corner_geometry(lengths, vectors)
     if mass == "voronoi":
         corner_mass = _voronoi_mass_corners(cot, squared, area, obtuse)
     else:
@@ -122,7 +157,7 @@ def _assemble(V, F, mass):
     return stiffness, lumped
 
 
-def cotangent_laplacian(mesh, *, mass="voronoi"):
+def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5):
     """The cotangent Laplacian of a triangle mesh.
 
     Builds the weak-form Laplace-Beltrami operator of the piecewise-linear
@@ -146,6 +181,16 @@ def cotangent_laplacian(mesh, *, mass="voronoi"):
         ``MASSMATRIX_TYPE_VORONOI``). ``"barycentric"`` gives each vertex a
         third of the area of every triangle around it. Either way the masses
         sum to the surface area.
+    mollify : float in [0, 1], default=1e-5
+        Intrinsic mollification (Sharp & Crane 2020): where a triangle's
+        inequality ``l_a + l_b > l_c`` holds with a margin below ``delta =
+        mollify * (mean edge length)``, the same ``epsilon`` is added to the
+        length of every edge, so that each triangle has a margin of at least
+        ``delta``; the operator is then built from the edge lengths. A mesh
+        with no such triangle is left as it is (the result equals that of
+        ``mollify=0``). ``0`` turns it off: degenerate triangles then get
+        clamped cotangents (see Notes), which are positive semidefinite but
+        can be too ill-conditioned for the solvers.
 
     Returns
     -------
@@ -155,16 +200,24 @@ def cotangent_laplacian(mesh, *, mass="voronoi"):
     Raises
     ------
     TypeError
-        If ``mesh`` is of an unsupported type, or ``F`` is not integer.
+        If ``mesh`` is of an unsupported type, ``F`` is not integer or
+        ``mollify`` is not a real number.
     ValueError
         If ``V`` or ``F`` have the wrong shape, ``V`` is not finite, a face
-        index is out of range, or a vertex has no area (it is used by no face,
-        or only by triangles of zero area). Also if a mesh file has an
-        unsupported extension or cannot be parsed.
+        index is out of range, every face repeats a vertex or has all its
+        vertices at one point, ``mollify`` is outside ``[0, 1]``, or (with
+        ``mollify=0``) a vertex is used only by triangles of zero area. Also
+        if a mesh file has an unsupported extension or cannot be parsed.
     FileNotFoundError
         If ``mesh`` is a path to no file.
     ImportError
         If ``mesh`` is a ``.ply`` file and open3d is not installed.
+
+    Warns
+    -----
+    UserWarning
+        If triangles were mollified, faces that repeat a vertex index were
+        left out, vertices are used by no face, or vertices share a position.
 
     See Also
     --------
@@ -189,14 +242,17 @@ def cotangent_laplacian(mesh, *, mass="voronoi"):
     The matrix is assembled in one vectorized pass over the three corners of
     every triangle. Real geometry is accepted as it is:
 
-    - Triangles of zero or nearly zero area give finite weights: the
-      doubled area is floored at ``(l0**2 + l1**2 + l2**2) / 2e8`` (the
-      ``l`` are its edge lengths), which clamps every cotangent to
-      ``[-1e8, 1e8]`` and keeps the triangle's contribution positive
-      semidefinite. Only angles below about ``1e-8`` radians are affected.
-    - Vertices used by no face have no area and raise a ``ValueError`` (they
-      are not dropped, since vertex ``i`` must stay column ``i`` of the
-      data); so do vertices used only by triangles of zero area.
+    - Triangles of zero or nearly zero area (slivers, needles, the zero-area
+      face of a T-junction) are mollified by default, with a warning: the
+      weights then stay of the order of ``1 / sqrt(mollify)`` and every
+      vertex gets a positive mass. Without mollification the doubled area
+      is floored at ``(l0**2 + l1**2 + l2**2) / 2e8`` (the ``l`` are its
+      edge lengths), which clamps every cotangent to ``[-1e8, 1e8]`` and
+      keeps the triangle's contribution positive semidefinite.
+    - Faces that repeat a vertex index are left out, with a warning.
+    - Vertices used by no face are kept (vertex ``i`` must stay column ``i``
+      of the data), with a warning: each is a connected component of its
+      own, with a mass of ``1e-8`` times the mean vertex mass.
     - Vertices at the same position are kept as distinct vertices, with a
       warning: unless they share a face, the surface is cut there.
     - Non-manifold edges, open boundaries (natural, Neumann, boundary
@@ -213,6 +269,8 @@ def cotangent_laplacian(mesh, *, mass="voronoi"):
        Visualization and Mathematics III, 2003.
     .. [3] Y. Aflalo and R. Kimmel, "Regularized principal component
        analysis", Chinese Annals of Mathematics, Series B 38(1), 2017.
+    .. [4] N. Sharp and K. Crane, "A Laplacian for nonmanifold triangle
+       meshes", Computer Graphics Forum 39(5), 2020.
 
     Examples
     --------
@@ -233,14 +291,59 @@ def cotangent_laplacian(mesh, *, mass="voronoi"):
     """
     if not isinstance(mass, str) or mass not in _MASS_TYPES:
         raise ValueError(f"mass must be one of {_MASS_TYPES}, got {mass!r}.")
+    if isinstance(mollify, (bool, np.bool_)) or not isinstance(mollify, numbers.Real):
+        raise TypeError(f"mollify must be a real number, got {type(mollify).__name__}.")
+    if not 0 <= mollify <= 1:
+        raise ValueError(f"mollify must be in [0, 1], got {mollify!r}.")
     V, F = check_vertices_faces(*_read_geometry(mesh))
+    n_vertices = V.shape[0]
     _warn_coincident(V)
-    stiffness, lumped = _assemble(V, F, mass)
+    repeated = (F[:, 0] == F[:, 1]) | (F[:, 1] == F[:, 2]) | (F[:, 2] == F[:, 0])
+    if repeated.all():
+        raise ValueError(
+            "every face repeats a vertex index (as [0, 0, 1] does): the mesh has no triangle."
+        )
+    if repeated.any():
+        warnings.warn(
+            f"{int(repeated.sum())} faces repeat a vertex index (first: face "
+            f"{int(np.flatnonzero(repeated)[0])}) and were left out: they are no triangles.",
+            UserWarning,
+            stacklevel=2,
+        )
+        F = F[~repeated]
+    vectors, lengths = _edges(V, F)
+    if lengths.max() == 0:
+        raise ValueError("all vertices of every face are at one position: the mesh has no area.")
+    if mollify > 0:
+        epsilon, needy = _mollification(lengths, mollify)
+        if epsilon > 0:
+            warnings.warn(
+                f"{int(needy.sum())} triangles are degenerate or nearly so (first: face "
+                f"{int(np.flatnonzero(needy)[0])}); every edge was lengthened by {epsilon:.3g} "
+                f"(intrinsic mollification, mollify={mollify:g}), so that every triangle "
+                "inequality holds with a margin of mollify times the mean edge length.",
+                UserWarning,
+                stacklevel=2,
+            )
+            lengths, vectors = lengths + epsilon, None
+    stiffness, lumped = _assemble(n_vertices, F, lengths, vectors, mass)
+    used = np.bincount(F.ravel(), minlength=n_vertices) > 0
+    if not used.all():
+        unused = np.flatnonzero(~used)
+        warnings.warn(
+            f"{unused.size} of the {n_vertices} vertices are used by no face (first: vertex "
+            f"{unused[0]}): each is a connected component of its own, with a mass of "
+            f"{_UNUSED_MASS:g} times the mean vertex mass. Remove them to avoid this, e.g. "
+            "used = np.unique(F); V, F = V[used], np.searchsorted(used, F).",
+            UserWarning,
+            stacklevel=2,
+        )
+        lumped[unused] = _UNUSED_MASS * lumped[used].mean()
     if np.any(lumped <= 0):
         empty = np.flatnonzero(lumped <= 0)
         raise ValueError(
             f"{empty.size} vertices have zero area (first: vertex {empty[0]}): every triangle "
-            "around them is degenerate (zero area). Remove those triangles and vertices, or "
-            "merge the coincident vertices."
+            "around them is degenerate (zero area). Use mollify > 0 (the default is 1e-5), or "
+            "remove those triangles and vertices."
         )
     return Laplacian(stiffness, lumped)

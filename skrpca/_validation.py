@@ -185,10 +185,9 @@ def check_vertices_faces(V, F):
 
     Checks: ``V`` is a finite real (n_vertices, 3) array (an (n_vertices, 2)
     planar array is taken as ``z = 0``); ``F`` is an integer (n_faces, 3)
-    array with at least one face whose indices lie in ``[0, n_vertices)``;
-    and every vertex is used by some face (an unused vertex has no area, so
-    no lumped mass). The index range is checked here, before any compiled
-    code sees ``F``.
+    array with at least one face whose indices lie in ``[0, n_vertices)``.
+    The index range is checked here, before any compiled code sees ``F``.
+    Vertices used by no face are allowed (the builders decide what they get).
     """
     V = _check_positions(V, "V", "vertex", "n_vertices", widths=(2, 3))
     if V.shape[1] == 2:
@@ -219,14 +218,6 @@ def check_vertices_faces(V, F):
             f"rows of V, which has {n_vertices} vertices."
         )
     F = np.ascontiguousarray(F, dtype=np.intp)
-    used = np.bincount(F.ravel(), minlength=n_vertices) > 0
-    if not used.all():
-        unused = np.flatnonzero(~used)
-        raise ValueError(
-            f"{unused.size} of the {n_vertices} vertices are used by no face (first: vertex "
-            f"{unused[0]}); such a vertex has no area and so no mass. Remove them first, e.g. "
-            "used = np.unique(F); V, F = V[used], np.searchsorted(used, F)."
-        )
     return V, F
 
 

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,7 @@ from conftest import bumpy, icosphere
 from scipy.sparse.linalg import eigsh
 
 import skrpca
-from skrpca import Laplacian, cotangent_laplacian
+from skrpca import Laplacian, RegularizedPCA, cotangent_laplacian
 
 DATA = Path(skrpca.__file__).parent / "datasets" / "data"
 
@@ -184,7 +185,7 @@ def test_icosphere_spectrum_converges():
 # --- real geometry ------------------------------------------------------------
 
 
-def test_degenerate_triangles_give_finite_psd_weights():
+def with_sliver_and_needle():
     V, F = icosphere(1)
     n = len(V)
     # A collinear (zero-area) triangle: a new vertex at the midpoint of edge 0-1,
@@ -193,7 +194,12 @@ def test_degenerate_triangles_give_finite_psd_weights():
     needle = midpoint + 1e-12 * V[F[0, 2]]
     V = np.vstack([V, midpoint, needle])
     F = np.vstack([F, [[F[0, 0], F[0, 1], n], [F[0, 1], F[0, 0], n + 1], [n, n + 1, F[0, 2]]]])
-    lap = cotangent_laplacian((V, F))
+    return V, F
+
+
+def test_degenerate_triangles_without_mollification_give_finite_psd_weights():
+    V, F = with_sliver_and_needle()
+    lap = cotangent_laplacian((V, F), mollify=0)
     W = lap.stiffness.toarray()
     assert np.all(np.isfinite(W)) and np.all(np.isfinite(lap.mass))
     # Each cotangent is clamped to 1e8, so each weight is at most 3 x 1e8 / 2.
@@ -203,20 +209,146 @@ def test_degenerate_triangles_give_finite_psd_weights():
     check_identities(lap, triangle_area(V, F).sum())
 
 
-def test_unreferenced_vertex_raises():
+def mollified_lengths(V, F, mollify):
+    """Edge lengths plus the mollification epsilon, from its definition."""
+    lengths = np.linalg.norm(V[F[:, [1, 2, 0]]] - V[F[:, [2, 0, 1]]], axis=2)
+    margin = lengths.sum(axis=1) - 2 * lengths.max(axis=1)
+    return lengths + max(0.0, mollify * lengths.mean() - margin.min())
+
+
+def heron(lengths):
+    a, b, c = lengths.T
+    s = (a + b + c) / 2
+    return np.sqrt(s * (s - a) * (s - b) * (s - c))
+
+
+def test_mollified_collinear_triangle_by_hand():
+    # Corners (0, 0), (2, 0), (1, 0): opposite edges 1, 1, 2; margin 0, so every
+    # length grows by epsilon = 1e-3 x the mean length, 4 / 3.
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [1, 0, 0]])
+    with pytest.warns(UserWarning, match=r"1 triangles are degenerate .* lengthened by 0.00133"):
+        lap = cotangent_laplacian((V, np.array([[0, 1, 2]])), mollify=1e-3)
+    lengths = np.array([1.0, 1.0, 2.0]) + 1e-3 * 4 / 3
+    # Angles by the law of cosines, cotangents through arccos and tan.
+    cot = []
+    for c in range(3):
+        a, b, opposite = lengths[(c + 1) % 3], lengths[(c + 2) % 3], lengths[c]
+        cot.append(1 / np.tan(np.arccos((a * a + b * b - opposite * opposite) / (2 * a * b))))
+    W = lap.stiffness.toarray()
+    # W[i, j] = -cot(corner opposite edge ij) / 2; edge 1-2 is opposite corner 0.
+    np.testing.assert_allclose([W[1, 2], W[0, 2], W[0, 1]], -np.array(cot) / 2, rtol=1e-9)
+    # Obtuse at corner 2: half the area there, a quarter at the others.
+    area = heron(lengths[None])[0]
+    np.testing.assert_allclose(lap.mass, [area / 4, area / 4, area / 2], rtol=1e-9)
+    assert scipy.linalg.eigvalsh(W)[0] > -1e-12 * np.abs(W).max()
+
+
+def test_mollification_changes_nothing_on_clean_meshes(small_mesh):
+    for V, F in (noisy_sphere(), small_mesh, icosphere(3)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            lap = cotangent_laplacian((V, F))
+        plain = cotangent_laplacian((V, F), mollify=0)
+        assert abs(lap.stiffness - plain.stiffness).max() == 0
+        np.testing.assert_array_equal(lap.mass, plain.mass)
+
+
+def t_junction(level, split):
+    """An icosphere with a vertex at the midpoint of the edge a-b of face 0 and
+    a zero-area face (a, b, m); with ``split`` face 0 is split at m as well."""
+    V, F = icosphere(level)
+    n = len(V)
+    a, b, c = F[0]
+    V = np.vstack([V, (V[a] + V[b]) / 2])
+    faces = [F[1:], [[a, n, c], [n, b, c]]] if split else [F]
+    return V, np.vstack(faces + [[[a, b, n]]])
+
+
+@pytest.mark.parametrize("split", [False, True])
+def test_t_junction_gives_a_psd_operator_and_a_finite_fit(split):
+    V, F = t_junction(3, split)
+    with pytest.warns(UserWarning, match="1 triangles are degenerate"):
+        lap = cotangent_laplacian((V, F))
+    W = lap.stiffness.toarray()
+    assert np.all(np.isfinite(W)) and np.all(lap.mass > 0)
+    values = scipy.linalg.eigvalsh(W)
+    assert values[0] > -1e-12 * values[-1] and values[1] > 1e-9 * values[-1]
+    # The weights stay moderate: about 1 / sqrt(mollify), not the 1e8 of a clamp.
+    assert np.abs(W).max() < 1e3
+    np.testing.assert_allclose(
+        lap.mass.sum(), heron(mollified_lengths(V, F, 1e-5)).sum(), rtol=1e-12
+    )
+    # The low spectrum is the sphere's, as on the clean icosphere.
+    clean = sphere_spectrum_error(cotangent_laplacian(icosphere(3)))
+    assert abs(sphere_spectrum_error(lap) - clean) < 1e-3
+    X = np.random.default_rng(0).normal(size=(12, len(V))) + np.sin(3 * V[:, 0])
+    model = RegularizedPCA(n_components=4, mu=0.1, laplacian=lap).fit(X)
+    assert np.all(np.isfinite(model.components_))
+
+
+def test_non_manifold_vertex_gives_a_psd_operator():
+    # Two triangles that share only vertex 0 (a bowtie), and a third glued to one of them.
+    V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.5], [1, 1, 0]])
+    F = np.array([[0, 1, 2], [0, 3, 4], [1, 5, 2]])
+    lap = cotangent_laplacian((V, F))
+    check_identities(lap, triangle_area(V, F).sum())
+    assert scipy.linalg.eigvalsh(lap.stiffness.toarray())[1] > 0
+
+
+def test_unreferenced_vertex_is_its_own_component():
     V, F = icosphere(1)
-    with pytest.raises(
-        ValueError, match=r"1 of the 43 vertices are used by no face \(first: vertex 42\)"
+    with pytest.warns(
+        UserWarning, match=r"1 of the 43 vertices are used by no face \(first: vertex 42\)"
     ):
-        cotangent_laplacian((np.vstack([V, [[2.0, 0, 0]]]), F))
+        lap = cotangent_laplacian((np.vstack([V, [[2.0, 0, 0]]]), F))
+    reference = cotangent_laplacian((V, F))
+    np.testing.assert_allclose(lap.mass[42], 1e-8 * reference.mass.mean(), rtol=1e-12)
+    np.testing.assert_array_equal(lap.mass[:42], reference.mass)
+    assert lap.stiffness[42].nnz == 0 and lap.n_connected_components == 2
+    X = np.random.default_rng(1).normal(size=(8, 43))
+    model = RegularizedPCA(n_components=3, mu=1.0, laplacian=lap).fit(X)
+    assert np.all(np.isfinite(model.components_))
 
 
-def test_vertex_only_in_zero_area_triangles_raises():
+def test_vertex_only_in_zero_area_triangles():
     # Vertex 3 is the midpoint of edge 0-1 and only in the collinear triangle 0-1-3.
     V = np.array([[0.0, 0, 0], [2, 0, 0], [0, 2, 0], [1, 0, 0]])
     F = np.array([[0, 1, 2], [0, 1, 3]])
-    with pytest.raises(ValueError, match=r"1 vertices have zero area \(first: vertex 3\)"):
-        cotangent_laplacian((V, F))
+    with pytest.raises(
+        ValueError, match=r"1 vertices have zero area \(first: vertex 3\).*Use mollify > 0"
+    ):
+        cotangent_laplacian((V, F), mollify=0)
+    with pytest.warns(UserWarning, match="1 triangles are degenerate"):
+        lap = cotangent_laplacian((V, F))
+    assert lap.mass[3] > 0
+    np.testing.assert_allclose(lap.mass.sum(), heron(mollified_lengths(V, F, 1e-5)).sum(),
+                               rtol=1e-12)
+
+
+def test_faces_with_a_repeated_vertex_are_left_out():
+    V, F = icosphere(1)
+    with pytest.warns(UserWarning, match=r"2 faces repeat a vertex index \(first: face 80\)"):
+        lap = cotangent_laplacian((V, np.vstack([F, [[0, 0, 1], [5, 6, 5]]])))
+    reference = cotangent_laplacian((V, F))
+    assert abs(lap.stiffness - reference.stiffness).max() == 0
+    with pytest.raises(ValueError, match="every face repeats a vertex index"):
+        cotangent_laplacian((V, np.array([[0, 0, 1]])))
+    with pytest.raises(ValueError, match="every face are at one position"):
+        cotangent_laplacian((np.zeros((3, 3)), np.array([[0, 1, 2]])))
+
+
+@pytest.mark.parametrize(
+    "mollify, error, match",
+    [
+        ("1e-5", TypeError, "mollify must be a real number, got str"),
+        (True, TypeError, "mollify must be a real number, got bool"),
+        (-1e-5, ValueError, r"mollify must be in \[0, 1\], got -1e-05"),
+        (np.nan, ValueError, r"mollify must be in \[0, 1\], got nan"),
+    ],
+)
+def test_invalid_mollify_raises(mollify, error, match):
+    with pytest.raises(error, match=match):
+        cotangent_laplacian((np.eye(3), np.array([[0, 1, 2]])), mollify=mollify)
 
 
 def test_coincident_vertices_warn_and_cut_the_surface():

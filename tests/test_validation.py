@@ -67,12 +67,20 @@ def test_check_vertices_faces_rejects_bad_faces(F, error, match):
         check_vertices_faces(TRIANGLE_V, F)
 
 
-def test_check_vertices_faces_rejects_unused_vertices():
+def test_check_vertices_faces_accepts_unused_vertices():
     V = np.vstack([TRIANGLE_V, [[5.0, 5, 5], [6, 6, 6]]])
-    with pytest.raises(
-        ValueError, match=r"2 of the 5 vertices are used by no face \(first: vertex 3\)"
-    ):
-        check_vertices_faces(V, TRIANGLE_F)
+    checked_V, checked_F = check_vertices_faces(V, TRIANGLE_F)
+    np.testing.assert_array_equal(checked_V, V)
+    np.testing.assert_array_equal(checked_F, TRIANGLE_F)
+
+
+def test_check_vertices_faces_does_not_modify_its_input():
+    V, F = TRIANGLE_V[:, :2].astype(np.float32), TRIANGLE_F.astype(np.int32)
+    V_copy, F_copy = V.copy(), F.copy()
+    checked_V, checked_F = check_vertices_faces(V, F)
+    checked_V[0, 0], checked_F[0, 0] = 9.0, 2
+    np.testing.assert_array_equal(V, V_copy)
+    np.testing.assert_array_equal(F, F_copy)
 
 
 # --- check_points ---------------------------------------------------------------
