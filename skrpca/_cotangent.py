@@ -58,7 +58,7 @@ def _warn_coincident(V):
         k = int(np.flatnonzero(same)[0])
         first, second = sorted(order[k : k + 2])
         warnings.warn(
-            f"{int(same.sum())} vertices share their position with another vertex (first: "
+            f"{int(same.sum())} vertices share their position with an earlier vertex (first: "
             f"vertices {first} and {second}). They are kept as distinct vertices, so the "
             "surface is cut where they are unless they share a face; merge them first if "
             "they are one point of the surface.",
@@ -104,8 +104,13 @@ def _corner_geometry(lengths, vectors=None):
     """
     squared = lengths * lengths
     if vectors is None:
-        # |a| |b| cos(angle at corner c), a and b its two edges (law of cosines).
-        dots = 0.5 * (squared[:, [1, 2, 0]] + squared[:, [2, 0, 1]] - squared)
+        # |a| |b| cos(angle at corner c) = (a^2 + b^2 - o^2) / 2 for its edges a >= b
+        # and the opposite edge o, as ((a - o)(a + o) + b^2) / 2: a - o is exact
+        # where it is small, so that the angles next to a short edge keep their
+        # accuracy.
+        a = np.maximum(lengths[:, [1, 2, 0]], lengths[:, [2, 0, 1]])
+        b = np.minimum(lengths[:, [1, 2, 0]], lengths[:, [2, 0, 1]])
+        dots = 0.5 * ((a - lengths) * (a + lengths) + b * b)
         c, b, a = np.sort(lengths, axis=1).T  # a >= b >= c
         product = (a + (b + c)) * (c - (a - b)) * (c + (a - b)) * (a + (b - c))
         double_area = 0.5 * np.sqrt(np.maximum(product, 0.0))
@@ -243,9 +248,10 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5):
     every triangle. Real geometry is accepted as it is:
 
     - Triangles of zero or nearly zero area (slivers, needles, the zero-area
-      face of a T-junction) are mollified by default, with a warning: the
-      weights then stay of the order of ``1 / sqrt(mollify)`` and every
-      vertex gets a positive mass. Without mollification the doubled area
+      face of a T-junction) are mollified by default, with a warning: every
+      vertex then gets a positive mass, and the weights stay below about
+      ``1 / sqrt(mollify)`` on a flat sliver and ``1 / mollify`` on a needle
+      whose shortest edge is shorter than ``mollify`` times the mean edge. Without mollification the doubled area
       is floored at ``(l0**2 + l1**2 + l2**2) / 2e8`` (the ``l`` are its
       edge lengths), which clamps every cotangent to ``[-1e8, 1e8]`` and
       keeps the triangle's contribution positive semidefinite.

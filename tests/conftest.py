@@ -19,6 +19,25 @@ def bumpy(V, amplitude=0.15, seed=0):
     return V * (1 + amplitude * field)[:, None]
 
 
+def assert_valid_laplacian(lap, *, nonpositive_weights=False):
+    """Finite, symmetric, positive semidefinite with zero row sums, and a positive mass.
+
+    Checked densely and independently of ``Laplacian``'s own checks: the
+    smallest eigenvalue of the stiffness from LAPACK. With
+    ``nonpositive_weights`` the off-diagonal entries must also be <= 0.
+    """
+    import scipy.linalg
+
+    W = lap.stiffness.toarray()
+    assert np.all(np.isfinite(W)) and np.all(np.isfinite(lap.mass)) and np.all(lap.mass > 0)
+    assert np.array_equal(W, W.T)
+    scale = np.abs(W).max()
+    np.testing.assert_allclose(W @ np.ones(len(W)), 0, atol=1e-12 * scale)
+    if nonpositive_weights:
+        assert np.all(W[~np.eye(len(W), dtype=bool)] <= 0)
+    assert scipy.linalg.eigvalsh(W)[0] >= -1e-10 * scale
+
+
 def igl_laplacian(V, F):
     """``Laplacian`` from libigl's cotangent matrix (negated) and Voronoi mass."""
     igl = pytest.importorskip("igl")

@@ -1,5 +1,6 @@
 """Tests of the cotangent Laplacian against hand-derived values, libigl and l(l+1)."""
 
+import pickle
 import subprocess
 import sys
 import warnings
@@ -9,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.sparse as sp
-from conftest import bumpy, icosphere
+from conftest import assert_valid_laplacian, bumpy, icosphere
 from scipy.sparse.linalg import eigsh
 
 import skrpca
@@ -333,7 +334,9 @@ def test_faces_with_a_repeated_vertex_are_left_out():
     assert abs(lap.stiffness - reference.stiffness).max() == 0
     with pytest.raises(ValueError, match="every face repeats a vertex index"):
         cotangent_laplacian((V, np.array([[0, 0, 1]])))
-    with pytest.raises(ValueError, match="every face are at one position"):
+    with pytest.raises(ValueError, match="every face are at one position"), pytest.warns(
+        UserWarning, match="2 vertices share their position with an earlier"
+    ):
         cotangent_laplacian((np.zeros((3, 3)), np.array([[0, 1, 2]])))
 
 
@@ -468,3 +471,150 @@ def test_unsupported_mesh_type_raises(mesh):
 def test_out_of_range_face_index_raises_before_assembly():
     with pytest.raises(ValueError, match=r"F has vertex index 3 outside \[0, 3\)"):
         cotangent_laplacian((np.eye(3), np.array([[0, 1, 3]])))
+
+
+# --- properties on random small meshes, degenerate ones included ----------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from hypothesis.extra.numpy import arrays  # noqa: E402
+
+PROPERTY_SETTINGS = settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+
+
+@st.composite
+def small_meshes(draw):
+    """Vertices on a coarse lattice (so coincident vertices, collinear and
+    zero-area triangles, T-junctions and non-manifold edges are common), or
+    generic ones; faces drawn at random, repeated vertices included."""
+    n_vertices = draw(st.integers(3, 9))
+    if draw(st.booleans()):
+        V = draw(arrays(np.int64, (n_vertices, 3), elements=st.integers(-2, 2))).astype(float)
+    else:
+        V = np.random.default_rng(draw(st.integers(0, 2**32 - 1))).normal(size=(n_vertices, 3))
+    F = draw(arrays(np.int64, (draw(st.integers(1, 12)), 3),
+                    elements=st.integers(0, n_vertices - 1)))
+    return V, F
+
+
+def build_quietly(V, F, **kwargs):
+    """The operator, or None where the mesh is rejected with a ValueError."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        try:
+            return cotangent_laplacian((V, F), **kwargs)
+        except ValueError as exc:
+            assert "no triangle" in str(exc) or "no area" in str(exc)
+            return None
+
+
+def rigid_motion(seed):
+    rng = np.random.default_rng(seed)
+    rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    return rotation, rng.uniform(-10, 10, 3)
+
+
+@PROPERTY_SETTINGS
+@given(small_meshes())
+def test_random_meshes_give_psd_operators_with_positive_mass(mesh):
+    lap = build_quietly(*mesh)
+    if lap is None:  # only meshes with no triangle or no area are rejected
+        V, F = mesh
+        F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 2] != F[:, 0])]
+        assert F.size == 0 or np.all(V[F] == V[F][:, :1])
+        return
+    assert_valid_laplacian(lap)
+    # The null space is the locally constant functions, one per component:
+    # without one vertex per component the stiffness is positive definite.
+    W = lap.stiffness.toarray()
+    labels = lap.component_labels
+    keep = np.ones(len(W), dtype=bool)
+    keep[np.unique(labels, return_index=True)[1]] = False
+    for c in range(lap.n_connected_components):
+        np.testing.assert_allclose(W @ (labels == c), 0, atol=1e-12 * np.abs(W).max())
+    if keep.any():
+        np.linalg.cholesky(W[np.ix_(keep, keep)])
+
+
+@PROPERTY_SETTINGS
+@given(small_meshes(), st.randoms(use_true_random=False))
+def test_relabelling_vertices_and_faces_permutes_the_operator(mesh, random):
+    V, F = mesh
+    lap = build_quietly(V, F)
+    if lap is None:
+        return
+    perm = np.array(random.sample(range(len(V)), len(V)))
+    inverse = np.argsort(perm)
+    faces = np.array(random.sample(range(len(F)), len(F)))
+    relabelled = build_quietly(V[perm], inverse[F[faces]])
+    W, W2 = lap.stiffness.toarray(), relabelled.stiffness.toarray()
+    np.testing.assert_allclose(W2, W[np.ix_(perm, perm)], rtol=0, atol=1e-9 * np.abs(W).max())
+    np.testing.assert_allclose(relabelled.mass, lap.mass[perm], rtol=1e-9)
+
+
+@PROPERTY_SETTINGS
+@given(small_meshes(), st.integers(0, 2**32 - 1), st.floats(1e-3, 1e3))
+def test_rigid_motions_change_nothing_and_scaling_scales_only_the_mass(mesh, seed, scale):
+    V, F = mesh
+    lap = build_quietly(V, F)
+    if lap is None:
+        return
+    rotation, shift = rigid_motion(seed)
+    moved = build_quietly(V @ rotation.T + shift, F)
+    scaled = build_quietly(scale * V, F)
+    W = lap.stiffness.toarray()
+    atol = 1e-7 * np.abs(W).max()
+    np.testing.assert_allclose(moved.stiffness.toarray(), W, rtol=0, atol=atol)
+    np.testing.assert_allclose(moved.mass, lap.mass, rtol=1e-7, atol=1e-7 * lap.mass.max())
+    # The cotangent weights of a 2-manifold are scale-invariant; areas scale as scale^2.
+    np.testing.assert_allclose(scaled.stiffness.toarray(), W, rtol=0, atol=1e-9 * np.abs(W).max())
+    np.testing.assert_allclose(scaled.mass, scale**2 * lap.mass, rtol=1e-9)
+
+
+def random_mesh_input(rng):
+    """A (V, F) pair, valid or broken in one of the ways a caller might break it."""
+    n_vertices = int(rng.integers(1, 8))
+    V = rng.normal(size=(n_vertices, 3)) * 10.0 ** rng.integers(-150, 150)
+    if rng.random() < 0.3:  # a coarse lattice: coincident and collinear vertices
+        V = rng.integers(-1, 2, size=(n_vertices, 3)).astype(float)
+    F = rng.integers(0, n_vertices, size=(int(rng.integers(1, 7)), 3))
+    damage = rng.integers(12)
+    if damage == 0:
+        V = V[:, : int(rng.integers(1, 3))] if rng.random() < 0.5 else np.hstack([V, V])
+    elif damage == 1:
+        V[rng.integers(n_vertices), rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
+    elif damage == 2:
+        with np.errstate(over="ignore", invalid="ignore"):
+            V = V.astype(rng.choice([np.float32, np.int8, complex, str]))
+    elif damage == 3:
+        F[rng.integers(len(F)), rng.integers(3)] = rng.choice([-1, n_vertices, 2**40])
+    elif damage == 4:
+        F = F.astype(rng.choice([float, np.uint8, bool]))
+    elif damage == 5:
+        F = F[:, :2] if rng.random() < 0.5 else F[:0]
+    elif damage == 6:
+        V = V[:0]
+    elif damage == 7:
+        V = V.ravel()
+    return V, F
+
+
+def test_fuzz_mesh_builder_raises_cleanly_or_returns_a_valid_operator():
+    rng = np.random.default_rng(2024)
+    outcomes = {"valid": 0, "rejected": 0}
+    for _ in range(400):
+        V, F = random_mesh_input(rng)
+        before = pickle.dumps((V, F))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                lap = cotangent_laplacian((V, F), mollify=float(rng.choice([0.0, 1e-5, 1e-2])))
+            except (ValueError, TypeError):
+                outcomes["rejected"] += 1
+            else:
+                outcomes["valid"] += 1
+                assert_valid_laplacian(lap)
+        assert pickle.dumps((V, F)) == before  # the input is not modified
+    assert min(outcomes.values()) > 40

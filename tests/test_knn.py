@@ -7,6 +7,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
 from scipy.spatial import ConvexHull, Delaunay, Voronoi
+from conftest import assert_valid_laplacian
 from test_cotangent import sphere_spectrum_error
 
 from skrpca import Laplacian, cotangent_laplacian, knn_laplacian
@@ -45,13 +46,7 @@ def cylinder_grid(n_around, n_along):
 
 
 def assert_valid_operator(lap):
-    """Finite, symmetric, PSD with zero row sums, and a positive mass."""
-    W = lap.stiffness.toarray()
-    assert np.all(np.isfinite(W)) and np.all(np.isfinite(lap.mass)) and np.all(lap.mass > 0)
-    assert np.array_equal(W, W.T)
-    np.testing.assert_allclose(W @ np.ones(len(W)), 0, atol=1e-12 * np.abs(W).max())
-    assert np.all(W[~np.eye(len(W), dtype=bool)] <= 0)
-    assert np.linalg.eigvalsh(W)[0] >= -1e-12 * np.abs(W).max()
+    assert_valid_laplacian(lap, nonpositive_weights=True)
 
 
 def random_rotation(seed):
