@@ -1,5 +1,6 @@
 """Tests of the point-cloud Laplacian against Delaunay/Voronoi (qhull) and l(l+1)."""
 
+import pickle
 import warnings
 
 import numpy as np
@@ -383,3 +384,128 @@ def test_a_point_whose_neighbours_all_project_onto_it_raises():
         _local_voronoi(x, y, neighbors, first=10)
     area, *_ = _local_voronoi(x[:1], y[:1], neighbors[:1])
     np.testing.assert_allclose(area, 1.0, rtol=1e-12)
+
+
+# --- properties on random small clouds, degenerate ones included -----------------
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+PROPERTY_SETTINGS = settings(
+    max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+
+
+@st.composite
+def small_clouds(draw, generic=False):
+    """Random clouds of 4 to 40 points: in space, on a plane, on a line, on a
+    coarse lattice, or with exact copies (only exact copies and points in
+    general position with ``generic``); and an n_neighbors from 3 to 12."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    n_points = draw(st.integers(4, 40))
+    kinds = ["space", "plane", "copies"] + ([] if generic else ["line", "lattice", "near"])
+    kind = draw(st.sampled_from(kinds))
+    P = rng.normal(size=(n_points, 3))
+    if kind == "plane":
+        P[:, 2] = 0.0
+    elif kind == "line":
+        P = np.outer(rng.normal(size=n_points), rng.normal(size=3))
+    elif kind == "lattice":
+        P = rng.integers(-2, 3, size=(n_points, 3)).astype(float)
+    elif kind in ("copies", "near"):
+        copies = rng.integers(0, n_points, size=n_points // 3)
+        P[rng.integers(0, n_points, size=copies.size)] = P[copies] + (
+            1e-12 * rng.normal(size=(copies.size, 3)) if kind == "near" else 0.0
+        )
+    return P, draw(st.integers(3, 12))
+
+
+def build_cloud_quietly(P, n_neighbors):
+    """The operator, or None where the cloud has fewer than 3 distinct points."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        try:
+            return knn_laplacian(P, n_neighbors=n_neighbors)
+        except ValueError as exc:
+            assert "at least 3 distinct points" in str(exc)
+            assert len(np.unique(P, axis=0)) < 3
+            return None
+
+
+@PROPERTY_SETTINGS
+@given(small_clouds())
+def test_random_clouds_give_graph_laplacians_with_positive_mass(cloud):
+    lap = build_cloud_quietly(*cloud)
+    if lap is not None:
+        assert_valid_operator(lap)
+
+
+@PROPERTY_SETTINGS
+@given(small_clouds(generic=True), st.randoms(use_true_random=False))
+def test_relabelling_points_permutes_the_operator(cloud, random):
+    P, n_neighbors = cloud
+    lap = build_cloud_quietly(P, n_neighbors)
+    perm = np.array(random.sample(range(len(P)), len(P)))
+    relabelled = build_cloud_quietly(P[perm], n_neighbors)
+    W, W2 = lap.stiffness.toarray(), relabelled.stiffness.toarray()
+    np.testing.assert_allclose(W2, W[np.ix_(perm, perm)], rtol=0, atol=1e-9 * np.abs(W).max())
+    np.testing.assert_allclose(relabelled.mass, lap.mass[perm], rtol=1e-9)
+
+
+@PROPERTY_SETTINGS
+@given(small_clouds(generic=True), st.integers(0, 2**32 - 1), st.floats(1e-3, 1e3))
+def test_cloud_rigid_motions_change_nothing_and_scaling_scales_the_mass(cloud, seed, scale):
+    P, n_neighbors = cloud
+    lap = build_cloud_quietly(P, n_neighbors)
+    rng = np.random.default_rng(seed)
+    rotation = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    moved = build_cloud_quietly(P @ rotation.T + rng.uniform(-10, 10, 3), n_neighbors)
+    scaled = build_cloud_quietly(scale * P, n_neighbors)
+    W = lap.stiffness.toarray()
+    np.testing.assert_allclose(moved.stiffness.toarray(), W, rtol=0, atol=1e-7 * np.abs(W).max())
+    np.testing.assert_allclose(moved.mass, lap.mass, rtol=1e-7)
+    np.testing.assert_allclose(scaled.stiffness.toarray(), W, rtol=0, atol=1e-9 * np.abs(W).max())
+    np.testing.assert_allclose(scaled.mass, scale**2 * lap.mass, rtol=1e-9)
+
+
+def random_cloud_input(rng):
+    """A cloud and n_neighbors, valid or broken in one of the ways a caller might break them."""
+    n_points = int(rng.integers(1, 40))
+    P = rng.normal(size=(n_points, 3)) * 10.0 ** rng.integers(-150, 150)
+    if rng.random() < 0.3:
+        P = rng.integers(-1, 2, size=(n_points, 3)).astype(float)
+    n_neighbors = int(rng.integers(3, 15))
+    damage = rng.integers(10)
+    if damage == 0:
+        P = P[:, : int(rng.integers(1, 3))] if rng.random() < 0.5 else np.hstack([P, P])
+    elif damage == 1:
+        P[rng.integers(n_points), rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
+    elif damage == 2:
+        with np.errstate(over="ignore", invalid="ignore"):
+            P = P.astype(rng.choice([np.float32, np.int8, complex, str]))
+    elif damage == 3:
+        n_neighbors = rng.choice([2, 0, -1, 3.5, None])
+    elif damage == 4:
+        P = P[:0]
+    elif damage == 5:
+        P = P[: int(rng.integers(1, 4))]
+    return P, n_neighbors
+
+
+def test_fuzz_cloud_builder_raises_cleanly_or_returns_a_valid_operator():
+    rng = np.random.default_rng(2025)
+    outcomes = {"valid": 0, "rejected": 0}
+    for _ in range(300):
+        P, n_neighbors = random_cloud_input(rng)
+        before = pickle.dumps(P)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                lap = knn_laplacian(P, n_neighbors=n_neighbors)
+            except (ValueError, TypeError):
+                outcomes["rejected"] += 1
+            else:
+                outcomes["valid"] += 1
+                assert_valid_operator(lap)
+        assert pickle.dumps(P) == before  # the input is not modified
+    assert min(outcomes.values()) > 40
