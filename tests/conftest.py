@@ -1,5 +1,8 @@
 """Shared test geometry: small meshes, and Laplacians built by libigl (not by the package)."""
 
+import pickle
+import warnings
+
 import numpy as np
 import pytest
 
@@ -36,6 +39,50 @@ def assert_valid_laplacian(lap, *, nonpositive_weights=False):
     if nonpositive_weights:
         assert np.all(W[~np.eye(len(W), dtype=bool)] <= 0)
     assert scipy.linalg.eigvalsh(W)[0] >= -1e-10 * scale
+
+
+def random_positions(rng, n_rows):
+    """(n_rows, 3) positions at a random scale or on a coarse lattice (coincident and
+    collinear points); about half the time broken in one of the ways a caller might
+    break them: a wrong width, a NaN or infinity, a wrong dtype, no rows, one dimension."""
+    X = rng.normal(size=(n_rows, 3)) * 10.0 ** rng.integers(-150, 150)
+    if rng.random() < 0.3:
+        X = rng.integers(-1, 2, size=(n_rows, 3)).astype(float)
+    damage = rng.integers(10)
+    if damage == 0:
+        X = X[:, : int(rng.integers(1, 3))] if rng.random() < 0.5 else np.hstack([X, X])
+    elif damage == 1:
+        X[rng.integers(n_rows), rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
+    elif damage == 2:
+        with np.errstate(over="ignore", invalid="ignore"):
+            X = X.astype(rng.choice([np.float32, np.int8, complex, str]))
+    elif damage == 3:
+        X = X[:0]
+    elif damage == 4:
+        X = X.ravel()
+    return X
+
+
+def fuzz(build, make_arguments, check, *, count, seed):
+    """Call ``build(*make_arguments(rng))`` ``count`` times: each call must either
+    raise a ValueError or TypeError or return a result that passes ``check``, and
+    must leave its arguments as they were. Returns how many of each there were."""
+    rng = np.random.default_rng(seed)
+    outcomes = {"valid": 0, "rejected": 0}
+    for _ in range(count):
+        arguments = make_arguments(rng)
+        before = pickle.dumps(arguments)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                result = build(*arguments)
+            except (ValueError, TypeError):
+                outcomes["rejected"] += 1
+            else:
+                outcomes["valid"] += 1
+                check(result)
+        assert pickle.dumps(arguments) == before  # the input is not modified
+    return outcomes
 
 
 def igl_laplacian(V, F):

@@ -1,6 +1,5 @@
 """Tests of the cotangent Laplacian against hand-derived values, libigl and l(l+1)."""
 
-import pickle
 import subprocess
 import sys
 import warnings
@@ -10,7 +9,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.sparse as sp
-from conftest import assert_valid_laplacian, bumpy, icosphere
+from conftest import assert_valid_laplacian, bumpy, fuzz, icosphere, random_positions
 from scipy.sparse.linalg import eigsh
 
 import skrpca
@@ -576,45 +575,22 @@ def test_rigid_motions_change_nothing_and_scaling_scales_only_the_mass(mesh, see
 def random_mesh_input(rng):
     """A (V, F) pair, valid or broken in one of the ways a caller might break it."""
     n_vertices = int(rng.integers(1, 8))
-    V = rng.normal(size=(n_vertices, 3)) * 10.0 ** rng.integers(-150, 150)
-    if rng.random() < 0.3:  # a coarse lattice: coincident and collinear vertices
-        V = rng.integers(-1, 2, size=(n_vertices, 3)).astype(float)
+    V = random_positions(rng, n_vertices)
     F = rng.integers(0, n_vertices, size=(int(rng.integers(1, 7)), 3))
-    damage = rng.integers(12)
+    damage = rng.integers(8)
     if damage == 0:
-        V = V[:, : int(rng.integers(1, 3))] if rng.random() < 0.5 else np.hstack([V, V])
-    elif damage == 1:
-        V[rng.integers(n_vertices), rng.integers(3)] = rng.choice([np.nan, np.inf, -np.inf])
-    elif damage == 2:
-        with np.errstate(over="ignore", invalid="ignore"):
-            V = V.astype(rng.choice([np.float32, np.int8, complex, str]))
-    elif damage == 3:
         F[rng.integers(len(F)), rng.integers(3)] = rng.choice([-1, n_vertices, 2**40])
-    elif damage == 4:
+    elif damage == 1:
         F = F.astype(rng.choice([float, np.uint8, bool]))
-    elif damage == 5:
+    elif damage == 2:
         F = F[:, :2] if rng.random() < 0.5 else F[:0]
-    elif damage == 6:
-        V = V[:0]
-    elif damage == 7:
-        V = V.ravel()
-    return V, F
+    mollify = float(rng.choice([0.0, 1e-5, 1e-2]))
+    return V, F, mollify
 
 
 def test_fuzz_mesh_builder_raises_cleanly_or_returns_a_valid_operator():
-    rng = np.random.default_rng(2024)
-    outcomes = {"valid": 0, "rejected": 0}
-    for _ in range(400):
-        V, F = random_mesh_input(rng)
-        before = pickle.dumps((V, F))
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                lap = cotangent_laplacian((V, F), mollify=float(rng.choice([0.0, 1e-5, 1e-2])))
-            except (ValueError, TypeError):
-                outcomes["rejected"] += 1
-            else:
-                outcomes["valid"] += 1
-                assert_valid_laplacian(lap)
-        assert pickle.dumps((V, F)) == before  # the input is not modified
+    outcomes = fuzz(
+        lambda V, F, mollify: cotangent_laplacian((V, F), mollify=mollify),
+        random_mesh_input, assert_valid_laplacian, count=400, seed=2024,
+    )
     assert min(outcomes.values()) > 40
