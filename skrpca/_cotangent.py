@@ -22,6 +22,12 @@ _MAX_COT = 1e8
 
 _MASS_TYPES = ("voronoi", "barycentric")
 
+# An interior edge is flipped when cot(alpha) + cot(beta) is below minus this
+# fraction of |cot(alpha)| + |cot(beta)|, so that rounding cannot flip an edge
+# back and forth; the rounds are bounded (each flips at least one edge).
+_FLIP_TOLERANCE = 1e-12
+_MAX_FLIP_ROUNDS = 100_000
+
 # A vertex used by no face gets this fraction of the mean vertex mass: it is a
 # connected component of its own, and barely weighs in inner products.
 _UNUSED_MASS = 1e-8
@@ -128,6 +134,76 @@ def _corner_geometry(lengths, vectors=None):
     return cot, squared, 0.5 * double_area, dots < 0
 
 
+def _interior_edges(F):
+    """The edges with exactly two triangle sides, as pairs of face corners.
+
+    Returns ``(fa, ca, fb, cb)``: edge ``e`` is opposite corner ``ca[e]`` of
+    face ``fa[e]`` and corner ``cb[e]`` of face ``fb[e]`` (an edge of one
+    face, or of three or more, is not listed).
+    """
+    n_vertices = int(F.max()) + 1
+    heads, tails = F[:, [1, 2, 0]].ravel(), F[:, [2, 0, 1]].ravel()
+    key = np.minimum(heads, tails).astype(np.int64) * n_vertices + np.maximum(heads, tails)
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    start = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])
+    count = np.diff(np.r_[start, key.size])
+    pairs = start[count == 2]
+    a, b = order[pairs], order[pairs + 1]
+    return a // 3, a % 3, b // 3, b % 3
+
+
+def _flip_to_intrinsic_delaunay(F, lengths):
+    """Flip edges until every interior edge is Delaunay (intrinsically).
+
+    An edge with two triangle sides whose opposite angles sum to more than pi
+    (``cot(alpha) + cot(beta) < 0``) is replaced by the other diagonal of its
+    two triangles, laid out flat, with the length of that diagonal; no vertex
+    moves. Each round flips a set of such edges with no face in common, most
+    non-Delaunay first, so that every round makes progress. Returns the new
+    faces and lengths, and the number of flips.
+    """
+    F, lengths = F.copy(), lengths.copy()
+    n_flips = 0
+    for _ in range(_MAX_FLIP_ROUNDS):
+        cot = _corner_geometry(lengths)[0]
+        fa, ca, fb, cb = _interior_edges(F)
+        cot_a, cot_b = cot[fa, ca], cot[fb, cb]
+        total = cot_a + cot_b
+        flip = (total < -_FLIP_TOLERANCE * (np.abs(cot_a) + np.abs(cot_b))) & (fa != fb)
+        flip &= F[fa, ca] != F[fb, cb]
+        if not flip.any():
+            return F, lengths, n_flips
+        fa, ca, fb, cb, total = fa[flip], ca[flip], fb[flip], cb[flip], total[flip]
+        # Flip the most non-Delaunay edges whose faces no better candidate claims.
+        rank = np.empty(fa.size, dtype=np.intp)
+        rank[np.argsort(total, kind="stable")] = np.arange(fa.size)
+        claim = np.full(F.shape[0], fa.size)
+        np.minimum.at(claim, fa, rank)
+        np.minimum.at(claim, fb, rank)
+        take = (claim[fa] == rank) & (claim[fb] == rank)
+        fa, ca, fb, cb = fa[take], ca[take], fb[take], cb[take]
+        # Face fa is (k, i, j) from corner ca on, face fb holds i, j and l at corner cb.
+        k, i, j, l = F[fa, ca], F[fa, (ca + 1) % 3], F[fa, (ca + 2) % 3], F[fb, cb]
+        d, jk, ik = lengths[fa, ca], lengths[fa, (ca + 1) % 3], lengths[fa, (ca + 2) % 3]
+        i_next = F[fb, (cb + 1) % 3] == i
+        corner_i = np.where(i_next, (cb + 1) % 3, (cb + 2) % 3)
+        corner_j = np.where(i_next, (cb + 2) % 3, (cb + 1) % 3)
+        jl, il = lengths[fb, corner_i], lengths[fb, corner_j]
+        # Lay the two triangles out with i at (0, 0), j at (d, 0), k above and l below.
+        xk = (d * d + ik * ik - jk * jk) / (2 * d)
+        xl = (d * d + il * il - jl * jl) / (2 * d)
+        yk = np.sqrt(np.maximum(ik * ik - xk * xk, 0.0))
+        yl = np.sqrt(np.maximum(il * il - xl * xl, 0.0))
+        kl = np.hypot(xk - xl, yk + yl)
+        F[fa], lengths[fa] = np.column_stack([k, i, l]), np.column_stack([il, kl, ik])
+        F[fb], lengths[fb] = np.column_stack([l, j, k]), np.column_stack([jk, kl, jl])
+        n_flips += fa.size
+    raise RuntimeError(  # pragma: no cover - the flips terminate long before
+        f"the intrinsic Delaunay flips did not finish in {_MAX_FLIP_ROUNDS} rounds."
+    )
+
+
 def _voronoi_mass_corners(cot, squared, area, obtuse):
     """Mixed Voronoi area of each corner (Meyer et al. 2003, Fig. 4)."""
     # Non-obtuse triangle: (|e_ab|^2 cot c + |e_ac|^2 cot b) / 8 at corner a,
@@ -162,7 +238,7 @@ def _assemble(n_vertices, F, lengths, vectors, mass):
     return stiffness, lumped
 
 
-def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5):
+def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delaunay=False):
     """The cotangent Laplacian of a triangle mesh.
 
     Builds the weak-form Laplace-Beltrami operator of the piecewise-linear
@@ -196,6 +272,18 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5):
         ``mollify=0``). ``0`` turns it off: degenerate triangles then get
         clamped cotangents (see Notes), which are positive semidefinite but
         can be too ill-conditioned for the solvers.
+    intrinsic_delaunay : bool, default=False
+        Build the operator on the intrinsic Delaunay triangulation of the
+        surface (Bobenko & Springborn 2007): edges whose opposite angles sum
+        to more than pi are flipped, within the surface and without moving a
+        vertex, until none is left, so that every weight of an edge shared by
+        two triangles is nonnegative (``W`` is then an M-matrix on a closed
+        manifold mesh). Edges of one triangle (boundary) or of three or more
+        (non-manifold, including repeated edges that flips create) are not
+        flipped. A Delaunay mesh is left as it is. The stiffness equals
+        libigl's ``intrinsic_delaunay_cotmatrix`` (negated); the mass is
+        taken on the flipped triangles. It guarantees the sign of the
+        weights, not a more accurate spectrum.
 
     Returns
     -------
@@ -205,8 +293,8 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5):
     Raises
     ------
     TypeError
-        If ``mesh`` is of an unsupported type, ``F`` is not integer or
-        ``mollify`` is not a real number.
+        If ``mesh`` is of an unsupported type, ``F`` is not integer,
+        ``mollify`` is not a real number or ``intrinsic_delaunay`` not a bool.
     ValueError
         If ``V`` or ``F`` have the wrong shape, ``V`` is not finite, a face
         index is out of range, every face repeats a vertex or has all its
@@ -277,6 +365,9 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5):
        analysis", Chinese Annals of Mathematics, Series B 38(1), 2017.
     .. [4] N. Sharp and K. Crane, "A Laplacian for nonmanifold triangle
        meshes", Computer Graphics Forum 39(5), 2020.
+    .. [5] A. I. Bobenko and B. A. Springborn, "A discrete Laplace-Beltrami
+       operator for simplicial surfaces", Discrete & Computational Geometry
+       38(4), 2007.
 
     Examples
     --------
@@ -301,6 +392,10 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5):
         raise TypeError(f"mollify must be a real number, got {type(mollify).__name__}.")
     if not 0 <= mollify <= 1:
         raise ValueError(f"mollify must be in [0, 1], got {mollify!r}.")
+    if not isinstance(intrinsic_delaunay, (bool, np.bool_)):
+        raise TypeError(
+            f"intrinsic_delaunay must be True or False, got {type(intrinsic_delaunay).__name__}."
+        )
     V, F = check_vertices_faces(*_read_geometry(mesh))
     n_vertices = V.shape[0]
     _warn_coincident(V)
@@ -332,6 +427,10 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5):
                 stacklevel=2,
             )
             lengths, vectors = lengths + epsilon, None
+    if intrinsic_delaunay:
+        F, lengths, n_flips = _flip_to_intrinsic_delaunay(F, lengths)
+        if n_flips:
+            vectors = None
     stiffness, lumped = _assemble(n_vertices, F, lengths, vectors, mass)
     used = np.bincount(F.ravel(), minlength=n_vertices) > 0
     if not used.all():

@@ -472,6 +472,75 @@ def test_out_of_range_face_index_raises_before_assembly():
         cotangent_laplacian((np.eye(3), np.array([[0, 1, 3]])))
 
 
+# --- intrinsic Delaunay --------------------------------------------------------
+
+
+def jittered_sphere(level, amplitude, seed=0):
+    """An icosphere whose vertices are moved along the unit sphere by ``amplitude``
+    times the mean spacing: many edges are no longer Delaunay."""
+    V, F = icosphere(level)
+    spacing = np.sqrt(4 * np.pi / len(V))
+    V = V + amplitude * spacing * np.random.default_rng(seed).normal(size=V.shape)
+    return V / np.linalg.norm(V, axis=1, keepdims=True), F
+
+
+def test_intrinsic_delaunay_flips_a_non_delaunay_diagonal_by_hand():
+    # A flat rhombus i=(0,0), j=(2,0), k=(1,0.2), l=(1,-0.2) split along i-j: the
+    # angles at k and l are obtuse, so i-j is flipped to k-l and no entry i-j is left.
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [1, 0.2, 0], [1, -0.2, 0]])
+    lap = cotangent_laplacian((V, np.array([[0, 1, 2], [1, 0, 3]])), intrinsic_delaunay=True)
+    W = lap.stiffness.toarray()
+    assert W[0, 1] == 0
+    # Edge k-l: the angle at i (and at j) is 2 atan(0.2 / 1), on both sides.
+    np.testing.assert_allclose(W[2, 3], -1 / np.tan(2 * np.arctan(0.2)), rtol=1e-12)
+    # Edge i-k: opposite the corner l of triangle (k, i, l), between l-k and l-i.
+    a, b = V[2] - V[3], V[0] - V[3]
+    angle = np.arccos(a @ b / np.linalg.norm(a) / np.linalg.norm(b))
+    np.testing.assert_allclose(W[0, 2], -0.5 / np.tan(angle), rtol=1e-12)
+    np.testing.assert_allclose(lap.mass.sum(), 0.4, rtol=1e-12)
+
+
+@pytest.mark.parametrize("mesh_name", ["noisy_sphere", "jittered_sphere", "small_mesh"])
+def test_intrinsic_delaunay_agrees_with_libigl(mesh_name, request):
+    igl = pytest.importorskip("igl")
+    if mesh_name == "noisy_sphere":
+        V, F = noisy_sphere()
+    elif mesh_name == "jittered_sphere":
+        V, F = jittered_sphere(3, 0.4)
+    else:
+        V, F = request.getfixturevalue(mesh_name)
+    V, F = np.ascontiguousarray(V, dtype=np.float64), np.ascontiguousarray(F, dtype=np.int64)
+    lap = cotangent_laplacian((V, F), intrinsic_delaunay=True)
+    reference = -igl.intrinsic_delaunay_cotmatrix(V, F)[0]
+    assert abs(lap.stiffness - reference).max() <= 1e-12 * abs(reference).max()
+    W = lap.stiffness - sp.diags(lap.stiffness.diagonal())
+    if mesh_name != "small_mesh":  # closed: every edge is interior, so every weight >= 0
+        assert W.max() <= 1e-12 * abs(W).max()
+    np.testing.assert_allclose(lap.mass.sum(), triangle_area(V, F).sum(), rtol=1e-12)
+
+
+def test_intrinsic_delaunay_changes_nothing_on_a_delaunay_mesh():
+    V, F = icosphere(3)
+    a = cotangent_laplacian((V, F), intrinsic_delaunay=True)
+    b = cotangent_laplacian((V, F))
+    assert abs(a.stiffness - b.stiffness).max() == 0
+    np.testing.assert_array_equal(a.mass, b.mass)
+
+
+def test_intrinsic_delaunay_accuracy_on_a_jittered_sphere():
+    # Not more accurate than the plain operator on these meshes (see the guide),
+    # but within a fraction of a percent of it.
+    V, F = jittered_sphere(4, 0.2)
+    plain = sphere_spectrum_error(cotangent_laplacian((V, F)))
+    flipped = sphere_spectrum_error(cotangent_laplacian((V, F), intrinsic_delaunay=True))
+    assert plain < 0.005 and flipped < 0.005
+
+
+def test_intrinsic_delaunay_must_be_a_bool():
+    with pytest.raises(TypeError, match="intrinsic_delaunay must be True or False, got str"):
+        cotangent_laplacian((np.eye(3), np.array([[0, 1, 2]])), intrinsic_delaunay="yes")
+
+
 # --- properties on random small meshes, degenerate ones included ----------------
 
 from hypothesis import HealthCheck, given, settings  # noqa: E402
@@ -516,9 +585,9 @@ def rigid_motion(seed):
 
 
 @PROPERTY_SETTINGS
-@given(small_meshes())
-def test_random_meshes_give_psd_operators_with_positive_mass(mesh):
-    lap = build_quietly(*mesh)
+@given(small_meshes(), st.booleans())
+def test_random_meshes_give_psd_operators_with_positive_mass(mesh, intrinsic_delaunay):
+    lap = build_quietly(*mesh, intrinsic_delaunay=intrinsic_delaunay)
     if lap is None:  # only meshes with no triangle or no area are rejected
         V, F = mesh
         F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 2] != F[:, 0])]
