@@ -51,6 +51,7 @@ _GROWTH = 4
 # Points closer together than this fraction of the distance to their
 # n_neighbors-th neighbour are merged into one site (as exact duplicates are).
 _MERGE = 1e-6
+_MERGE_ROUNDS = 3
 
 
 def _points_of(points):
@@ -557,7 +558,7 @@ def _sites(P, n_neighbors, workers):
     n_points = P.shape[0]
     _, first, site_of = np.unique(P, axis=0, return_index=True, return_inverse=True)
     site_of = site_of.ravel()
-    for _ in range(2):
+    for attempt in range(_MERGE_ROUNDS):
         # Renumber the sites in order of first appearance.
         order = np.argsort(first, kind="stable")
         relabel = np.empty(order.size, dtype=np.intp)
@@ -573,7 +574,9 @@ def _sites(P, n_neighbors, workers):
         tree = cKDTree(P[sites])
         distances, neighbors = tree.query(P[sites], k + 1, workers=workers)
         close = distances[:, 1:] <= _MERGE * distances[:, -1:]
-        if not close.any():
+        if attempt == _MERGE_ROUNDS - 1 or not close.any():
+            # Sites still this close after the last round (merging changes the
+            # neighbourhoods) are kept apart: their cells are valid, if small.
             break
         pairs = np.nonzero(close)
         graph = sp.coo_matrix(
@@ -584,8 +587,6 @@ def _sites(P, n_neighbors, workers):
         first = np.full(group.max() + 1, n_points)
         np.minimum.at(first, group, sites)
         site_of = group[site_of]
-    else:  # pragma: no cover - a second merge of sites never leaves close pairs
-        raise ValueError("points could not be merged into distinct sites.")
     # Column 0 is the site itself: no other site is at distance 0.
     return site_of, sites, tree, neighbors[:, 1:]
 
