@@ -11,6 +11,7 @@ import scipy.linalg
 import scipy.sparse as sp
 from conftest import assert_valid_laplacian, bumpy, fuzz, icosphere, random_positions
 from scipy.sparse.linalg import eigsh
+from scipy.spatial import Delaunay
 
 import skrpca
 from skrpca import Laplacian, RegularizedPCA, cotangent_laplacian
@@ -99,11 +100,25 @@ def test_non_manifold_edge_sums_its_three_triangles():
     check_identities(lap, 3 * 0.25)
 
 
-def test_planar_vertices_are_taken_at_z_zero():
-    V = np.array([[0.0, 0], [4, 0], [1, 2]])
-    F = np.array([[0, 1, 2]])
-    flat = cotangent_laplacian((V, F))
-    lifted = cotangent_laplacian((np.column_stack([V, np.zeros(3)]), F))
+def planar_meshes():
+    """A triangle, and a random planar Delaunay mesh with a T-junction."""
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(0, 1, (60, 2))
+    F = Delaunay(xy).simplices
+    a, b, c = F[0]
+    xy = np.vstack([xy, (xy[a] + xy[b]) / 2])
+    F = np.vstack([F[1:], [[a, 60, c], [60, b, c], [a, b, 60]]])
+    return [(np.array([[0.0, 0], [4, 0], [1, 2]]), np.array([[0, 1, 2]])), (xy, F)]
+
+
+@pytest.mark.parametrize("mesh", planar_meshes())
+@pytest.mark.parametrize("kwargs", [{}, {"mollify": 0}, {"intrinsic_delaunay": True}])
+def test_planar_vertices_are_taken_at_z_zero(mesh, kwargs):
+    V, F = mesh
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        flat = cotangent_laplacian((V, F), **kwargs)
+        lifted = cotangent_laplacian((np.column_stack([V, np.zeros(len(V))]), F), **kwargs)
     np.testing.assert_array_equal(flat.stiffness.toarray(), lifted.stiffness.toarray())
     np.testing.assert_array_equal(flat.mass, lifted.mass)
 
