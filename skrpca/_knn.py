@@ -302,9 +302,13 @@ def _local_voronoi(x, y, neighbors, first=0):
          np.zeros(hx.shape), np.zeros((n_points, 4))], axis=1)
     label = np.concatenate([neighbors, np.full(hx.shape, -1), np.full((n_points, 4), -2)], axis=1)
     offset = h - (nx * cx + ny * cy)
-    inside = ~kept | (offset > 0)
-    if not inside.all():
-        raise _cell_error(first, np.flatnonzero(~inside.all(axis=1))[0], "no point strictly inside its cell was found")
+    outside = np.flatnonzero(np.any(kept & ~(offset > 0), axis=1))
+    if outside.size:
+        # The moved point is not strictly inside a (very thin) hull, up to
+        # rounding: such a cell is bounded by the square instead of the hull.
+        kept[outside, n_neighbors : n_neighbors + hx.shape[1]] = False
+        cx[outside], cy[outside] = 0.0, 0.0
+        offset[outside] = h[outside]
     with np.errstate(divide="ignore"):
         scale = np.where(kept, 1.0 / np.where(kept, offset, 1.0), 0.0)
     ax, ay, label, inverse_distance = _sort_by_angle(

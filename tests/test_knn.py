@@ -275,6 +275,29 @@ def test_thin_double_sheet_ignores_the_point_across():
 # --- invalid input ------------------------------------------------------------
 
 
+def keep_all(ax, ay, count):
+    """A removal rule that removes nothing."""
+    return np.zeros(ax.shape, dtype=bool), np.arange(ax.shape[1]) < count[:, None]
+
+
+def test_cells_that_come_out_degenerate_raise(monkeypatch):
+    # Not reachable from knn_laplacian (the pruning passes prevent both), but
+    # the cell builder refuses rather than returning NaN or a wrong area.
+    import skrpca._knn as knn
+
+    neighbors = np.arange(5)[None]
+    with monkeypatch.context() as patch:
+        patch.setattr(knn, "_same_ray", keep_all)  # two neighbours at one place stay
+        with pytest.raises(ValueError, match="point 0: two consecutive half-planes .* parallel"):
+            knn._local_voronoi(np.array([[1.0, 1, 0, -1, 0]]), np.array([[0.0, 0, 1, 0, -1]]),
+                               neighbors)
+    with monkeypatch.context() as patch:
+        patch.setattr(knn, "_not_convex", keep_all)  # a half-plane that does not bound it stays
+        with pytest.raises(ValueError, match="point 7: its area .* not a finite positive"):
+            knn._local_voronoi(np.array([[1.0, 0, -1, 0, 0.5]]), np.array([[0.0, 1, 0, -1, 0.5]]),
+                               neighbors, first=7)
+
+
 def test_duplicate_points_share_the_cell_of_their_position():
     P = sphere_points(400, seed=6)
     P[70] = P[20]
