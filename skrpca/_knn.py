@@ -42,6 +42,10 @@ _MIN_SINE = 1e-12
 # squared radius is collinear up to rounding: its cell is not clipped to it.
 _SOLID = 1e-9
 
+# The number of angular sectors of the quick test for a cell inside the hull
+# of its neighbourhood (see _inside_neighbourhood_hull).
+_SECTORS = 6
+
 # A cell clipped by the hull of its neighbourhood is built again from this
 # many times as many neighbours: a cell in a sparse part of a closed surface
 # then gets the neighbours that bound it, and a cell on the boundary of an
@@ -280,17 +284,87 @@ def _local_voronoi(x, y, neighbors, first=0):
         raise _cell_error(
             first, np.flatnonzero(~usable.any(axis=1))[0], f"all its {n_neighbors} neighbours project onto it in the estimated tangent plane"
         )
-    gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(x, y)
-    in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
-    # Distance of the origin from the hull's boundary, and of the nearest neighbour.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
-    nearest = np.sqrt(np.min(np.where(usable, squared, np.inf), axis=1))
-    step = 0.25 * nearest
-    moved = solid & (margin < step)
-    towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)), 0.0)
-    cx, cy = (towards * gx)[:, None], (towards * gy)[:, None]
+    first = np.asarray(first) if np.ndim(first) else first + np.arange(n_points)
+    # The plain cells first; only those that may reach outside the hull of
+    # their neighbourhood are built again, clipped to it.
+    no_hull = np.zeros((n_points, 0))
+    area, rows, cols, weight, reach2 = _cells_from_half_planes(
+        x, y, neighbors, usable, squared, radius2, (no_hull,) * 3 + (no_hull > 0,),
+        np.zeros((n_points, 1)), np.zeros((n_points, 1)), first,
+    )
+    clipped = np.zeros(n_points, dtype=bool)
+    redo = np.flatnonzero(~_inside_neighbourhood_hull(x, y, usable, squared, reach2))
+    if redo.size:
+        x, y, neighbors = x[redo], y[redo], neighbors[redo]
+        usable, squared, radius2 = usable[redo], squared[redo], radius2[redo]
+        gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(x, y)
+        in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
+        # Distance of the origin from the hull's boundary, and of the nearest neighbour.
+        with np.errstate(divide="ignore", invalid="ignore"):
+            margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
+        nearest = np.sqrt(np.min(np.where(usable, squared, np.inf), axis=1))
+        step = 0.25 * nearest
+        moved = solid & (margin < step)
+        towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)),
+                           0.0)
+        redo_area, redo_rows, redo_cols, redo_weight, _, redo_clipped = _cells_from_half_planes(
+            x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
+            (towards * gx)[:, None], (towards * gy)[:, None], first[redo], clipped=True,
+        )
+        area[redo] = redo_area
+        clipped[redo] = redo_clipped
+        keep = np.ones(n_points, dtype=bool)
+        keep[redo] = False
+        keep = keep[rows]
+        rows = np.concatenate([rows[keep], redo[redo_rows]])
+        cols = np.concatenate([cols[keep], redo_cols])
+        weight = np.concatenate([weight[keep], redo_weight])
+    return area, rows, cols, weight, clipped
 
+
+def _inside_neighbourhood_hull(x, y, usable, squared, reach2):
+    """Rows whose cell, within ``sqrt(reach2)`` of the origin, is surely inside the hull.
+
+    A sufficient test: of the usable neighbours in each of ``_SECTORS`` equal
+    angular sectors take the farthest; if these surround the origin (every
+    angle between consecutive ones below pi), the fan of triangles they form
+    with it lies in the hull, and so does the disk around the origin out to
+    the nearest line through two consecutive ones.
+    """
+    n_rows = x.shape[0]
+    rows = np.arange(n_rows)
+    sector = np.floor((np.arctan2(y, x) + np.pi) * (_SECTORS / (2 * np.pi))).astype(np.intp)
+    sector = np.minimum(sector, _SECTORS - 1)
+    px, py = np.empty((n_rows, _SECTORS)), np.empty((n_rows, _SECTORS))
+    found = np.empty((n_rows, _SECTORS), dtype=bool)
+    for s in range(_SECTORS):
+        masked = np.where(usable & (sector == s), squared, -1.0)
+        j = masked.argmax(axis=1)
+        found[:, s] = masked[rows, j] > 0
+        px[:, s], py[:, s] = x[rows, j], y[rows, j]
+    (px, py), count = _compact((px, py), found)
+    qx, qy = _shift(px, count, 1), _shift(py, count, 1)
+    valid = np.arange(px.shape[1]) < count[:, None]
+    cross = px * qy - py * qx
+    surrounded = (count >= 3) & np.all(~valid | (cross > 0), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        distance2 = cross * cross / ((qx - px) ** 2 + (qy - py) ** 2)
+    reach = np.min(np.where(valid, distance2, np.inf), axis=1)
+    return surrounded & (reach2 < (1 - 1e-9) * reach)
+
+
+def _cells_from_half_planes(x, y, neighbors, usable, squared, radius2, hull, cx, cy, first,
+                            clipped=False):
+    """The cells of :func:`_local_voronoi`, with the hull half-planes given.
+
+    ``hull`` is ``(hx, hy, hh, in_hull)``, the half-planes ``hx * zx + hy *
+    zy <= hh`` where ``in_hull``; ``(cx, cy)`` (n_rows, 1) the points the
+    duals are taken around. Returns the areas, the weight triplets, the
+    squared distance of the farthest cell vertex from the origin and, with
+    ``clipped``, the rows whose cell has an edge on the hull.
+    """
+    n_points, n_neighbors = x.shape
+    hx, hy, hh, in_hull = hull
     radius = np.sqrt(radius2)
     zero, one = np.zeros_like(radius), np.ones_like(radius)
     nx = np.concatenate([x, hx, one, zero, -one, zero], axis=1)
@@ -341,8 +415,11 @@ def _local_voronoi(x, y, neighbors, first=0):
     if bad.any() or not np.all(np.isfinite(weight)):
         row = np.flatnonzero(bad)[0] if bad.any() else rows[~np.isfinite(weight)][0]
         raise _cell_error(first, row, "its area or an edge length is not a finite positive number")
-    clipped = np.any(valid & (label == -1), axis=1)
-    return area, rows, label[shared], weight, clipped
+    # Cell vertices relative to the origin of the tangent plane.
+    reach2 = np.max(np.where(valid, (vx + cx) ** 2 + (vy + cy) ** 2, 0.0), axis=1)
+    if not clipped:
+        return area, rows, label[shared], weight, reach2
+    return area, rows, label[shared], weight, reach2, np.any(valid & (label == -1), axis=1)
 
 
 def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
