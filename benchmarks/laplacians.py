@@ -11,7 +11,10 @@ Prints four tables:
    ``point_cloud_laplacian`` (Sharp & Crane 2020) alongside, when installed;
 4. the mean relative error of the first 24 nonzero eigenvalues against
    ``l (l + 1)`` on uniform random points of the unit sphere (and on
-   icospheres for the cotangent Laplacian), with the mass sum over the area.
+   icospheres for the cotangent Laplacian), with the mass sum over the area;
+5. the open unit square (uniform random points, free boundary): the mass sum
+   and the mean relative error of the first 15 nonzero Neumann eigenvalues
+   against ``pi^2 (i^2 + j^2)``, for ``knn_laplacian`` and robust_laplacian.
 
 Times are the best of ``--repeat`` runs. ``--plot PATH`` saves the error
 against the number of points as a PNG (needs matplotlib).
@@ -204,6 +207,43 @@ def sphere_errors(sizes, levels):
     return results
 
 
+def square_neumann_eigenvalues(count):
+    """The first ``count`` nonzero Neumann eigenvalues of the unit square."""
+    i, j = np.meshgrid(np.arange(count), np.arange(count))
+    return np.sort(np.pi**2 * (i**2 + j**2).ravel())[1 : count + 1]
+
+
+def square_error(stiffness, mass, count=15):
+    """Mean relative error of the first ``count`` nonzero eigenvalues on the unit square."""
+    values = eigsh(stiffness, count + 1, M=sp.diags(mass), sigma=-1e-6, which="LM")[0]
+    expected = square_neumann_eigenvalues(count)
+    return float(np.mean(np.abs(np.sort(values)[1:] - expected) / expected))
+
+
+def square_errors(sizes):
+    robust = optional("robust_laplacian")
+    rows = []
+    for n_points in sizes:
+        xy = np.random.default_rng(n_points).uniform(0, 1, (n_points, 2))
+        P = np.column_stack([xy, np.zeros(n_points)])
+        lap = knn_laplacian(P)
+        row = [f"{n_points:,}", f"{lap.mass.sum():.4f}",
+               f"{100 * square_error(lap.stiffness, lap.mass):.2f}"]
+        if robust is not None:
+            theirs = Laplacian(*robust.point_cloud_laplacian(P))
+            row += [f"{theirs.mass.sum():.4f}",
+                    f"{100 * square_error(theirs.stiffness, theirs.mass):.2f}"]
+        rows.append(row)
+    header = ["points", "knn_laplacian area", "error %"]
+    header += ["robust_laplacian area", "error %"] if robust else []
+    table(
+        "open unit square: mass sum (area 1) and mean relative error of Neumann "
+        "eigenvalues 1-15 vs pi^2 (i^2 + j^2), random points",
+        header,
+        rows,
+    )
+
+
 def plot(results, path):
     import matplotlib
 
@@ -256,6 +296,7 @@ def main():
     neighbor_query_times(100_000 if not args.quick else 10_000, 30, repeat)
     point_cloud_times(cloud_sizes, repeat)
     results = sphere_errors(error_sizes, levels)
+    square_errors([2000, 8000] if args.quick else [2000, 8000, 32000])
     if args.plot:
         plot(results, args.plot)
 
