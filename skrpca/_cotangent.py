@@ -199,7 +199,7 @@ def _flip_to_intrinsic_delaunay(F, lengths):
         F[fa], lengths[fa] = np.column_stack([k, i, l]), np.column_stack([il, kl, ik])
         F[fb], lengths[fb] = np.column_stack([l, j, k]), np.column_stack([jk, kl, jl])
         n_flips += fa.size
-    raise RuntimeError(  # pragma: no cover - the flips terminate long before
+    raise RuntimeError(
         f"the intrinsic Delaunay flips did not finish in {_MAX_FLIP_ROUNDS} rounds."
     )
 

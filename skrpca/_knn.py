@@ -268,8 +268,10 @@ def _local_voronoi(x, y, neighbors, first=0):
     it is moved towards the centroid of the neighbourhood by at most that
     much. Of dual points on one ray only the farthest is kept, and hull points
     on a chord (zero-length edges) are removed, so consecutive cell
-    half-planes are never parallel. ``first`` is the index of row 0 in
-    messages.
+    half-planes are never parallel. The cells are built without the hull
+    first; those that :func:`_inside_neighbourhood_hull` cannot place inside
+    it are built again with it. ``first`` is the point index of row 0, or of
+    every row, for messages.
 
     Returns the cell areas (n_points,); for every cell edge shared with a
     neighbour, the triplets ``(row, neighbour, weight)`` with weight

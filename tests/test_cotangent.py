@@ -551,6 +551,17 @@ def test_intrinsic_delaunay_accuracy_on_a_jittered_sphere():
     assert plain < 0.005 and flipped < 0.005
 
 
+def test_intrinsic_delaunay_flips_are_bounded(monkeypatch):
+    # Every round flips at least one edge and the flips terminate; the bound on
+    # the rounds only guards against a loop. The rhombus needs one round.
+    import skrpca._cotangent as cotangent
+
+    monkeypatch.setattr(cotangent, "_MAX_FLIP_ROUNDS", 1)
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [1, 0.2, 0], [1, -0.2, 0]])
+    with pytest.raises(RuntimeError, match="flips did not finish in 1 rounds"):
+        cotangent_laplacian((V, np.array([[0, 1, 2], [1, 0, 3]])), intrinsic_delaunay=True)
+
+
 def test_intrinsic_delaunay_must_be_a_bool():
     with pytest.raises(TypeError, match="intrinsic_delaunay must be True or False, got str"):
         cotangent_laplacian((np.eye(3), np.array([[0, 1, 2]])), intrinsic_delaunay="yes")
