@@ -301,6 +301,43 @@ def test_t_junction_gives_a_psd_operator_and_a_finite_fit(split):
     assert np.all(np.isfinite(model.components_))
 
 
+def meshes_as_they_come():
+    """Small meshes with each kind of defect the builder accepts."""
+    V, F = icosphere(2)
+    n = len(V)
+    two = (np.vstack([V, V + 3.0]), np.vstack([F, F + n]))
+    # Vertex 0 copied: the faces around it use the copy (a cut), one face kept.
+    cut = (np.vstack([V, V[:1]]), np.where((F == 0) & (np.arange(len(F)) % 2 == 0)[:, None], n, F))
+    fin = (np.vstack([V, [[0.0, 0.0, 2.0]]]), np.vstack([F, [[F[0, 0], F[0, 1], n]]]))
+    bowtie = (np.vstack([V, [[0.0, 2.0, 2.0], [0.0, 2.0, 3.0]]]), np.vstack([F, [[0, n, n + 1]]]))
+    return {
+        "sliver and needle": with_sliver_and_needle(),
+        "T-junction": t_junction(2, False),
+        "split T-junction": t_junction(2, True),
+        "duplicate vertex": cut,
+        "non-manifold edge": fin,
+        "non-manifold vertex": bowtie,
+        "two components": two,
+        "unreferenced vertex": (np.vstack([V, [[5.0, 0, 0]]]), F),
+        "repeated index": (V, np.vstack([F, [[1, 1, 2]]])),
+    }
+
+
+@pytest.mark.parametrize("name", list(meshes_as_they_come()))
+@pytest.mark.parametrize("intrinsic_delaunay", [False, True])
+def test_meshes_as_they_come_give_operators_that_fit(name, intrinsic_delaunay):
+    V, F = meshes_as_they_come()[name]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        lap = cotangent_laplacian((V, F), intrinsic_delaunay=intrinsic_delaunay)
+    assert_valid_laplacian(lap)
+    rng = np.random.default_rng(3)
+    X = np.sin(V @ rng.normal(size=(3, 10))).T + 0.1 * rng.normal(size=(10, len(V)))
+    model = RegularizedPCA(n_components=4, mu=0.5, laplacian=lap).fit(X)
+    assert np.all(np.isfinite(model.components_))
+    assert np.all(np.isfinite(model.transform(X)))
+
+
 def test_non_manifold_vertex_gives_a_psd_operator():
     # Two triangles that share only vertex 0 (a bowtie), and a third glued to one of them.
     V = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0.5], [1, 1, 0]])

@@ -10,7 +10,7 @@ from scipy.spatial import ConvexHull, Delaunay, Voronoi
 from conftest import assert_valid_laplacian, fuzz, random_positions
 from test_cotangent import sphere_spectrum_error
 
-from skrpca import Laplacian, cotangent_laplacian, knn_laplacian
+from skrpca import Laplacian, RegularizedPCA, cotangent_laplacian, knn_laplacian
 
 
 def sphere_points(n_points, seed):
@@ -273,6 +273,38 @@ def test_thin_double_sheet_ignores_the_point_across():
 
 
 # --- invalid input ------------------------------------------------------------
+
+
+def clouds_as_they_come():
+    """Small clouds with each kind of defect the builder accepts."""
+    P = sphere_points(300, seed=21)
+    copies = P.copy()
+    copies[::10] = P[1::10]
+    near = P.copy()
+    near[::10] = P[1::10] + 1e-12
+    line = np.column_stack([np.linspace(0, 1, 60), np.zeros(60), np.zeros(60)])
+    return {
+        "duplicates": copies,
+        "near duplicates": near,
+        "fewer points than n_neighbors": P[:20],
+        "collinear": line,
+        "planar": square_points(300, seed=22),
+        "pixel grid": square_grid(8),
+        "two sheets": np.vstack([square_grid(8), square_grid(8) + [0, 0, 1e-4]]),
+    }
+
+
+@pytest.mark.parametrize("name", list(clouds_as_they_come()))
+def test_clouds_as_they_come_give_operators_that_fit(name):
+    P = clouds_as_they_come()[name]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        lap = knn_laplacian(P)
+    assert_valid_operator(lap)
+    rng = np.random.default_rng(4)
+    X = np.sin(P @ rng.normal(size=(3, 10))).T + 0.1 * rng.normal(size=(10, len(P)))
+    model = RegularizedPCA(n_components=4, mu=0.5, laplacian=lap).fit(X)
+    assert np.all(np.isfinite(model.components_))
 
 
 def keep_all(ax, ay, count):
