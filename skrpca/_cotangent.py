@@ -411,7 +411,8 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
             UserWarning,
             stacklevel=2,
         )
-        F = F[~repeated]
+    faces = np.flatnonzero(~repeated)  # the caller's index of each face kept
+    F = F[faces]
     vectors, lengths = _edges(V, F)
     if lengths.max() == 0:
         raise ValueError("all vertices of every face are at one position: the mesh has no area.")
@@ -420,7 +421,7 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         if epsilon > 0:
             warnings.warn(
                 f"{int(needy.sum())} triangles are degenerate or nearly so (first: face "
-                f"{int(np.flatnonzero(needy)[0])}); every edge was lengthened by {epsilon:.3g} "
+                f"{int(faces[needy][0])}); every edge was lengthened by {epsilon:.3g} "
                 f"(intrinsic mollification, mollify={mollify:g}), so that every triangle "
                 "inequality holds with a margin of mollify times the mean edge length.",
                 UserWarning,

@@ -383,6 +383,11 @@ def test_faces_with_a_repeated_vertex_are_left_out():
         lap = cotangent_laplacian((V, np.vstack([F, [[0, 0, 1], [5, 6, 5]]])))
     reference = cotangent_laplacian((V, F))
     assert abs(lap.stiffness - reference.stiffness).max() == 0
+    # Messages name faces by the caller's index: the sliver is face 81, not 80.
+    sliver = np.vstack([V, (V[F[0, 0]] + V[F[0, 1]]) / 2])
+    with pytest.warns(UserWarning, match=r"1 triangles are degenerate .*\(first: face 81\)"), \
+            pytest.warns(UserWarning, match=r"1 faces repeat a vertex index \(first: face 0\)"):
+        cotangent_laplacian((sliver, np.vstack([[[0, 0, 1]], F, [[F[0, 0], F[0, 1], 42]]])))
     with pytest.raises(ValueError, match="every face repeats a vertex index"):
         cotangent_laplacian((V, np.array([[0, 0, 1]])))
     with pytest.raises(ValueError, match="every face are at one position"), pytest.warns(
