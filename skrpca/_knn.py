@@ -592,19 +592,21 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
             stacklevel=2,
         )
 
-    mass, rows, cols, weights, clipped = _cells(Q, np.arange(n_sites), neighbors, sites)
+    area, scale, rows, cols, weights, clipped = _cells(Q, np.arange(n_sites), neighbors, sites)
     grown = min(_GROWTH * k, n_sites - 1)
     if clipped.any() and grown > k:
         redo = np.flatnonzero(clipped)
         more = tree.query(Q[redo], grown + 1, workers=workers)[1][:, 1:]
-        redo_mass, redo_rows, redo_cols, redo_weights, _ = _cells(Q, redo, more, sites, n_plane=k)
-        mass[redo] = redo_mass
+        redo_area, redo_scale, redo_rows, redo_cols, redo_weights, _ = _cells(
+            Q, redo, more, sites, n_plane=k
+        )
+        area[redo], scale[redo] = redo_area, redo_scale
         keep = ~clipped[rows]
         rows = np.concatenate([rows[keep], redo_rows])
         cols = np.concatenate([cols[keep], redo_cols])
         weights = np.concatenate([weights[keep], redo_weights])
     with np.errstate(over="ignore"):
-        mass = np.ldexp(mass, 2 * exponent)
+        mass = np.ldexp(area, 2 * (scale + exponent))
     bad = ~((mass >= np.finfo(np.float64).tiny) & (mass <= np.finfo(np.float64).max))
     if bad.any():
         i = int(sites[np.flatnonzero(bad)[0]])
@@ -675,12 +677,15 @@ def _sites(P, n_neighbors, workers):
 
 
 def _cells(Q, centers, neighbors, names, n_plane=None):
-    """Cell areas (in the units of ``Q``), weight triplets and clipped rows of ``centers``.
+    """Cell areas, weight triplets and clipped rows of ``centers``.
 
-    ``names`` are the point indices of the sites, for messages.
+    The areas are returned as ``area * 2**(2 * scale)`` in the units of
+    ``Q``, so that none under- or overflows. ``names`` are the point indices
+    of the sites, for messages.
     """
     n_centers = centers.size
     mass = np.empty(n_centers)
+    exponent = np.empty(n_centers, dtype=np.intp)
     clipped = np.empty(n_centers, dtype=bool)
     rows, cols, weights = [], [], []
     for start in range(0, n_centers, _BLOCK):
@@ -689,10 +694,9 @@ def _cells(Q, centers, neighbors, names, n_plane=None):
         area, r, c, w, cut = _local_voronoi(
             x, y, block, first=names[centers[start : start + _BLOCK]]
         )
-        with np.errstate(over="ignore"):
-            mass[start : start + _BLOCK] = np.ldexp(area, 2 * scale)
+        mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut
         rows.append(centers[start : start + _BLOCK][r])
         cols.append(c)
         weights.append(w)
-    return mass, *(np.concatenate(a) for a in (rows, cols, weights)), clipped
+    return mass, exponent, *(np.concatenate(a) for a in (rows, cols, weights)), clipped
