@@ -1,5 +1,6 @@
 """A Laplacian for point clouds: local Voronoi cells in estimated tangent planes."""
 
+import os
 import warnings
 
 import numpy as np
@@ -446,7 +447,8 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         distinct points uses all of them, with a warning.
     n_jobs : int, default=None
         Threads for the nearest-neighbour query (scipy's ``cKDTree``
-        ``workers``). ``None`` means 1 and ``-1`` all cores.
+        ``workers``), at most one per core. ``None`` means 1, ``-1`` all
+        cores and ``-2`` all but one, as in joblib.
 
     Returns
     -------
@@ -564,7 +566,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         n_jobs = check_int(n_jobs, "n_jobs")
         if n_jobs == 0:
             raise ValueError("n_jobs must be a nonzero integer or None, got 0.")
-    workers = 1 if n_jobs is None else n_jobs
+    # As in joblib: -1 is every core, -2 all but one, and so on (at least one).
+    cores = os.cpu_count() or 1
+    workers = 1 if n_jobs is None else min(n_jobs if n_jobs > 0 else cores + 1 + n_jobs, cores)
+    workers = max(workers, 1)
 
     # Scale by a power of two (exactly) so that no coordinate difference and no
     # squared distance overflows, whatever the units.

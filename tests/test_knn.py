@@ -241,9 +241,10 @@ def test_open3d_point_clouds_give_the_same_matrices():
         np.testing.assert_array_equal(lap.mass, reference.mass)
 
 
-def test_n_jobs_does_not_change_the_result():
+@pytest.mark.parametrize("n_jobs", [-1, -2, -100, 2, 10**6])
+def test_n_jobs_does_not_change_the_result(n_jobs):
     P = sphere_points(500, seed=5)
-    a, b = knn_laplacian(P), knn_laplacian(P, n_jobs=-1)
+    a, b = knn_laplacian(P), knn_laplacian(P, n_jobs=n_jobs)
     assert abs(a.stiffness - b.stiffness).max() == 0
 
 
