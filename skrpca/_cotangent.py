@@ -23,8 +23,9 @@ _MAX_COT = 1e8
 _MASS_TYPES = ("voronoi", "barycentric")
 
 # An interior edge is flipped when cot(alpha) + cot(beta) is below minus this
-# fraction of |cot(alpha)| + |cot(beta)|, so that rounding cannot flip an edge
-# back and forth; the rounds are bounded (each flips at least one edge).
+# fraction of max(|cot(alpha)| + |cot(beta)|, 1), so that rounding neither
+# flips an edge back and forth nor decides a tie (four points on a circle, where
+# both diagonals are Delaunay); the rounds are bounded (each flips an edge).
 _FLIP_TOLERANCE = 1e-12
 _MAX_FLIP_ROUNDS = 100_000
 
@@ -98,6 +99,17 @@ def _mollification(lengths, mollify):
     return (float(delta - margin.min()) if needy.any() else 0.0), needy
 
 
+def _law_of_cosines(p, q, o):
+    """``|p| |q| cos(angle between p and q)`` in a triangle with third side ``o``.
+
+    That is ``(p^2 + q^2 - o^2) / 2``, computed as ``((a - o)(a + o) + b^2) / 2``
+    with ``a = max(p, q)`` and ``b = min(p, q)``: ``a - o`` is exact where it
+    is small, so that the angles next to a short edge keep their accuracy.
+    """
+    a, b = np.maximum(p, q), np.minimum(p, q)
+    return 0.5 * ((a - o) * (a + o) + b * b)
+
+
 def _corner_geometry(lengths, vectors=None):
     """Per-corner cotangents, squared opposite edge lengths and triangle areas.
 
@@ -110,13 +122,7 @@ def _corner_geometry(lengths, vectors=None):
     """
     squared = lengths * lengths
     if vectors is None:
-        # |a| |b| cos(angle at corner c) = (a^2 + b^2 - o^2) / 2 for its edges a >= b
-        # and the opposite edge o, as ((a - o)(a + o) + b^2) / 2: a - o is exact
-        # where it is small, so that the angles next to a short edge keep their
-        # accuracy.
-        a = np.maximum(lengths[:, [1, 2, 0]], lengths[:, [2, 0, 1]])
-        b = np.minimum(lengths[:, [1, 2, 0]], lengths[:, [2, 0, 1]])
-        dots = 0.5 * ((a - lengths) * (a + lengths) + b * b)
+        dots = _law_of_cosines(lengths[:, [1, 2, 0]], lengths[:, [2, 0, 1]], lengths)
         c, b, a = np.sort(lengths, axis=1).T  # a >= b >= c
         product = (a + (b + c)) * (c - (a - b)) * (c + (a - b)) * (a + (b - c))
         double_area = 0.5 * np.sqrt(np.maximum(product, 0.0))
@@ -166,11 +172,12 @@ def _flip_to_intrinsic_delaunay(F, lengths):
     F, lengths = F.copy(), lengths.copy()
     n_flips = 0
     for _ in range(_MAX_FLIP_ROUNDS):
-        cot = _corner_geometry(lengths)[0]
+        cot, _, area, _ = _corner_geometry(lengths)
         fa, ca, fb, cb = _interior_edges(F)
         cot_a, cot_b = cot[fa, ca], cot[fb, cb]
         total = cot_a + cot_b
-        flip = (total < -_FLIP_TOLERANCE * (np.abs(cot_a) + np.abs(cot_b))) & (fa != fb)
+        scale = np.maximum(np.abs(cot_a) + np.abs(cot_b), 1.0)
+        flip = (total < -_FLIP_TOLERANCE * scale) & (fa != fb)
         flip &= F[fa, ca] != F[fb, cb]
         if not flip.any():
             return F, lengths, n_flips
@@ -190,11 +197,10 @@ def _flip_to_intrinsic_delaunay(F, lengths):
         corner_i = np.where(i_next, (cb + 1) % 3, (cb + 2) % 3)
         corner_j = np.where(i_next, (cb + 2) % 3, (cb + 1) % 3)
         jl, il = lengths[fb, corner_i], lengths[fb, corner_j]
-        # Lay the two triangles out with i at (0, 0), j at (d, 0), k above and l below.
-        xk = (d * d + ik * ik - jk * jk) / (2 * d)
-        xl = (d * d + il * il - jl * jl) / (2 * d)
-        yk = np.sqrt(np.maximum(ik * ik - xk * xk, 0.0))
-        yl = np.sqrt(np.maximum(il * il - xl * xl, 0.0))
+        # Lay the two triangles out with i at (0, 0), j at (d, 0), k above and l
+        # below; the heights from the (accurate) areas, not from Pythagoras.
+        xk, xl = _law_of_cosines(d, ik, jk) / d, _law_of_cosines(d, il, jl) / d
+        yk, yl = 2 * area[fa] / d, 2 * area[fb] / d
         kl = np.hypot(xk - xl, yk + yl)
         F[fa], lengths[fa] = np.column_stack([k, i, l]), np.column_stack([il, kl, ik])
         F[fb], lengths[fb] = np.column_stack([l, j, k]), np.column_stack([jk, kl, jl])

@@ -675,31 +675,33 @@ def test_random_meshes_give_psd_operators_with_positive_mass(mesh, intrinsic_del
 
 
 @PROPERTY_SETTINGS
-@given(small_meshes(), st.randoms(use_true_random=False))
-def test_relabelling_vertices_and_faces_permutes_the_operator(mesh, random):
+@given(small_meshes(), st.booleans(), st.randoms(use_true_random=False))
+def test_relabelling_vertices_and_faces_permutes_the_operator(mesh, intrinsic_delaunay, random):
     V, F = mesh
-    lap = build_quietly(V, F)
+    lap = build_quietly(V, F, intrinsic_delaunay=intrinsic_delaunay)
     if lap is None:
         return
     perm = np.array(random.sample(range(len(V)), len(V)))
     inverse = np.argsort(perm)
     faces = np.array(random.sample(range(len(F)), len(F)))
-    relabelled = build_quietly(V[perm], inverse[F[faces]])
+    relabelled = build_quietly(V[perm], inverse[F[faces]], intrinsic_delaunay=intrinsic_delaunay)
     W, W2 = lap.stiffness.toarray(), relabelled.stiffness.toarray()
     np.testing.assert_allclose(W2, W[np.ix_(perm, perm)], rtol=0, atol=1e-9 * np.abs(W).max())
     np.testing.assert_allclose(relabelled.mass, lap.mass[perm], rtol=1e-9)
 
 
 @PROPERTY_SETTINGS
-@given(small_meshes(), st.integers(0, 2**32 - 1), st.floats(1e-3, 1e3))
-def test_rigid_motions_change_nothing_and_scaling_scales_only_the_mass(mesh, seed, scale):
+@given(small_meshes(), st.booleans(), st.integers(0, 2**32 - 1), st.floats(1e-3, 1e3))
+def test_rigid_motions_change_nothing_and_scaling_scales_only_the_mass(
+    mesh, intrinsic_delaunay, seed, scale
+):
     V, F = mesh
-    lap = build_quietly(V, F)
+    lap = build_quietly(V, F, intrinsic_delaunay=intrinsic_delaunay)
     if lap is None:
         return
     rotation, shift = rigid_motion(seed)
-    moved = build_quietly(V @ rotation.T + shift, F)
-    scaled = build_quietly(scale * V, F)
+    moved = build_quietly(V @ rotation.T + shift, F, intrinsic_delaunay=intrinsic_delaunay)
+    scaled = build_quietly(scale * V, F, intrinsic_delaunay=intrinsic_delaunay)
     W = lap.stiffness.toarray()
     atol = 1e-7 * np.abs(W).max()
     np.testing.assert_allclose(moved.stiffness.toarray(), W, rtol=0, atol=atol)
