@@ -514,7 +514,9 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     cells ``0.5 x 0.5``. On uniform random points of the unit square the
     masses sum to 0.989 (2000 points) and 0.993 (8000 points), and the first
     15 nonzero Neumann eigenvalues ``pi**2 (i**2 + j**2)`` are within 1.0%
-    and 0.8%, mean relative error.
+    and 0.8%, mean relative error. A part of a closed surface thinner than
+    the neighbourhood looks like a boundary in the tangent plane, and its
+    cells are clipped too (they lose area).
 
     Degenerate clouds give a finite operator: a collinear cloud gives
     strip-shaped cells as wide as the neighbourhood. A neighbour whose
