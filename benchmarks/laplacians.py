@@ -1,6 +1,6 @@
 """Build time and sphere-spectrum accuracy of the mesh and point-cloud Laplacians.
 
-Prints four tables:
+Prints five tables:
 
 1. ``cotangent_laplacian`` build time on a torus grid with up to 1M faces
    (libigl's ``cotmatrix`` + ``massmatrix`` alongside, when installed);
