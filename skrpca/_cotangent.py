@@ -40,8 +40,39 @@ def _is_open3d(mesh, attributes):
     return module.split(".")[0] == "open3d" and all(hasattr(mesh, a) for a in attributes)
 
 
+def _library(mesh):
+    """The top-level package that defines the type of ``mesh`` ("" for builtins)."""
+    return (type(mesh).__module__ or "").split(".")[0]
+
+
+def _meshio_triangles(mesh):
+    """The triangles of a ``meshio.Mesh`` (all its "triangle" cell blocks)."""
+    blocks = [np.asarray(block.data) for block in mesh.cells if block.type == "triangle"]
+    if not blocks:
+        kinds = sorted({block.type for block in mesh.cells})
+        raise ValueError(f"the meshio mesh has no triangle cells (it has {kinds}); "
+                         "triangulate it first.")
+    return np.vstack(blocks)
+
+
+def _pyvista_triangles(mesh):
+    """The triangles of a ``pyvista.PolyData`` from its padded ``faces`` array."""
+    faces = np.asarray(mesh.faces)
+    if faces.size == 0 or faces.size % 4 or np.any(faces.reshape(-1, 4)[:, 0] != 3):
+        raise ValueError("the pyvista mesh has faces that are not triangles; call "
+                         "mesh.triangulate() first.")
+    return faces.reshape(-1, 4)[:, 1:]
+
+
 def _read_geometry(mesh):
     """Return ``(V, F)`` as given (unvalidated) from any accepted mesh input."""
+    library = _library(mesh)
+    if library == "trimesh" and hasattr(mesh, "vertices") and hasattr(mesh, "faces"):
+        return np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    if library == "meshio" and hasattr(mesh, "points") and hasattr(mesh, "cells"):
+        return np.asarray(mesh.points), _meshio_triangles(mesh)
+    if library == "pyvista" and hasattr(mesh, "points") and hasattr(mesh, "faces"):
+        return np.asarray(mesh.points), _pyvista_triangles(mesh)
     if isinstance(mesh, (str, os.PathLike)):
         return read_mesh(mesh)
     if _is_open3d(mesh, ("vertices", "triangles")):  # open3d.geometry.TriangleMesh
@@ -51,8 +82,9 @@ def _read_geometry(mesh):
     if isinstance(mesh, (tuple, list)) and len(mesh) == 2:
         return mesh
     raise TypeError(
-        "mesh must be a (V, F) pair of arrays, an open3d TriangleMesh or a path to an "
-        f".obj, .off or .ply file, got {type(mesh).__name__}."
+        "mesh must be a (V, F) pair of arrays, an open3d TriangleMesh, a trimesh.Trimesh, "
+        "a meshio.Mesh, a pyvista.PolyData or a path to an .obj, .off or .ply file, got "
+        f"{type(mesh).__name__}."
     )
 
 
@@ -253,13 +285,15 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
 
     Parameters
     ----------
-    mesh : (V, F) tuple, open3d TriangleMesh, str or path-like
+    mesh : (V, F) tuple, mesh object, str or path-like
         The surface. Either a pair of arrays ``V`` of shape (n_vertices, 3)
         (float) and ``F`` of shape (n_faces, 3) (integer vertex indices); an
-        ``open3d.geometry.TriangleMesh`` (or ``open3d.t.geometry.TriangleMesh``);
-        or the path of an ``.obj``, ``.off`` or ``.ply`` file, read with
-        :func:`skrpca.read_mesh` in the file's vertex order (PLY needs
-        open3d). open3d is never imported unless needed.
+        ``open3d.geometry.TriangleMesh`` (or ``open3d.t.geometry.TriangleMesh``),
+        a ``trimesh.Trimesh``, a ``meshio.Mesh`` (its triangle cells) or a
+        ``pyvista.PolyData`` of triangles, read by their attributes (none of
+        these libraries is imported); or the path of an ``.obj``, ``.off`` or
+        ``.ply`` file, read with :func:`skrpca.read_mesh` in the file's vertex
+        order (PLY needs open3d).
     mass : {"voronoi", "barycentric"}, default="voronoi"
         The lumped mass. ``"voronoi"`` is the mixed Voronoi area of Meyer et
         al. (2003): the Voronoi area of each corner of a non-obtuse triangle,

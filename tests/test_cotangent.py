@@ -451,6 +451,39 @@ def test_open3d_meshes_give_the_same_matrices(small_mesh):
     assert_same_laplacian(cotangent_laplacian(tensor), reference)
 
 
+def test_trimesh_and_meshio_meshes_give_the_same_matrices(small_mesh):
+    trimesh = pytest.importorskip("trimesh")
+    meshio = pytest.importorskip("meshio")
+    V, F = small_mesh
+    reference = cotangent_laplacian((V, F))
+    assert_same_laplacian(cotangent_laplacian(trimesh.Trimesh(V, F, process=False)), reference)
+    half = len(F) // 2  # two triangle blocks and a vertex block, as files often have
+    mesh = meshio.Mesh(V, [("triangle", F[:half]), ("vertex", np.arange(3)[:, None]),
+                           ("triangle", F[half:])])
+    assert_same_laplacian(cotangent_laplacian(mesh), reference)
+    with pytest.raises(ValueError, match="no triangle cells"):
+        cotangent_laplacian(meshio.Mesh(V, [("vertex", np.arange(3)[:, None])]))
+
+
+class PolyData:
+    """pyvista.PolyData's layout: ``points`` and the padded ``faces`` array."""
+
+    __module__ = "pyvista.core.pointset"
+
+    def __init__(self, points, faces):
+        self.points, self.faces = points, faces
+
+
+def test_pyvista_style_meshes_are_read_by_their_attributes(small_mesh):
+    V, F = small_mesh
+    padded = np.column_stack([np.full(len(F), 3), F]).ravel()
+    assert_same_laplacian(cotangent_laplacian(PolyData(V, padded)),
+                          cotangent_laplacian((V, F)))
+    quads = np.array([4, 0, 1, 2, 3])
+    with pytest.raises(ValueError, match="call mesh.triangulate"):
+        cotangent_laplacian(PolyData(V, quads))
+
+
 def test_mesh_files_give_the_same_matrices(small_mesh, tmp_path):
     V, F = small_mesh
     obj = tmp_path / "mesh.obj"

@@ -757,3 +757,14 @@ def test_properties_on_random_meshes(seed, n_vertices, mu):
     np.testing.assert_allclose(scaled.explained_variance_, c**2 * model.explained_variance_,
                                rtol=1e-6, atol=1e-9 * c**2 * model.explained_variance_.max())
     np.testing.assert_allclose(scaled.inverse_transform(scaled.transform(X)), R, atol=1e-6)
+
+
+def test_a_fitted_model_survives_joblib(tmp_path, mesh_problem):
+    import joblib
+
+    laplacian, X = mesh_problem
+    model = RegularizedPCA(5, mu=0.1, laplacian=laplacian).fit(X)
+    joblib.dump(model, tmp_path / "model.joblib")
+    loaded = joblib.load(tmp_path / "model.joblib")
+    np.testing.assert_array_equal(loaded.transform(X), model.transform(X))
+    np.testing.assert_array_equal(loaded.score_samples(X), model.score_samples(X))
