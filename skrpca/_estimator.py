@@ -131,13 +131,13 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
     Attributes
     ----------
-    components_ : ndarray of shape (n_components_, n_features)
+    components_ : ndarray of shape (``n_components_``, n_features)
         The basis, one function per row, ``A``-orthonormal:
         ``components_ @ (mass[:, None] * components_.T)`` is the identity.
         The entry of largest magnitude of each row is positive (of entries
         tied in magnitude to 1e-6, the first).
 
-    explained_variance_ : ndarray of shape (n_components_,)
+    explained_variance_ : ndarray of shape (``n_components_``,)
         For the ``n_constants_`` kept constants (first): the sample
         variance along them, in decreasing order (their prior variance is
         unbounded). For the others: the eigenvalues ``sigma`` of the
@@ -152,7 +152,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         ``min(n_components_, n_connected_components)`` when
         ``keep_constants`` and ``mu > 0``, else 0.
 
-    explained_variance_ratio_ : ndarray of shape (n_components_,)
+    explained_variance_ratio_ : ndarray of shape (``n_components_``,)
         Fraction of the total sample variance (``trace(A C)``) that lies
         along each component; at ``mu = 0`` it is PCA's ratio. Zero if the
         samples have no variance.
@@ -192,7 +192,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     n_features_in_ : int
         Number of features seen during fit.
 
-    feature_names_in_ : ndarray of shape (n_features_in_,)
+    feature_names_in_ : ndarray of shape (``n_features_in_``,)
         Names of features seen during fit, when ``X`` has string column
         names.
 
@@ -336,7 +336,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
         Returns
         -------
-        X_new : ndarray of shape (n_samples, n_components_)
+        X_new : ndarray of shape (n_samples, ``n_components_``)
             Coordinates ``P^T A (x - mean_)`` of each row.
         """
         X = self._fit(X)
@@ -417,7 +417,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
         Returns
         -------
-        X_new : ndarray of shape (n_samples, n_components_)
+        X_new : ndarray of shape (n_samples, ``n_components_``)
             Coordinates ``P^T A (x - mean_)``, divided by
             ``sqrt(explained_variance_)`` if ``whiten``.
         """
@@ -430,7 +430,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
         Parameters
         ----------
-        X : array-like of shape (n_samples, n_components_)
+        X : array-like of shape (n_samples, ``n_components_``)
             Coordinates, as returned by :meth:`transform`.
 
         Returns
