@@ -1,9 +1,12 @@
-"""Completing a partial pose: PCA, the LBO model and the hybrid.
+"""
+Completing a partial pose
+=========================
 
-A pose of the TOSCA horse with a patch of 15% of its vertices hidden (as a
-scan with a missing part), completed by ``RegularizedPCA.complete``: the
-posterior mean of the hidden vertices under each model's Gaussian, given the
-visible ones. The models are trained on two other poses (``center=False``):
+PCA, the LBO model and the hybrid. A pose of the TOSCA horse with a patch of
+15% of its vertices hidden (as a scan with a missing part), completed by
+``RegularizedPCA.complete``: the posterior mean of the hidden vertices under
+each model's Gaussian, given the visible ones. The models are trained on two
+other poses (``center=False``):
 
 - PCA (``mu = 0``, the 6 components of the training poses): completes with
   what the two poses show, and cannot bend a leg they do not bend;
@@ -12,17 +15,14 @@ visible ones. The models are trained on two other poses (``center=False``):
 - the hybrid (``mu = 0.01``): the shape of the training poses, and smooth
   departures from it.
 
-The example writes ``completion.png`` (the true pose, the visible part, and
-the three completions coloured by the distance to the true pose) into the
-folder given as the first argument (default: the current folder). Without
-the TOSCA data file it runs on the synthetic shape of ``make_articulated``.
+The example prints the error of each completion on the hidden patch and
+draws the true pose, the visible part, and the three completions coloured by
+the distance to the true pose. Without the TOSCA data file it runs on the
+synthetic shape of ``make_articulated``.
 """
 
-import sys
-from pathlib import Path
-
+import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.figure import Figure
 
 from skrpca import (
     RegularizedPCA,
@@ -33,9 +33,6 @@ from skrpca import (
     samples_to_poses,
 )
 from skrpca.datasets import load_tosca_horse, make_articulated
-
-output = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
-output.mkdir(parents=True, exist_ok=True)
 
 try:
     data = load_tosca_horse()
@@ -48,12 +45,18 @@ laplacian = cotangent_laplacian((vertices[0], faces))
 mass = laplacian.mass
 X_train = poses_to_samples(vertices[[0, 1]])
 
-# The pose to complete, with a patch around a vertex of a leg hidden.
+# %%
+# The pose to complete
+# --------------------
+# A patch around a vertex of a leg is hidden: its coordinates become ``NaN``.
 pose = vertices[5]
 hidden = patch_around(pose, int(np.argmin(pose[:, 2])), fraction=0.15)
 partial = pose.copy()
 partial[hidden] = np.nan
 
+# %%
+# Three models, three completions
+# -------------------------------
 models = {
     "PCA": RegularizedPCA(6, mu=0.0, laplacian=laplacian, center=False),
     "LBO model": RegularizedPCA(100, mu=1e4, laplacian=laplacian, center=False,
@@ -72,9 +75,11 @@ for name, model in models.items():
     panels.append((f"{name}: {patch_error:.2f}% on the patch", completed, distance))
     print(f"{name:<10} RMS error on the hidden patch: {patch_error:.2f}% of the diagonal")
 
+# %%
+# The completions
+# ---------------
 vmax = 10.0
-figure = Figure(figsize=(16, 3.8))
-axes = figure.subplots(1, len(panels))
+figure, axes = plt.subplots(1, len(panels), figsize=(16, 3.8))
 for ax, (title, shown, values) in zip(axes, panels):
     if title == "visible part":
         plot_mesh(shown, faces, values, ax=ax, view=view, cmap="Greys", vmin=0, vmax=1.5)
@@ -83,5 +88,4 @@ for ax, (title, shown, values) in zip(axes, panels):
     ax.set_title(title, fontsize=10)
 figure.suptitle("A hidden patch of 15% of the vertices (dark), completed by each model; "
                 f"colour = distance to the true pose (0 to {vmax:g}% of the diagonal)")
-figure.savefig(output / "completion.png", dpi=90)
-print(f"wrote {output / 'completion.png'}")
+plt.show()

@@ -1,7 +1,9 @@
-"""Regularized PCA of a horse in new poses (the paper's Figures 1 and 4).
+"""
+Regularized PCA of a horse in new poses
+=======================================
 
-Two poses of the TOSCA horse are the training set. The other six poses are
-projected onto 100 basis functions of
+The paper's Figures 1 and 4. Two poses of the TOSCA horse are the training
+set. The other six poses are projected onto 100 basis functions of
 
 (a) the Laplace-Beltrami (LBO) eigenbasis of the first training pose: smooth
     functions on the surface, which follow any pose but lose the details;
@@ -12,19 +14,16 @@ projected onto 100 basis functions of
     (``RegularizedPCACV`` with ``LeaveOneGroupOut`` and the estimator's own
     ``score``).
 
-The example writes ``horse_reconstructions.png`` (one test pose in the three
-bases, coloured by the distance to the true pose) and ``horse_error_vs_mu.png``
-into the folder given as the first argument (default: the current folder).
-Without the TOSCA data file it runs on the synthetic shape of
+It prints the error of each test pose in the three bases and draws one test
+pose in them, coloured by the distance to the true pose, and the test error
+against ``mu``. Without the TOSCA data file it runs on the synthetic shape of
 ``make_articulated``.
 """
 
-import sys
 import time
-from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 from sklearn.model_selection import LeaveOneGroupOut
 
@@ -40,8 +39,6 @@ from skrpca import (
 )
 from skrpca.datasets import load_tosca_horse, make_articulated
 
-output = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
-output.mkdir(parents=True, exist_ok=True)
 started = time.perf_counter()
 
 try:
@@ -54,12 +51,14 @@ vertices, faces, names = data.vertices, data.faces, list(data.names)
 train, test = [0, 1], list(range(2, len(names)))
 n_components = 100
 
+# %%
+# The operator and the samples
+# ----------------------------
 # The operator of the first training pose; its mass weighs every error below.
+# Rows of ``X`` are the x, y and z coordinate functions of each pose. They are
+# not centred: a mean over rows would average x with y and z.
 laplacian = cotangent_laplacian((vertices[train[0]], faces))
 mass = laplacian.mass
-
-# Rows of X are the x, y and z coordinate functions of each pose. They are not
-# centred: a mean over rows would average x with y and z.
 X_train = poses_to_samples(vertices[train])
 X_test = poses_to_samples(vertices[test])
 
@@ -69,7 +68,10 @@ def errors(reconstructed):
     return relative_rms_error(vertices[test], samples_to_poses(reconstructed), mass)
 
 
-# (a) LBO eigenbasis: W v = lambda A v, A-orthonormal.
+# %%
+# The three bases
+# ---------------
+# (a) LBO eigenbasis: ``W v = lambda A v``, ``A``-orthonormal.
 lbo = laplacian.eigenbasis(n_components)[1].T
 lbo_reconstructed = (X_test @ (mass[:, None] * lbo.T)) @ lbo
 
@@ -96,7 +98,10 @@ for i, p in enumerate(test):
     print(f"{names[p]:<10}" + "".join(f"{100 * e[i]:>17.3f}%" for e in results.values()))
 print(f"{'mean':<10}" + "".join(f"{100 * e.mean():>17.3f}%" for e in results.values()))
 
-# Figure: one test pose, true and in the three bases, coloured by vertex error.
+# %%
+# One test pose in the three bases
+# --------------------------------
+# Coloured by the distance of each vertex to its true position.
 shown = 0
 diagonal = np.linalg.norm(np.ptp(vertices[test[shown]], axis=0))
 panels = [("true pose", vertices[test[shown]], None)]
@@ -106,16 +111,18 @@ for label, reconstructed in zip(results, (lbo_reconstructed, pca_reconstructed,
     distance = 100 * np.linalg.norm(pose - vertices[test[shown]], axis=1) / diagonal
     panels.append((f"{label}: {100 * results[label][shown]:.2f}%", pose, distance))
 vmax = np.percentile(panels[1][2], 99)
-figure = Figure(figsize=(14, 4))
-axes = figure.subplots(1, 4)
+figure, axes = plt.subplots(1, 4, figsize=(14, 4))
 for ax, (title, pose, distance) in zip(axes, panels):
     plot_mesh(pose, faces, distance, ax=ax, view=view, vmin=0, vmax=vmax)
     ax.set_title(title, fontsize=10)
 figure.suptitle(f"{names[test[shown]]}: colour = distance to the true pose "
                 f"(0 to {vmax:.1f}% of the bounding-box diagonal)")
-figure.savefig(output / "horse_reconstructions.png", dpi=90)
 
-# Figure: the test error against mu (shown, not used to choose mu).
+# %%
+# The test error against mu
+# -------------------------
+# Shown, not used to choose ``mu``: the choice above saw only the training
+# poses.
 mus = np.array(search.cv_results_["param_mu"], dtype=float)
 
 
@@ -126,8 +133,7 @@ def hybrid_test_error(mu):
 
 
 test_curve = [hybrid_test_error(mu) for mu in mus]
-figure = Figure(figsize=(6.4, 4.2))
-ax = figure.subplots()
+figure, ax = plt.subplots(figsize=(6.4, 4.2))
 ax.semilogx(mus, 100 * np.array(test_curve), "o-", label="hybrid, test poses")
 ax.axhline(100 * results["LBO"].mean(), color="tab:green", ls=":", label="LBO basis")
 ax.axhline(100 * results["PCA"].mean(), color="tab:red", ls=":", label="PCA")
@@ -139,6 +145,5 @@ ax.set_xlabel("mu")
 ax.set_ylabel("mean relative RMS error (%)")
 ax.legend(fontsize=8)
 figure.tight_layout()
-figure.savefig(output / "horse_error_vs_mu.png", dpi=110)
-print(f"wrote {output / 'horse_reconstructions.png'} and {output / 'horse_error_vs_mu.png'} "
-      f"in {time.perf_counter() - started:.0f} s")
+print(f"done in {time.perf_counter() - started:.0f} s")
+plt.show()

@@ -1,24 +1,22 @@
-"""Why the constants are kept: the error against mu with and without them.
+"""
+Why the constants are kept
+==========================
 
-The paper's prior ``W^+`` gives the constant functions zero variance. For
-coordinate functions the constant is a translation, so at large ``mu``, where
-the prior dominates, a basis without it cannot place the shape.
-``keep_constants=True`` (the default) keeps the constants first, the limit of
-the proper prior ``(W + eps A)^-1``; the error then rises smoothly to that of
-the LBO basis.
+The error against ``mu`` with and without the constants. The paper's prior
+``W^+`` gives the constant functions zero variance. For coordinate functions
+the constant is a translation, so at large ``mu``, where the prior dominates,
+a basis without it cannot place the shape. ``keep_constants=True`` (the
+default) keeps the constants first, the limit of the proper prior
+``(W + eps A)^-1``; the error then rises smoothly to that of the LBO basis.
 
 Trains on the first two poses of the TOSCA horse (the synthetic shape of
 ``make_articulated`` without the data file), projects the others onto 100
 components for ``mu`` from 1e-3 to 1e3, prints the mean relative RMS error
-for both settings and writes ``keep_constants.png`` into the folder given as
-the first argument (default: the current folder).
+for both settings and plots it.
 """
 
-import sys
-from pathlib import Path
-
+import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.figure import Figure
 
 from skrpca import (
     RegularizedPCA,
@@ -29,8 +27,6 @@ from skrpca import (
 )
 from skrpca.datasets import load_tosca_horse, make_articulated
 
-output = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
-output.mkdir(parents=True, exist_ok=True)
 try:
     data = load_tosca_horse()
 except FileNotFoundError:
@@ -40,6 +36,9 @@ laplacian = cotangent_laplacian((vertices[0], faces))
 X_train = poses_to_samples(vertices[:2])
 X_test = poses_to_samples(vertices[2:])
 
+# %%
+# Fit with and without the constants
+# ----------------------------------
 mus = [1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3]
 errors = {}
 for keep in (True, False):
@@ -55,8 +54,10 @@ print(f"{'mu':>8} | keep_constants=True | keep_constants=False   (mean error, % 
 for i, mu in enumerate(mus):
     print(f"{mu:>8g} | {errors[True][i]:19.2f} | {errors[False][i]:20.2f}")
 
-figure = Figure(figsize=(6, 4))
-ax = figure.subplots()
+# %%
+# The test error against mu
+# -------------------------
+figure, ax = plt.subplots(figsize=(6, 4))
 ax.loglog(mus, errors[True], "o-", label="keep_constants=True (default)")
 ax.loglog(mus, errors[False], "s--", label="keep_constants=False (W^+ as in the paper)")
 ax.set_xlabel("mu")
@@ -65,5 +66,4 @@ ax.set_title("2 training poses, 100 components")
 ax.grid(True, which="both", alpha=0.3)
 ax.legend()
 figure.tight_layout()
-figure.savefig(output / "keep_constants.png", dpi=120)
-print(f"wrote {output / 'keep_constants.png'}")
+plt.show()

@@ -1,24 +1,23 @@
-"""The horse experiment on point clouds: no faces, a k-nearest-neighbour Laplacian.
+"""
+The horse experiment on point clouds
+====================================
 
-The same poses as in ``plot_horse.py``, but each pose is only its points:
-the operator is ``knn_laplacian`` of the first training pose's points (a
-local-Delaunay cotangent operator on a neighbour graph), so nothing here
-uses the triangles. The mass of that operator (an area per point) weighs the
-projection and the errors. ``mu`` is chosen by leave-one-pose-out
-cross-validation on the two training poses.
+No faces: a k-nearest-neighbour Laplacian. The same poses as in the mesh
+example, but each pose is only its points: the operator is ``knn_laplacian``
+of the first training pose's points (a local-Delaunay cotangent operator on a
+neighbour graph), so nothing here uses the triangles. The mass of that
+operator (an area per point) weighs the projection and the errors. ``mu`` is
+chosen by leave-one-pose-out cross-validation on the two training poses.
 
-Writes ``point_cloud_reconstructions.png`` (a test pose in the three bases,
-points coloured by their distance to the true position) into the folder
-given as the first argument (default: the current folder).
+The example prints the mean error of each basis and draws a test pose in the
+three bases, points coloured by their distance to the true position.
 """
 
-import sys
 import time
-from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import scipy.sparse as sp
-from matplotlib.figure import Figure
 from scipy.sparse.linalg import eigsh
 from sklearn.model_selection import GridSearchCV, LeaveOneGroupOut
 
@@ -32,8 +31,6 @@ from skrpca import (
 )
 from skrpca.datasets import load_tosca_horse, make_articulated
 
-output = Path(sys.argv[1]) if len(sys.argv) > 1 else Path(".")
-output.mkdir(parents=True, exist_ok=True)
 started = time.perf_counter()
 
 try:
@@ -45,12 +42,18 @@ except FileNotFoundError:
 train, test = [0, 1], list(range(2, len(clouds)))
 n_components = 100
 
+# %%
+# The operator of a point cloud
+# -----------------------------
 laplacian = knn_laplacian(clouds[train[0]], n_neighbors=30)
 mass = laplacian.mass
 X_train, X_test = poses_to_samples(clouds[train]), poses_to_samples(clouds[test])
 print(f"{clouds.shape[1]} points per pose; Laplacian built in "
       f"{time.perf_counter() - started:.1f} s")
 
+# %%
+# The three bases
+# ---------------
 _, eigenvectors = eigsh(laplacian.stiffness, n_components, M=sp.diags(mass), sigma=-1e-8,
                         v0=np.ones(len(mass)))
 bases = {"LBO": eigenvectors.T}
@@ -73,6 +76,9 @@ errors = {name: relative_rms_error(clouds[test], poses, mass)
 print("mean relative RMS error: " + ", ".join(
     f"{name} {100 * values.mean():.3f}%" for name, values in errors.items()))
 
+# %%
+# A test pose in the three bases
+# ------------------------------
 # Points drawn back to front (painter's order), coloured by their error.
 shown = clouds[test[0]]
 diagonal = np.linalg.norm(np.ptp(shown, axis=0))
@@ -80,8 +86,7 @@ order = np.argsort(shown @ np.cross(right, up))
 distances = {name: 100 * np.linalg.norm(poses[0] - shown, axis=1) / diagonal
              for name, poses in reconstructed.items()}
 vmax = np.percentile(distances["LBO"], 99)
-figure = Figure(figsize=(14, 4))
-axes = figure.subplots(1, 4)
+figure, axes = plt.subplots(1, 4, figsize=(14, 4))
 panels = [("true points", shown, None)] + [
     (f"{name}: {100 * errors[name][0]:.2f}%", reconstructed[name][0], distances[name])
     for name in ("LBO", "PCA", "hybrid")
@@ -95,6 +100,5 @@ for ax, (title, points, distance) in zip(axes, panels):
     ax.set_title(title, fontsize=10)
 figure.suptitle(f"point clouds, {n_components} components: colour = distance to the true "
                 f"point (0 to {vmax:.1f}% of the bounding-box diagonal)")
-figure.savefig(output / "point_cloud_reconstructions.png", dpi=90)
-print(f"wrote {output / 'point_cloud_reconstructions.png'} in "
-      f"{time.perf_counter() - started:.0f} s")
+print(f"done in {time.perf_counter() - started:.0f} s")
+plt.show()
