@@ -15,7 +15,7 @@ import skrpca
 
 project = "skrpca"
 author = "The skrpca developers"
-copyright = "2024-2026, the skrpca developers"
+copyright = "2026, the skrpca developers"
 release = skrpca.__version__
 version = ".".join(release.split(".")[:2])
 
@@ -106,6 +106,7 @@ class _InventoryUnreachable(logging.Filter):
             "failed to reach any of the inventories"
         ):
             record.levelno, record.levelname = logging.INFO, "INFO"
+            record.msg = f"{record.msg}\n"  # as a warning would, end the line
         return True
 
 
