@@ -288,8 +288,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
                 columns = slice(i * len(ns), (i + 1) * len(ns))
                 fit_times[k, columns] = elapsed
                 tic = time.perf_counter()
-                for name, values in grid.scores(solution, prepared, X[train], X[test], mu,
-                                                ns, scorer).items():
+                for name, values in grid.scores(solution, prepared, X, train, test, mu, ns,
+                                                scorer).items():
                     scores.setdefault(name, np.zeros_like(fit_times))[k, columns] = values
                 score_times[k, columns] = (time.perf_counter() - tic) / len(ns)
 
@@ -491,8 +491,9 @@ class _Grid:
         values, parts, used = solution
         return values, _solvers.stack(parts), used
 
-    def scores(self, solution, prepared, X_train, X_test, mu, ns, scorer):
+    def scores(self, solution, prepared, X, train, test, mu, ns, scorer):
         """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
+        X_train, X_test = X[train], X[test]
         mean = prepared[0]
         if scorer is None:
             # The mean log-likelihood, from the coordinates in the basis.
@@ -501,7 +502,13 @@ class _Grid:
             blocks = []
             for part in solution[1]:
                 if isinstance(part, _solvers.InBasis):
-                    blocks.append(part.project(Y, self.basis.B[:, :self.basis.size].T @ Y))
+                    # B^T Y from the basis' coordinates of every row of X: no product
+                    # with B (the mean is that of the training rows).
+                    coordinates = self.basis.row_coordinates()
+                    BtY = coordinates[:, test]
+                    if self.search.center:
+                        BtY = BtY - coordinates[:, train].mean(axis=1, keepdims=True)
+                    blocks.append(part.project(Y, BtY))
                 elif part.shape[1]:
                     blocks.append(part.T @ Y)
             Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))

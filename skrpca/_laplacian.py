@@ -25,7 +25,7 @@ __all__ = ["Laplacian", "path_laplacian"]
 
 # Past DENSE_MAX_VERTICES, trace(L^+) is the sum over this many leading eigenvalues
 # and a Hutchinson estimate, with this many probes, of the rest.
-PINV_TRACE_DEFLATION = 30
+PINV_TRACE_DEFLATION = 10
 PINV_TRACE_PROBES = 64
 
 

@@ -120,13 +120,16 @@ def project_out(basis, vectors):
     return vectors - basis @ (basis.T @ vectors)
 
 
-def apply_pinv(laplacian, vectors):
+def apply_pinv(laplacian, vectors, *, orthogonal=False):
     """Apply ``L^+`` (symmetric frame) to the columns of ``vectors`` exactly.
 
     Parameters
     ----------
     laplacian : Laplacian
     vectors : ndarray of shape (n_vertices,) or (n_vertices, k)
+    orthogonal : bool, default=False
+        The columns are already orthogonal to the null space (skips one
+        projection).
 
     Returns
     -------
@@ -136,7 +139,8 @@ def apply_pinv(laplacian, vectors):
     sqrt_mass = np.sqrt(laplacian.mass)
     one_dim = vectors.ndim == 1
     y = vectors[:, None] if one_dim else vectors
-    y = project_out(null, y)
+    if not orthogonal:
+        y = project_out(null, y)
     z = laplacian._factor().solve(sqrt_mass[:, None] * y)
     x = project_out(null, sqrt_mass[:, None] * z)
     return x[:, 0] if one_dim else x

@@ -270,7 +270,7 @@ class KrylovBasis:
             self.exhausted = True
             return
         self.dropped += float(np.linalg.norm(W - Q @ (Q.T @ W)))
-        LQ = apply_pinv(self.laplacian, Q)
+        LQ = apply_pinv(self.laplacian, Q, orthogonal=self.null is not None)
         last = self.blocks[-1] if self.blocks else (p, p)
         # B^T L^+ Q = (L^+ B)^T Q couples only with the last block; what the other
         # blocks would couple with was dropped by earlier steps and is bounded by it.
@@ -352,7 +352,8 @@ class KrylovBasis:
         m = H.shape[0]
         if m < n_components + 1:
             return None
-        theta, Y = scipy.linalg.eigh(0.5 * (H + H.T), driver="evd")
+        # numpy's LAPACK runs in the BLAS pool this method holds (see solve).
+        theta, Y = np.linalg.eigh(0.5 * (H + H.T))
         theta, Y = theta[::-1][:n_components], Y[:, ::-1][:, :n_components]
         coefficients = Y if Z is None else Z @ Y
         bound = np.linalg.norm(H @ Y - Y * theta, axis=0)
