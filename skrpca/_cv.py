@@ -133,7 +133,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     solver_ : str
         How the grid was solved: ``"dense"``, ``"krylov"`` or ``"arpack"``
         (``"krylov"`` also when ARPACK took over for some problems).
-    components_ : ndarray of shape (n_components_, n_features)
+    components_ : ndarray of shape (``n_components_``, n_features)
         Those of ``best_estimator_``, as are ``explained_variance_``,
         ``explained_variance_ratio_``, ``mean_``, ``prior_scale_``,
         ``noise_variance_``, ``n_constants_`` and ``laplacian_``.
