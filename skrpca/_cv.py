@@ -58,7 +58,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
       :meth:`RegularizedPCA.score`) the held-out scores are computed in the
       coordinates of the Krylov basis, without forming the components.
 
-    Read more in the user guide (``docs/guide.md``).
+    Read more in the :doc:`user guide </guide>`.
 
     Parameters
     ----------

@@ -42,7 +42,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     smooth function; in between it represents both what the samples show
     and smooth departures from them (Aflalo & Kimmel, 2017).
 
-    Read more in the user guide (``docs/guide.md``).
+    Read more in the :doc:`user guide </guide>`.
 
     Parameters
     ----------
