@@ -138,7 +138,7 @@ class Laplacian:
         The cache holds only what depends on the operator alone: the
         connected components, the null-space basis, the pinned sparse
         factorization (CHOLMOD's own storage estimated from the matrix), the
-        smallest nonzero eigenvalue and the eigenpairs of
+        smallest nonzero eigenvalue, ``trace(L^+)`` and the eigenpairs of
         :meth:`eigenbasis`.
         """
         total = self._mass.nbytes + sum(
