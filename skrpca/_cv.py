@@ -1,7 +1,7 @@
 """RegularizedPCACV: RegularizedPCA with mu and n_components chosen by cross-validation."""
 
 import time
-from numbers import Integral, Real
+from numbers import Integral
 
 import numpy as np
 from scipy.stats import rankdata
@@ -14,7 +14,6 @@ from sklearn.base import (
 from sklearn.metrics import check_scoring
 from sklearn.model_selection import check_cv
 from sklearn.utils import check_random_state
-from sklearn.utils._param_validation import HasMethods, Interval, StrOptions
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from . import _solvers
@@ -22,6 +21,7 @@ from ._estimator import (
     RegularizedPCA,
     _Log,
     _check_laplacian,
+    _dense_parts,
     _log_likelihood,
     _model_variances,
     _noise_variance,
@@ -30,7 +30,6 @@ from ._estimator import (
     _single_fit_eig,
     _variance_ratio,
 )
-from ._laplacian import Laplacian
 
 __all__ = ["RegularizedPCACV"]
 
@@ -172,20 +171,16 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     (12, 4)
     """
 
+    # The parameters it shares with RegularizedPCA take that estimator's constraints.
     _parameter_constraints: dict = {
         "n_components": ["array-like"],
         "mus": ["array-like"],
-        "laplacian": [Laplacian, None],
-        "center": ["boolean"],
-        "keep_constants": ["boolean"],
-        "whiten": ["boolean"],
         "cv": ["cv_object"],
         "scoring": [None, str, callable, list, tuple, dict, set],
         "refit": ["boolean", str],
-        "solver": [StrOptions({"auto", "dense", "arpack", "krylov"})],
-        "tol": [Interval(Real, 0, None, closed="left")],
-        "random_state": ["random_state"],
-        "verbose": ["verbose"],
+        **{name: RegularizedPCA._parameter_constraints[name]
+           for name in ("laplacian", "center", "keep_constants", "whiten", "solver", "tol",
+                        "random_state", "verbose")},
     }
 
     def __init__(
@@ -297,7 +292,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             f"{time.perf_counter() - tic_grid:.2f} s")
         self.cv_results_ = _results(candidates, scores, fit_times, score_times)
         self.n_splits_ = len(splits)
-        self.solver_ = grid.label
+        self.solver_ = grid.solver
         refit_name = "score" if len(scores) == 1 else self.refit
         if len(scores) > 1 and refit_name not in scores:
             if self.refit is False:
@@ -317,7 +312,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             prepared = _prepare(X, laplacian, self.center)
             with log.stage(lambda: f"refit, mu = {self.mu_:g}, {self.n_components_} "
                                    f"components ({used})"):
-                values, Q, used = grid.dense(
+                values, Q, used = _dense_parts(
                     grid.solve(prepared, np.arange(n_samples), self.mu_, self.n_components_))
             _, G, total, scale = prepared
             best.n_features_in_ = n_features
@@ -457,7 +452,6 @@ class _Grid:
                     n_features, n_max, X.shape[0] + _solvers.N_RANDOM):
                 solver = "krylov"
         self.solver = solver
-        self.label = solver
         self.basis = None
         if solver == "krylov":
             start = _solvers.krylov_start(laplacian, rows, _solvers.N_RANDOM, self.rng)
@@ -486,11 +480,6 @@ class _Grid:
             self.laplacian, G, mu * scale, n, mu_zero=mu == 0,
             keep_constants=self.search.keep_constants, eig=self._eig, label=self.solver)
 
-    @staticmethod
-    def dense(solution):
-        values, parts, used = solution
-        return values, _solvers.stack(parts), used
-
     def scores(self, solution, prepared, X, train, test, mu, ns, scorer):
         """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
         X_train, X_test = X[train], X[test]
@@ -508,23 +497,20 @@ class _Grid:
                     BtY = coordinates[:, test]
                     if self.search.center:
                         BtY = BtY - coordinates[:, train].mean(axis=1, keepdims=True)
-                    blocks.append(part.project(Y, BtY))
+                    blocks.append(part.project(BtY))
                 elif part.shape[1]:
                     blocks.append(part.T @ Y)
             Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
             values = np.maximum(solution[0], 0.0)
             _, _, total, scale = prepared
-            t = mu * scale
-            trace = total + (t * self.laplacian._pinv_trace() if t > 0 else 0.0)
-            n_features = self.laplacian.n_vertices
             scores = []
             for n in ns:
-                noise = _noise_variance(trace, values[:n], n_features)
+                noise = _noise_variance(self.laplacian, mu * scale, total, values[:n])
                 variances, noise = _model_variances(values[:n], noise)
                 scores.append(float(np.mean(_log_likelihood(
                     squared, Z[:, :n], variances, noise, self.laplacian))))
             return {"score": scores}
-        values, Q, used = self.dense(solution)
+        values, Q, used = _dense_parts(solution)
         _, G, total, scale = prepared
         ratio = _variance_ratio(Q, G, total)
         out = {}

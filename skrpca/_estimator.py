@@ -113,7 +113,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           only if a bound on its true residual meets
           ``tol * sigma + 1e-13 * sigma_max`` (``tol=0`` meaning
           ``1e-10``); ARPACK takes over if that fails within
-          ``max(6 n_components, 600)`` vectors. The same space serves every
+          ``max(8 n_components, 800)`` vectors. The same space serves every
           ``mu``, which is what :class:`RegularizedPCACV` uses; for one fit
           it is rarely faster than ARPACK.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
@@ -487,10 +487,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         check_is_fitted(self)
         cached = self.__dict__.get("_noise_variance")
         if cached is None:
-            n_features, n_components = self.components_.shape[1], self.n_components_
-            t = self.mu * self.prior_scale_
-            trace = self._total_variance + (t * self.laplacian_._pinv_trace() if t > 0 else 0.0)
-            cached = _noise_variance(trace, self.explained_variance_, n_features)
+            cached = _noise_variance(self.laplacian_, self.mu * self.prior_scale_,
+                                     self._total_variance, self.explained_variance_)
             self._noise_variance = cached
         return cached
 
@@ -797,11 +795,13 @@ def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, 
     estimator.__dict__.pop("_noise_variance", None)
 
 
-def _noise_variance(trace, explained_variance, n_features):
-    """Mean of the discarded eigenvalues, from the trace of the regularized covariance."""
-    n_components = len(explained_variance)
+def _noise_variance(laplacian, t, total_variance, explained_variance):
+    """Mean of the discarded eigenvalues of ``G G^T + t L^+``, from its trace
+    ``total_variance + t trace(L^+)``."""
+    n_features, n_components = laplacian.n_vertices, len(explained_variance)
     if n_components >= n_features:
         return 0.0
+    trace = total_variance + (t * laplacian._pinv_trace() if t > 0 else 0.0)
     return max(float(trace - np.sum(explained_variance)), 0.0) / (n_features - n_components)
 
 

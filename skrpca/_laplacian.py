@@ -16,6 +16,7 @@ from ._operators import (
     dense_pinv,
     flip_signs,
     one_blas_pool,
+    prefers_dense,
     project_out,
     regularized_operator,
 )
@@ -207,9 +208,6 @@ class Laplacian:
             "factor", lambda: PinnedFactor(self._stiffness, self._components()[1])
         )
 
-    def _dense_size(self, k=1):
-        return self.n_vertices <= DENSE_MAX_VERTICES or 3 * k >= self.n_vertices
-
     def _lambda_1(self):
         """Smallest nonzero eigenvalue of ``W v = lambda A v``, or None if ``W = 0``.
 
@@ -223,7 +221,7 @@ class Laplacian:
             if count == self.n_vertices:
                 return None
             self._factor()  # the one positive-semidefiniteness check
-            if self._dense_size():
+            if prefers_dense(self.n_vertices, 1):
                 values = scipy.linalg.eigh(self._dense_operator(), eigvals_only=True,
                                            subset_by_index=[count, count])
                 return float(values[0])
@@ -348,7 +346,7 @@ class Laplacian:
         vectors[:, :constants.shape[1]] = constants
         if n_rest:
             self._factor()
-            if self._dense_size(k):
+            if prefers_dense(self.n_vertices, k):
                 rest_values, rest = scipy.linalg.eigh(
                     self._dense_operator(), subset_by_index=[count, count + n_rest - 1])
             else:

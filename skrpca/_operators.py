@@ -36,6 +36,7 @@ __all__ = [
     "dense_pinv",
     "flip_signs",
     "one_blas_pool",
+    "prefers_dense",
     "project_out",
     "regularized_operator",
 ]
@@ -43,6 +44,11 @@ __all__ = [
 # Up to this many vertices dense linear algebra (O(n^3) time, O(n^2) memory) is
 # used where a problem's shape allows it.
 DENSE_MAX_VERTICES = 1000
+
+
+def prefers_dense(n_vertices, n_components):
+    """Whether dense linear algebra is the way to ``n_components`` pairs of this size."""
+    return n_vertices <= DENSE_MAX_VERTICES or 3 * n_components >= n_vertices
 
 
 class ConvergenceError(RuntimeError):

@@ -24,11 +24,11 @@ import scipy.linalg
 from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
 from ._operators import (
-    DENSE_MAX_VERTICES,
     ConvergenceError,
     apply_pinv,
     dense_pinv,
     one_blas_pool,
+    prefers_dense,
     project_out,
     regularized_operator,
 )
@@ -49,7 +49,7 @@ def choose_solver(n_features, n_components, solver):
     """The solver ``"auto"`` stands for, from the problem's shape alone."""
     if solver != "auto":
         return solver
-    if n_features <= DENSE_MAX_VERTICES or 3 * n_components >= n_features:
+    if prefers_dense(n_features, n_components):
         return "dense"
     return "arpack"
 
@@ -425,7 +425,7 @@ class InBasis:
     def dense(self):
         return self.basis.B[:, :self.coefficients.shape[0]] @ self.coefficients
 
-    def project(self, Y, BtY):
+    def project(self, BtY):
         """``vectors^T Y``, given ``BtY = B[:, :k]^T Y`` for some ``k >= size``."""
         return self.coefficients.T @ BtY[:self.coefficients.shape[0]]
 
