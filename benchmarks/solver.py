@@ -4,26 +4,31 @@ For bumpy icospheres of 10k, 40k, 160k and 650k vertices and 30 samples
 (x, y, z of 10 smooth deformations), prints one row per size:
 
 - ``fit``: first ``RegularizedPCA(n_components=100, mu=1).fit`` on a new
-  Laplacian (the automatic solver, ARPACK at these sizes; includes the
-  sparse factorization and lambda_1);
+  Laplacian (the automatic solver, block Lanczos at these sizes; includes
+  the sparse factorization and lambda_1);
 - ``refit``: a second fit with another mu on the same Laplacian (the
   factorization is cached on it);
 - ``lbo``: ``scipy.sparse.linalg.eigsh(W, 100, M=A, sigma=-1e-8)``, the LBO
   basis alone, as spectral-geometry code usually computes it (SuperLU);
 - ``lbo_chol``: the same ``eigsh`` shift-invert with a CHOLMOD factor of
-  ``W - sigma A`` (cholespy) as ``OPinv``: the fastest LBO basis measured here;
+  ``W - sigma A`` (cholespy) as ``OPinv``, and ``lbo_chol1`` the same with
+  the OpenMP pools at one thread; the faster of the two ("best") is the
+  fastest LBO basis measured here;
 - ``alg1``: the paper's Algorithm 1, ARPACK on the sparse + low-rank
   operator with an exact pseudo-inverse by a factor-once SuperLU solve;
 
-with the ratios of ``fit`` and ``refit`` against both LBO baselines and each
-run's peak resident memory. Every
-measurement runs in its own process (so peak memory is its own), with a
+with the ratios of ``fit`` and ``refit`` against the SuperLU and the best LBO
+basis and each run's peak resident memory. ``--stages`` prints instead where a
+first fit's time goes (factorization, ``lambda_1``, the eigen solve's operator
+applications, orthogonalization and Ritz checks) beside the cost of its pieces
+measured alone. Every measurement runs in its own process (so peak memory is its own), with a
 time limit; ``-`` marks a run that did not finish within it.
 
 Usage::
 
     python benchmarks/solver.py                      # all four sizes
     python benchmarks/solver.py --levels 5 6         # 10k and 40k only
+    python benchmarks/solver.py --stages --levels 5 7
     python benchmarks/solver.py --plot docs/images/solver_scaling.png
 """
 
@@ -36,7 +41,7 @@ import time
 
 import numpy as np
 
-METHODS = ["fit", "refit", "lbo", "lbo_chol", "alg1"]
+METHODS = ["fit", "refit", "lbo", "lbo_chol", "lbo_chol1", "alg1"]
 
 
 def make_problem(level, n_samples):
@@ -71,7 +76,7 @@ def run_child(method, level, n_components, n_samples):
             model.set_params(mu=0.1).fit(X)
     elif method == "lbo":
         eigsh(W.tocsc(), n_components, M=sp.diags(mass).tocsc(), sigma=-1e-8)
-    elif method == "lbo_chol":
+    elif method in ("lbo_chol", "lbo_chol1"):
         from cholespy import CholeskySolverD, MatrixType
 
         sigma = -1e-8
@@ -86,7 +91,14 @@ def run_child(method, level, n_components, n_samples):
             return x
 
         opinv = LinearOperator(W.shape, matvec=solve, dtype=np.float64)
-        eigsh(W.tocsc(), n_components, M=sp.diags(mass).tocsc(), sigma=sigma, OPinv=opinv)
+        if method == "lbo_chol1":
+            from threadpoolctl import threadpool_limits
+
+            with threadpool_limits(1, user_api="openmp"):
+                eigsh(W.tocsc(), n_components, M=sp.diags(mass).tocsc(), sigma=sigma,
+                      OPinv=opinv)
+        else:
+            eigsh(W.tocsc(), n_components, M=sp.diags(mass).tocsc(), sigma=sigma, OPinv=opinv)
     elif method == "alg1":
         # Algorithm 1 of the paper: a + b with a = U D^2 U^T y (low rank) and
         # b = W^+ y, here exact in the A inner product by pinning a vertex and
@@ -118,6 +130,62 @@ def run_child(method, level, n_components, n_samples):
     return time.perf_counter() - start
 
 
+def run_stages(level, n_components, n_samples):
+    """Where a first fit's time goes, and the cost of its pieces alone; returns a dict."""
+    import contextlib
+    import io
+    import re
+
+    from skrpca import RegularizedPCA
+    from skrpca._operators import apply_pinv, one_blas_pool
+    from skrpca._solvers import LANCZOS_BLOCK, _orthogonalize
+
+    laplacian, X = make_problem(level, n_samples)
+    n = laplacian.n_vertices
+    start = time.perf_counter()
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        RegularizedPCA(n_components, mu=1.0, laplacian=laplacian, center=False,
+                       random_state=0, verbose=2).fit(X)
+    fit = time.perf_counter() - start
+    log = out.getvalue()
+
+    def seconds(pattern):
+        return float(re.search(pattern + r".*?: ([0-9.]+) s", log).group(1))
+
+    found = re.search(r"\[Lanczos\] converged at (\d+) vectors in (\d+) blocks; operator "
+                      r"([0-9.]+) s, orthogonalization ([0-9.]+) s, Ritz checks ([0-9.]+) s", log)
+    vectors, blocks = int(found.group(1)), int(found.group(2))
+    row = {"n": n, "fit": fit, "factorization": seconds(r"\] factorization"),
+           "lambda_1": seconds(r"\] lambda_1"), "eigen solve": seconds(r"eigen solve"),
+           "vectors": vectors, "operator": float(found.group(3)),
+           "orthogonalization": float(found.group(4)), "ritz": float(found.group(5))}
+
+    # The pieces alone: a solve of LANCZOS_BLOCK right-hand sides, a single solve, and
+    # one orthogonalization of a block against a basis as wide as the final one's mean.
+    rng = np.random.default_rng(1)
+
+    def best(function, repeat=3):
+        times = []
+        for _ in range(repeat):
+            tic = time.perf_counter()
+            function()
+            times.append(time.perf_counter() - tic)
+        return min(times)
+
+    with one_blas_pool("numpy"):
+        block = rng.standard_normal((n, LANCZOS_BLOCK))
+        row["block solve"] = best(lambda: apply_pinv(laplacian, block))
+        single = rng.standard_normal((n, 1))
+        row["single solve"] = best(lambda: apply_pinv(laplacian, single))
+        width = max(LANCZOS_BLOCK, (vectors // 2) // LANCZOS_BLOCK * LANCZOS_BLOCK)
+        basis = np.asfortranarray(np.linalg.qr(rng.standard_normal((n, width)))[0])
+        row["orthogonalization pass"] = best(
+            lambda: _orthogonalize(block.copy(), basis, width - 2 * LANCZOS_BLOCK, width))
+    row["floor"] = blocks * (row["block solve"] + row["orthogonalization pass"])
+    return row
+
+
 def measure(method, level, args):
     command = [sys.executable, __file__, "--child", method, str(level),
                "--n-components", str(args.n_components), "--n-samples", str(args.n_samples)]
@@ -132,6 +200,33 @@ def measure(method, level, args):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def fmt(x, spec=".2f"):
+    return "-" if x is None else format(x, spec)
+
+
+def print_stages(args):
+    print(f"Where a first fit's time goes: RegularizedPCA(n_components={args.n_components}, "
+          f"mu=1), {args.n_samples} samples, bumpy icospheres; seconds")
+    header = ("       n | factorization | lambda_1 | eigen solve: operator | orthogonalization "
+              "| Ritz checks | rest | fit | vectors | floor | block solve | single solve")
+    print(header)
+    print("-" * len(header))
+    for level in args.levels:
+        r = measure("stages", level, args)
+        if r is None:
+            print(f"{10 * 4**level + 2:>8} | -")
+            continue
+        rest = r["fit"] - r["factorization"] - r["lambda_1"] - r["eigen solve"]
+        eigen_other = r["eigen solve"] - r["operator"] - r["orthogonalization"] - r["ritz"]
+        print(f"{r['n']:>8} | {r['factorization']:>13.2f} | {r['lambda_1']:>8.2f} | "
+              f"{r['operator']:>21.2f} | {r['orthogonalization']:>17.2f} | {r['ritz']:>11.2f} | "
+              f"{rest + eigen_other:>4.2f} | {r['fit']:>5.2f} | {r['vectors']:>7} | "
+              f"{r['floor']:>5.2f} | {1e3 * r['block solve']:>8.1f} ms | "
+              f"{1e3 * r['single solve']:>9.1f} ms", flush=True)
+    print("floor: the eigen solve's blocks times (one solve with 8 right-hand sides + one "
+          "orthogonalization pass against half the final basis), each measured alone")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--levels", type=int, nargs="+", default=[5, 6, 7, 8])
@@ -139,23 +234,32 @@ def main():
     parser.add_argument("--n-samples", type=int, default=30)
     parser.add_argument("--timeout", type=float, default=600.0)
     parser.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
+    parser.add_argument("--stages", action="store_true",
+                        help="print where a first fit's time goes instead")
     parser.add_argument("--plot", help="save a log-log plot of time against n here")
     parser.add_argument("--child", nargs=2, metavar=("METHOD", "LEVEL"), help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     if args.child:
-        seconds = run_child(args.child[0], int(args.child[1]), args.n_components,
-                            args.n_samples)
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2  # KiB -> GiB
-        print(json.dumps({"seconds": seconds, "peak_gib": peak}))
+        method, level = args.child[0], int(args.child[1])
+        if method == "stages":
+            result = run_stages(level, args.n_components, args.n_samples)
+        else:
+            result = {"seconds": run_child(method, level, args.n_components, args.n_samples)}
+        result["peak_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
+        print(json.dumps(result))
+        return
+    if args.stages:
+        print_stages(args)
         return
 
     rows = []
-    header = (f"{'n':>8} | " + " | ".join(f"{m + ' s':>10}" for m in args.methods)
-              + " | fit/lbo | refit/lbo | fit/lbo_chol | refit/lbo_chol | alg1/lbo"
-              + " | peak GiB (fit, lbo, lbo_chol)")
+    lbo_methods = [m for m in ("lbo_chol", "lbo_chol1") if m in args.methods]
+    header = (f"{'n':>8} | " + " | ".join(f"{m + ' s':>11}" for m in args.methods)
+              + " | fit/lbo | refit/lbo | fit/best | refit/best | alg1/lbo"
+              + " | peak GiB (fit, lbo, best)")
     print(f"RegularizedPCA(n_components={args.n_components}, mu=1), {args.n_samples} samples, "
-          "bumpy icospheres")
+          "bumpy icospheres; best = the faster CHOLMOD LBO basis")
     print(header)
     print("-" * len(header))
     for level in args.levels:
@@ -163,20 +267,21 @@ def main():
         results = {m: measure(m, level, args) for m in args.methods}
         seconds = {m: (r["seconds"] if r else None) for m, r in results.items()}
         peaks = {m: (r["peak_gib"] if r else None) for m, r in results.items()}
+        done = [m for m in lbo_methods if seconds[m] is not None]
+        best = min(done, key=seconds.get) if done else None
+        seconds["best"] = seconds[best] if best else None
+        peaks["best"] = peaks[best] if best else None
         rows.append({"n": n, "seconds": seconds, "peak_gib": peaks})
-
-        def fmt(x, spec=".2f"):
-            return "-" if x is None else format(x, spec)
 
         def ratio(m, baseline="lbo"):
             a, b = seconds.get(m), seconds.get(baseline)
             return None if a is None or b is None else a / b
 
-        print(f"{n:>8} | " + " | ".join(f"{fmt(seconds[m]):>10}" for m in args.methods)
+        print(f"{n:>8} | " + " | ".join(f"{fmt(seconds[m]):>11}" for m in args.methods)
               + f" | {fmt(ratio('fit')):>7} | {fmt(ratio('refit')):>9} | "
-              f"{fmt(ratio('fit', 'lbo_chol')):>12} | {fmt(ratio('refit', 'lbo_chol')):>14} | "
+              f"{fmt(ratio('fit', 'best')):>8} | {fmt(ratio('refit', 'best')):>10} | "
               f"{fmt(ratio('alg1')):>8} | "
-              f"{fmt(peaks.get('fit'))}, {fmt(peaks.get('lbo'))}, {fmt(peaks.get('lbo_chol'))}",
+              f"{fmt(peaks.get('fit'))}, {fmt(peaks.get('lbo'))}, {fmt(peaks.get('best'))}",
               flush=True)
     if args.plot:
         import matplotlib
@@ -188,6 +293,7 @@ def main():
         labels = {"fit": "RegularizedPCA fit", "refit": "refit, new mu",
                   "lbo": "LBO only: eigsh, sigma (SuperLU)",
                   "lbo_chol": "LBO only: eigsh, sigma, CHOLMOD OPinv",
+                  "lbo_chol1": "the same, OpenMP at one thread",
                   "alg1": "Algorithm 1 (ARPACK + SuperLU)"}
         for m in args.methods:
             points = [(r["n"], r["seconds"][m]) for r in rows if r["seconds"][m] is not None]

@@ -448,7 +448,7 @@ class _Grid:
         solver = search.solver
         if solver == "auto":
             solver = _solvers.choose_solver(n_features, n_max, "auto")
-            if solver == "arpack" and _solvers.krylov_fits(
+            if solver == "lanczos" and _solvers.krylov_fits(
                     n_features, n_max, X.shape[0] + _solvers.N_RANDOM):
                 solver = "krylov"
         self.solver = solver
@@ -469,7 +469,7 @@ class _Grid:
             result = self.basis.solve(data, t, n, forced, self.search.tol, dense=False)
             if result is not None:
                 return (*result, "krylov")
-        solver = "arpack" if self.solver == "krylov" else self.solver
+        solver = "lanczos" if self.solver == "krylov" else self.solver
         return self.eig(solver, G, t, n, forced)
 
     def solve(self, prepared, rows, mu, n):

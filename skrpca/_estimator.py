@@ -287,7 +287,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         "center": ["boolean"],
         "keep_constants": ["boolean"],
         "whiten": ["boolean"],
-        "solver": [StrOptions({"auto", "dense", "arpack", "krylov"})],
+        "solver": [StrOptions({"auto", "dense", "lanczos", "arpack", "krylov"})],
         "tol": [Interval(Real, 0, None, closed="left")],
         "random_state": ["random_state"],
         "verbose": ["verbose"],
@@ -763,6 +763,11 @@ def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
             result = state["basis"].solve(G, t, n, forced, tol)
             if result is not None:
                 return (*result, "krylov")
+        if solver == "lanczos":
+            result = _solvers.solve_lanczos(laplacian, G, t, n, forced, tol=tol,
+                                            random_state=rng, verbose=verbose)
+            if result is not None:
+                return (*result, "lanczos")
         v0 = rng.uniform(-1, 1, n_vertices)
         return (*_solvers.solve_arpack(laplacian, G, t, n, forced, tol=tol, v0=v0,
                                        verbose=verbose), "arpack")

@@ -20,6 +20,7 @@ from ._operators import (
     project_out,
     regularized_operator,
 )
+from ._solvers import solve_lanczos
 from ._validation import check_int, check_mass, check_stiffness
 
 __all__ = ["Laplacian", "path_laplacian"]
@@ -269,8 +270,13 @@ class Laplacian:
         return self._stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
 
     def _pinv_eigsh(self, k, *, return_vectors=True):
-        """The ``k`` largest eigenpairs of ``L^+`` by ARPACK, from a fixed start vector."""
+        """The ``k`` largest eigenpairs of ``L^+``, from a fixed start: block Lanczos,
+        or ARPACK if that does not converge in its basis."""
         null = self._null_basis()
+        if k < self.n_vertices - null.shape[1]:
+            result = solve_lanczos(self, None, 1.0, k, null, random_state=np.random.RandomState(0))
+            if result is not None:
+                return result[0], (result[1] if return_vectors else None)
         operator = regularized_operator(self, None, 1.0, None)
         v0 = project_out(null, np.random.default_rng(0).uniform(-1, 1, (self.n_vertices, 1)))
         try:

@@ -88,35 +88,43 @@ class PinnedFactor:
         pinned = order[np.searchsorted(labels[order], np.arange(count))]
         keep = np.ones(n_vertices, dtype=bool)
         keep[pinned] = False
-        self.keep = keep
-        self.n_free = int(keep.sum())
+        self.pinned = pinned
         self._solver = None
-        if self.n_free:
-            reduced = stiffness[keep][:, keep].tocoo()
+        if keep.any():
+            # The pinned rows and columns become those of the identity: the same
+            # factor as the reduced matrix's, and a solve needs no gather or scatter.
+            coo = stiffness.tocoo()
+            inside = keep[coo.row] & keep[coo.col]
+            row = np.concatenate([coo.row[inside], pinned])
+            col = np.concatenate([coo.col[inside], pinned])
+            data = np.concatenate([coo.data[inside], np.ones(len(pinned))])
             try:
                 self._solver = CholeskySolverD(
-                    self.n_free,
-                    np.ascontiguousarray(reduced.row, dtype=np.int32),
-                    np.ascontiguousarray(reduced.col, dtype=np.int32),
-                    np.ascontiguousarray(reduced.data, dtype=np.float64),
+                    n_vertices,
+                    np.ascontiguousarray(row, dtype=np.int32),
+                    np.ascontiguousarray(col, dtype=np.int32),
+                    np.ascontiguousarray(data, dtype=np.float64),
                     MatrixType.COO,
                 )
             except ValueError:
                 raise ValueError(NOT_PSD) from None
-        # CHOLMOD's factor is not visible to Python; count the reduced matrix twice.
-        self.nbytes = 2 * 12 * (stiffness.nnz + n_vertices) + keep.nbytes
+        # CHOLMOD's factor is not visible to Python; count the matrix twice.
+        self.nbytes = 2 * 12 * (stiffness.nnz + n_vertices) + pinned.nbytes
 
-    def solve(self, rhs):
-        """``W^+``-type solve of the columns of ``rhs`` (see the class docstring)."""
+    def solve(self, rhs, overwrite=False):
+        """``W^+``-type solve of the columns of ``rhs`` (see the class docstring).
+
+        With ``overwrite``, a C-contiguous float64 ``rhs`` may be changed.
+        """
         rhs = np.asarray(rhs, dtype=np.float64)
-        out = np.zeros_like(rhs)
         if self._solver is None:
-            return out
-        reduced = np.ascontiguousarray(rhs[self.keep])
-        solution = np.empty_like(reduced)
-        self._solver.solve(reduced, solution)
-        out[self.keep] = solution
-        return out
+            return np.zeros_like(rhs)
+        if not (overwrite and rhs.flags.c_contiguous):
+            rhs = np.array(rhs, order="C")
+        rhs[self.pinned] = 0.0
+        solution = np.empty_like(rhs)
+        self._solver.solve(rhs, solution)
+        return solution
 
 
 def project_out(basis, vectors):
@@ -147,7 +155,8 @@ def apply_pinv(laplacian, vectors, *, orthogonal=False):
     y = vectors[:, None] if one_dim else vectors
     if not orthogonal:
         y = project_out(null, y)
-    z = laplacian._factor().solve(sqrt_mass[:, None] * y)
+    z = laplacian._factor().solve(np.multiply(sqrt_mass[:, None], y, order="C"),
+                                  overwrite=True)
     x = project_out(null, sqrt_mass[:, None] * z)
     return x[:, 0] if one_dim else x
 
@@ -184,19 +193,28 @@ def regularized_operator(laplacian, G, t, forced=None):
 # --- BLAS thread pools ------------------------------------------------------------
 @functools.lru_cache(maxsize=1)
 def _blas_pools():
-    """numpy's and scipy's BLAS libraries, when each ships its own (as the wheels do)."""
+    """numpy's and scipy's BLAS libraries, when each ships its own (as the wheels do),
+    and the OpenMP libraries."""
     try:
         from threadpoolctl import ThreadpoolController
     except ImportError:  # pragma: no cover - a dependency of scikit-learn
         return {}
+    import cholespy  # noqa: F401 - loads its OpenMP library, to be found below
+
     pools = {}
     for lib in ThreadpoolController().lib_controllers:
+        if lib.user_api == "openmp":
+            pools.setdefault("openmp", []).append((lib, lib.num_threads))
+            continue
         if lib.user_api != "blas":
             continue
         for owner in ("numpy", "scipy"):
             if f"{owner}.libs" in lib.filepath or f"{owner}/.dylibs" in lib.filepath:
                 pools.setdefault(owner, []).append((lib, lib.num_threads))
-    return pools if len(pools) == 2 else {}
+    if not ("numpy" in pools and "scipy" in pools):
+        pools.pop("numpy", None)
+        pools.pop("scipy", None)
+    return pools
 
 
 # Concurrent fits (threads) share one setting: the first to enter sets it, the last
@@ -214,7 +232,10 @@ def one_blas_pool(keep):
     scipy's; the operator, written with numpy, calls numpy's) leaves the idle
     pool's threads spinning against the busy one's: on two cores that made
     ARPACK three to four times slower. The other pool is held at one thread
-    for the duration.
+    for the duration, and so are the OpenMP pools: cholespy's CHOLMOD loads
+    one whose threads spin after each solve, while its solves and
+    factorizations run no faster with them (block Lanczos on 1,271 vertices
+    took 1.96 s with them spinning, 0.03 s without).
     """
     with _POOL_LOCK:
         if _POOL_STATE["depth"] == 0:

@@ -19,6 +19,8 @@ and null basis) and keep nothing.
   ``mu = 0`` limit) on top of any of them.
 """
 
+import time
+
 import numpy as np
 import scipy.linalg
 from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
@@ -41,6 +43,7 @@ __all__ = [
     "choose_solver",
     "solve_arpack",
     "solve_dense",
+    "solve_lanczos",
     "solve_problem",
 ]
 
@@ -51,7 +54,7 @@ def choose_solver(n_features, n_components, solver):
         return solver
     if prefers_dense(n_features, n_components):
         return "dense"
-    return "arpack"
+    return "lanczos"
 
 
 def _descending(values, vectors):
@@ -143,6 +146,195 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
         print(f"[ARPACK] {n_components} pairs, ncv={ncv}: {applications[0]} operator "
               f"applications", flush=True)
     return _descending(values, project_out(forced, vectors))
+
+
+# --- block Lanczos for one problem ----------------------------------------------------
+# Width of the blocks of "lanczos": a CHOLMOD solve with 8 right-hand sides costs about
+# 0.4 of 8 single solves, while the Krylov space needs only about 1.3 times the vectors
+# of a single-vector one for 100 pairs (benchmarks/solver.py --stages).
+LANCZOS_BLOCK = 8
+
+
+def lanczos_capacity(dimension, n_components, block=LANCZOS_BLOCK):
+    """The most vectors "lanczos" may hold for ``n_components`` pairs."""
+    return min(dimension, max(6 * n_components, n_components + 40 * block))
+
+
+def _ritz_check_due(stop, next_check, n_components, block):
+    """Whether the basis of ``stop`` vectors is due for a Rayleigh-Ritz check."""
+    return stop >= max(next_check, n_components + 2 * block)
+
+
+def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_state=None,
+                  block=LANCZOS_BLOCK, capacity=None, verbose=0):
+    """Leading eigenpairs by block Lanczos with full reorthogonalization.
+
+    The basis ``B`` grows by blocks of ``block`` columns, each the operator
+    applied to the last block (one sparse solve with ``block`` right-hand
+    sides), orthogonalized against the last two blocks and then against the
+    whole basis, once more where that removed much ("twice is enough"); no
+    restart. The computed coefficients ``H`` satisfy ``M B = B H + Q R E^T``
+    (``Q R`` the next block) to rounding, so a Ritz pair ``(theta, B y)`` of
+    the symmetric part of ``H`` has the true residual
+    ``||M B y - theta B y|| <= ||H y - theta y|| + ||R y_last||`` (plus the
+    rounding removed from the forced span), and it is
+    accepted only when that meets ``tol * theta + 1e-13 * theta_max``
+    (``tol=0`` meaning ``1e-12``).
+
+    Same parameters and returns as :func:`solve_dense`, plus ``tol``,
+    ``random_state`` (a :class:`numpy.random.RandomState` for the start
+    block), ``block``, ``capacity`` (default :func:`lanczos_capacity`) and
+    ``verbose`` (2 prints each check). Returns None if the basis is full, or
+    the space exhausted, before every pair meets the tolerance.
+    """
+    tol = 1e-12 if tol == 0 else tol
+    n_vertices = laplacian.n_vertices
+    n_forced = 0 if forced is None else forced.shape[1]
+    dimension = n_vertices - n_forced
+    block = max(1, min(block, dimension))
+    capacity = lanczos_capacity(dimension, n_components, block) if capacity is None else capacity
+    capacity = max(capacity, block)
+    if t > 0:
+        laplacian._factor()
+    rng = np.random.default_rng(random_state.randint(np.iinfo(np.int32).max))
+
+    def apply(Q):  # Q lies in range(Pi)
+        out = t * apply_pinv(laplacian, Q) if t > 0 else np.zeros_like(Q)
+        if G is not None:
+            out += G @ (G.T @ Q)
+        return project_out(forced, out)
+
+    B = np.zeros((n_vertices, capacity), order="F")  # pages are touched only when used
+    H = np.zeros((capacity + block, capacity))
+    clock = {"operator": 0.0, "orthogonalization": 0.0, "Ritz checks": 0.0}
+    with one_blas_pool("numpy"):
+        Q = project_out(forced, rng.standard_normal((n_vertices, block)))
+        Q = np.linalg.qr(project_out(forced, np.linalg.qr(Q)[0]))[0]
+        start, stop, previous = 0, block, 0
+        B[:, :block] = Q
+        next_check = 3 * n_components
+        scale = np.finfo(float).tiny  # the largest coefficient so far, ~ ||M||
+        dropped = []  # per block, what the step from it dropped (enters the bound)
+        while True:
+            tic = time.perf_counter()
+            W = apply(B[:, start:stop])
+            toc = time.perf_counter()
+            coefficients, W = _orthogonalize(W, B, previous, stop)
+            lost = 0.0
+            if n_forced:
+                # Rounding in the basis would otherwise carry the forced span back in,
+                # and grow there step by step.
+                inside = project_out(forced, W)
+                lost = float(np.linalg.norm(W - inside))
+                W = inside
+            scale = max(scale, np.abs(coefficients).max())
+            Q, R = _cholesky_qr(W)
+            if R is None or np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
+                Q, R, refilled = _refill(W, B[:, :stop], forced, rng, _DROP_RTOL * scale)
+                lost += refilled
+            dropped.append(lost)
+            H[:stop, start:stop] = coefficients
+            H[stop:stop + block, start:stop] = R
+            clock["operator"] += toc - tic
+            clock["orthogonalization"] += time.perf_counter() - toc
+            full = stop + block > capacity
+            if full or _ritz_check_due(stop, next_check, n_components, block):
+                tic = time.perf_counter()
+                result = _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped,
+                                       verbose)
+                clock["Ritz checks"] += time.perf_counter() - tic
+                if result is not None or full:
+                    if verbose >= 2:
+                        state = "converged" if result is not None else "full, not converged"
+                        print(f"[Lanczos] {state} at {stop} vectors in {stop // block} blocks; "
+                              + ", ".join(f"{k} {v:.2f} s" for k, v in clock.items()),
+                              flush=True)
+                    return result
+                next_check = stop + block * max(1, int(round(0.04 * stop / block)))
+            B[:, stop:stop + block] = Q
+            previous, start, stop = start, stop, stop + block
+
+
+def _orthogonalize(W, B, previous, stop):
+    """Remove from ``W`` the span of ``B[:, :stop]``: first its last two blocks
+    (``B[:, previous:stop]``, where the Lanczos recurrence puts nearly all of it),
+    then the whole basis, twice if once removed much. Returns the coefficients
+    and the remainder."""
+    coefficients = np.zeros((stop, W.shape[1]))
+    recent = B[:, previous:stop]
+    local = recent.T @ W
+    W -= recent @ local
+    coefficients[previous:stop] = local
+    basis = B[:, :stop]
+    for _ in range(2):
+        before = np.linalg.norm(W)
+        again = basis.T @ W
+        W -= basis @ again
+        coefficients += again
+        if np.linalg.norm(W) > 0.5 * before:
+            break
+    return coefficients, W
+
+
+def _cholesky_qr(W):
+    """``Q, R`` of ``W`` by Cholesky QR, twice (one product per pass, where
+    Householder QR of a tall block works column by column); ``R`` is None if
+    ``W`` is too ill-conditioned for it."""
+    R = np.eye(W.shape[1])
+    Q = W
+    for _ in range(2):
+        gram = Q.T @ Q
+        try:
+            upper = scipy.linalg.cholesky(gram)
+        except np.linalg.LinAlgError:
+            return None, None
+        diagonal = np.abs(np.diag(upper))
+        if diagonal.min() <= 1e-6 * diagonal.max():
+            return None, None
+        Q = scipy.linalg.solve_triangular(upper, Q.T, trans="T").T
+        R = upper @ R
+    return Q, R
+
+
+def _refill(W, basis, forced, rng, threshold):
+    """``Q, R`` with ``W ~ Q R``, the columns of ``Q`` past ``W``'s numerical rank
+    replaced by random ones orthogonal to ``basis`` and ``forced``; and the norm of
+    what was dropped from ``W``."""
+    Q, R, pivots = scipy.linalg.qr(W, mode="economic", pivoting=True)
+    rank = int(np.sum(np.abs(np.diag(R)) > threshold))
+    R = R[:, np.argsort(pivots)]  # W = Q R
+    lost = float(np.linalg.norm(R[rank:]))
+    R[rank:] = 0.0
+    fresh = rng.standard_normal((W.shape[0], W.shape[1] - rank))
+    kept = Q[:, :rank]
+    for _ in range(2):
+        fresh = project_out(forced, fresh)
+        fresh -= basis @ (basis.T @ fresh)
+        fresh -= kept @ (kept.T @ fresh)
+    Q[:, rank:] = np.linalg.qr(fresh)[0]
+    return Q, R, lost
+
+
+def _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped, verbose):
+    """The Ritz pairs of a block Lanczos basis, or None if they miss the tolerance."""
+    if stop <= n_components:
+        return None
+    T = H[:stop, :stop]
+    theta, Y = np.linalg.eigh(0.5 * (T + T.T))  # faster than a subset at these sizes
+    theta, Y = theta[::-1][:n_components], Y[:, ::-1][:, :n_components]
+    bound = (np.linalg.norm(T @ Y - Y * theta, axis=0)
+             + np.linalg.norm(H[stop:stop + block, start:stop] @ Y[start:stop], axis=0))
+    if any(dropped):
+        per_block = np.linalg.norm(Y.reshape(stop // block, block, -1), axis=1)
+        bound += np.asarray(dropped) @ per_block
+    top = max(abs(theta[0]), np.finfo(float).tiny)
+    allowed = tol * np.abs(theta) + 1e-13 * top
+    if verbose >= 2:
+        print(f"[Lanczos] {stop} vectors, {n_components} pairs: largest residual bound "
+              f"{np.max(bound / allowed):.2g} x the tolerance", flush=True)
+    if np.all(bound <= allowed):
+        return theta, B[:, :stop] @ Y
+    return None
 
 
 # --- one block Krylov space for many problems --------------------------------------

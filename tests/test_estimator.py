@@ -61,7 +61,7 @@ def mesh_problem(small_mesh):
 @pytest.mark.parametrize("center", [True, False])
 @pytest.mark.parametrize("keep_constants", [True, False])
 @pytest.mark.parametrize("mu", [0.01, 1.0, 100.0])
-@pytest.mark.parametrize("solver", ["dense", "arpack"])
+@pytest.mark.parametrize("solver", ["dense", "lanczos", "arpack"])
 def test_matches_dense_reference(mesh_problem, center, keep_constants, mu, solver):
     laplacian, X = mesh_problem
     n_components = 20
@@ -424,7 +424,7 @@ def large_mesh():
     return sphere_poses(4, seed=21, n_poses=4)
 
 
-@pytest.mark.parametrize("solver", ["dense", "arpack", "auto", "krylov"])
+@pytest.mark.parametrize("solver", ["dense", "lanczos", "arpack", "auto", "krylov"])
 def test_fit_does_not_depend_on_earlier_fits(large_mesh, solver):
     V, F, laplacian, X = large_mesh
     fresh = Laplacian(laplacian.stiffness, laplacian.mass)
@@ -436,10 +436,11 @@ def test_fit_does_not_depend_on_earlier_fits(large_mesh, solver):
         RegularizedPCA(laplacian=fresh, solver="auto", random_state=1, **params).fit(other)
     again = RegularizedPCA(laplacian=fresh, **A).fit(X)
     alone = RegularizedPCA(laplacian=Laplacian(laplacian.stiffness, laplacian.mass), **A).fit(X)
-    expected = {"dense": "dense", "arpack": "arpack", "auto": "arpack", "krylov": "krylov"}
+    expected = {"dense": "dense", "lanczos": "lanczos", "arpack": "arpack", "auto": "lanczos",
+                "krylov": "krylov"}
     for model in (first, again):
         assert model.solver_ == alone.solver_ == expected[solver]
-        if solver in ("dense", "arpack", "auto"):
+        if solver in ("dense", "lanczos", "arpack", "auto"):
             np.testing.assert_array_equal(model.components_, alone.components_)
             np.testing.assert_array_equal(model.explained_variance_, alone.explained_variance_)
         else:
@@ -690,7 +691,9 @@ def test_verbose_prints_the_stages(capsys):
     assert [line.split(":")[0] for line in lines] == [
         "[RegularizedPCA] factorization (cached on the Laplacian)",
         "[RegularizedPCA] lambda_1 (cached on the Laplacian)",
-        "[RegularizedPCA] eigen solve, 5 components (arpack)"]
+        "[RegularizedPCA] eigen solve, 5 components (lanczos)"]
+    RegularizedPCA(5, mu=0.1, laplacian=lap, random_state=0, verbose=2).fit(X)
+    assert "[Lanczos]" in capsys.readouterr().out
     RegularizedPCA(5, mu=0.1, laplacian=lap, solver="arpack", random_state=0, verbose=2).fit(X)
     assert "operator applications" in capsys.readouterr().out
     RegularizedPCA(5, mu=0.1, laplacian=lap, solver="krylov", random_state=0, verbose=2).fit(X)

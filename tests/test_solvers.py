@@ -77,6 +77,60 @@ def test_arpack_and_dense_match_numpy(problem, use_forced, t):
         assert np.abs(forced.T @ vectors).max() < 1e-10
 
 
+@pytest.mark.parametrize("use_forced", [True, False])
+@pytest.mark.parametrize("t", [0.0, 1e-3, 1.0])
+def test_lanczos_matches_numpy(sphere_problem, use_forced, t):
+    laplacian, G = sphere_problem
+    forced = laplacian._null_basis() if use_forced else None
+    n = 30 if t else 2
+    M = dense_operator(laplacian, G, t, forced)
+    values, vectors = _solvers.solve_lanczos(laplacian, G, t, n, forced,
+                                             random_state=np.random.RandomState(0))
+    assert_eigenpairs(M, values, vectors, leading(M, n, forced))
+    if forced is not None:
+        assert np.abs(forced.T @ vectors).max() < 1e-10
+
+
+def test_lanczos_removes_a_forced_data_span(sphere_problem):
+    laplacian, G = sphere_problem
+    null = laplacian._null_basis()
+    U, singular, _ = np.linalg.svd(G, full_matrices=False)
+    U = U[:, singular > 1e-10 * singular[0]]
+    forced = np.hstack([U, np.linalg.qr(null - U @ (U.T @ null))[0]])
+    values, vectors = _solvers.solve_lanczos(laplacian, None, 1.0, 10, forced,
+                                             random_state=np.random.RandomState(1))
+    M = dense_operator(laplacian, None, 1.0, forced)
+    assert_eigenpairs(M, values, vectors, leading(M, 10, forced))
+    assert np.abs(forced.T @ vectors).max() < 1e-10
+
+
+def test_accepted_lanczos_pairs_meet_the_tolerance_on_their_true_residual(sphere_problem):
+    laplacian, G = sphere_problem
+    null = laplacian._null_basis()
+    M = dense_operator(laplacian, G, 0.5, null)
+    outcomes = []
+    for capacity in range(24, 200, 8):
+        result = _solvers.solve_lanczos(laplacian, G, 0.5, 15, null, tol=1e-9,
+                                        random_state=np.random.RandomState(2),
+                                        capacity=capacity)
+        outcomes.append(result is not None)
+        if result is not None:
+            values, vectors = result
+            residual = np.linalg.norm(M @ vectors - vectors * values, axis=0)
+            assert np.all(residual <= 1e-9 * values + 1e-13 * values[0])
+    # Rejected while the basis was small, accepted once it holds the pairs.
+    assert not outcomes[0] and outcomes[-1]
+
+
+def test_lanczos_reaches_the_modes_symmetric_data_miss():
+    laplacian, G = symmetric_problem()
+    null = laplacian._null_basis()
+    M = dense_operator(laplacian, G, 50.0, null)
+    values, vectors = _solvers.solve_lanczos(laplacian, G, 50.0, 8, null,
+                                             random_state=np.random.RandomState(3))
+    assert_eigenpairs(M, values, vectors, leading(M, 8, null))
+
+
 def test_arpack_rejects_too_many_components(problem):
     laplacian, G = problem
     with pytest.raises(ValueError, match="solver='arpack' needs n_components <"):
@@ -95,6 +149,7 @@ def test_arpack_failures_raise_convergence_error(problem, monkeypatch):
 
     monkeypatch.setattr(_solvers, "eigsh", no_convergence)
     monkeypatch.setattr(_laplacian, "eigsh", no_convergence)
+    monkeypatch.setattr(_laplacian, "solve_lanczos", lambda *args, **kwargs: None)
     with pytest.raises(ConvergenceError, match=r"ARPACK did not converge for 5 eigenpairs "
                                                r"\(2 converged\)"):
         _solvers.solve_arpack(laplacian, G, 1.0, 5, None)
@@ -105,7 +160,7 @@ def test_arpack_failures_raise_convergence_error(problem, monkeypatch):
 
 def test_choose_solver_reads_the_shape_alone():
     assert _solvers.choose_solver(1000, 10, "auto") == "dense"
-    assert _solvers.choose_solver(1001, 10, "auto") == "arpack"
+    assert _solvers.choose_solver(1001, 10, "auto") == "lanczos"
     assert _solvers.choose_solver(3000, 1000, "auto") == "dense"
     assert _solvers.choose_solver(10, 3, "krylov") == "krylov"
 
@@ -219,11 +274,13 @@ def test_krylov_gives_up_when_its_basis_is_full(problem):
     assert basis.exhausted
 
 
-def test_krylov_hands_over_to_arpack(problem, monkeypatch):
+@pytest.mark.parametrize("solver, capacity", [("krylov", "krylov_capacity"),
+                                              ("lanczos", "lanczos_capacity")])
+def test_a_full_basis_hands_over_to_arpack(problem, monkeypatch, solver, capacity):
     laplacian, _ = problem
     X = np.random.default_rng(3).normal(size=(5, laplacian.n_vertices))
-    monkeypatch.setattr(_solvers, "krylov_capacity", lambda n, k: k + 2)
-    model = RegularizedPCA(20, mu=1.0, laplacian=laplacian, solver="krylov",
+    monkeypatch.setattr(_solvers, capacity, lambda n, k, *block: k + 2)
+    model = RegularizedPCA(20, mu=1.0, laplacian=laplacian, solver=solver,
                            random_state=0).fit(X)
     monkeypatch.undo()
     assert model.solver_ == "arpack"
