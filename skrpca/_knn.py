@@ -9,7 +9,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ._laplacian import Laplacian
-from ._validation import check_int, check_points
+from ._validation import check_int, check_point_poses
 
 __all__ = ["knn_laplacian"]
 
@@ -561,8 +561,8 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     >>> {int(j): float(row[j]) for j in np.flatnonzero(row)}
     {7: -1.0, 11: -1.0, 12: 4.0, 13: -1.0, 17: -1.0}
     """
-    P = check_points(_points_of(points))
-    n_points = P.shape[0]
+    poses = check_point_poses(_points_of(points))
+    n_points = poses.shape[1]
     n_neighbors = check_int(n_neighbors, "n_neighbors", minimum=3)
     if n_jobs is not None:
         n_jobs = check_int(n_jobs, "n_jobs")
@@ -575,12 +575,12 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
 
     # Scale by a power of two (exactly) so that no coordinate difference and no
     # squared distance overflows, whatever the units.
-    _, exponent = np.frexp(np.abs(P).max())
-    P = np.ldexp(P, -exponent)
+    _, exponent = np.frexp(np.abs(poses).max())
+    poses = np.ldexp(poses, -exponent)
 
-    site_of, sites, tree, neighbors = _sites(P, n_neighbors, workers)
+    site_of, sites, tree, neighbors = _sites(poses, n_neighbors, workers)
     n_sites = sites.size
-    Q = P[sites]
+    Q = poses[:, sites]
     if n_sites < n_points:
         warnings.warn(
             f"{n_points - n_sites} points coincide with another point (or lie closer to it "
@@ -599,21 +599,7 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
             stacklevel=2,
         )
 
-    area, scale, rows, cols, weights, clipped = _cells(Q, np.arange(n_sites), neighbors, sites)
-    grown = min(_GROWTH * k, n_sites - 1)
-    if clipped.any() and grown > k:
-        redo = np.flatnonzero(clipped)
-        more = tree.query(Q[redo], grown + 1, workers=workers)[1][:, 1:]
-        redo_area, redo_scale, redo_rows, redo_cols, redo_weights, _ = _cells(
-            Q, redo, more, sites, n_plane=k
-        )
-        area[redo], scale[redo] = redo_area, redo_scale
-        keep = ~clipped[rows]
-        rows = np.concatenate([rows[keep], redo_rows])
-        cols = np.concatenate([cols[keep], redo_cols])
-        weights = np.concatenate([weights[keep], redo_weights])
-    with np.errstate(over="ignore"):
-        mass = np.ldexp(area, 2 * (scale + exponent))
+    mass, rows, cols, weights = _mean_cells(Q, neighbors, sites, tree, workers, exponent)
     bad = ~((mass >= np.finfo(np.float64).tiny) & (mass <= np.finfo(np.float64).max))
     if bad.any():
         i = int(sites[np.flatnonzero(bad)[0]])
@@ -638,17 +624,19 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     return Laplacian(stiffness.tocsr(), mass)
 
 
-def _sites(P, n_neighbors, workers):
+def _sites(poses, n_neighbors, workers):
     """Merge coincident and nearly coincident points; query the sites' neighbours.
 
-    Returns the site of each point (n_points,), the index of the first point
-    of each site (n_sites,), numbered in order of first appearance, the
-    KD-tree of the sites, and the neighbours of each site among the sites
-    (n_sites, k), without the site itself, with ``k = min(n_neighbors,
-    n_sites - 1)``.
+    Points are coincident when they are in every pose, and distances are the
+    largest over the poses (see :func:`_nearest`). Returns the site of each
+    point (n_points,), the index of the first point of each site (n_sites,),
+    numbered in order of first appearance, the KD-tree of the sites in the
+    first pose, and the neighbours of each site among the sites (n_sites,
+    k), without the site itself, with ``k = min(n_neighbors, n_sites - 1)``.
     """
-    n_points = P.shape[0]
-    _, first, site_of = np.unique(P, axis=0, return_index=True, return_inverse=True)
+    n_poses, n_points = poses.shape[:2]
+    together = poses.transpose(1, 0, 2).reshape(n_points, 3 * n_poses)
+    _, first, site_of = np.unique(together, axis=0, return_index=True, return_inverse=True)
     site_of = site_of.ravel()
     for attempt in range(_MERGE_ROUNDS):
         # Renumber the sites in order of first appearance.
@@ -663,8 +651,9 @@ def _sites(P, n_neighbors, workers):
                 f"(of {n_points} points)."
             )
         k = min(n_neighbors, n_sites - 1)
-        tree = cKDTree(P[sites])
-        distances, neighbors = tree.query(P[sites], k + 1, workers=workers)
+        Q = poses[:, sites]
+        tree = cKDTree(Q[0])
+        distances, neighbors = _nearest(Q, tree, np.arange(n_sites), k + 1, workers)
         close = distances[:, 1:] <= _MERGE * distances[:, -1:]
         if attempt == _MERGE_ROUNDS - 1 or not close.any():
             # Sites still this close after the last round (merging changes the
@@ -681,6 +670,76 @@ def _sites(P, n_neighbors, workers):
         site_of = group[site_of]
     # Column 0 is the site itself: no other site is at distance 0.
     return site_of, sites, tree, neighbors[:, 1:]
+
+
+def _nearest(Q, tree, centers, k, workers):
+    """The ``k`` nearest sites of ``centers`` in the largest distance over the poses.
+
+    ``Q`` (n_poses, n_sites, 3) holds the sites in every pose and ``tree``
+    those of the first pose. The distance of two sites is the largest of
+    their distances in the poses, so sites that are near in one pose and far
+    in another are far. The result is exact: a site within distance ``r`` in
+    every pose is within ``r`` in the first, so the candidates, the nearest
+    in the first pose, are enough once the farthest of them in the first
+    pose is at least as far as the ``k``-th nearest found; rows for which it
+    is not get twice as many, until it is. Returns the distances and the
+    sites (n_centers, k), nearest first, the center itself in column 0.
+    """
+    n_poses, n_sites = Q.shape[:2]
+    if n_poses == 1:
+        return tree.query(Q[0, centers], k, workers=workers)
+    distances = np.empty((centers.size, k))
+    neighbors = np.empty((centers.size, k), dtype=np.intp)
+    todo = np.arange(centers.size)
+    count = min(2 * k, n_sites)
+    while todo.size:
+        reach, candidates = tree.query(Q[0, centers[todo]], count, workers=workers)
+        offsets = Q[:, candidates] - Q[:, centers[todo], np.newaxis]
+        largest = np.sqrt(np.max(np.sum(offsets * offsets, axis=3), axis=0))
+        order = np.argsort(largest, axis=1, kind="stable")[:, :k]
+        distances[todo] = np.take_along_axis(largest, order, axis=1)
+        neighbors[todo] = np.take_along_axis(candidates, order, axis=1)
+        if count == n_sites:
+            break
+        todo = todo[reach[:, -1] < distances[todo, -1]]
+        count = min(2 * count, n_sites)
+    return distances, neighbors
+
+
+def _mean_cells(Q, neighbors, names, tree, workers, exponent):
+    """Cell masses and weight triplets of the sites, averaged over the poses.
+
+    The cells of each pose are built from the same neighbours (and, where a
+    cell is clipped by the hull of its neighbourhood in any pose, from
+    ``_GROWTH`` times as many in every pose). ``exponent`` undoes the scaling
+    of the points. Returns the masses and the rows, columns and weights.
+    """
+    n_poses, n_sites = Q.shape[:2]
+    k = neighbors.shape[1]
+    centers = np.arange(n_sites)
+    built = [_cells(Q[p], centers, neighbors, names) for p in range(n_poses)]
+    clipped = np.any([cells[-1] for cells in built], axis=0)
+    grown = min(_GROWTH * k, n_sites - 1)
+    redo = np.flatnonzero(clipped) if grown > k else np.zeros(0, dtype=np.intp)
+    if redo.size:
+        more = _nearest(Q, tree, redo, grown + 1, workers)[1][:, 1:]
+    mass = np.zeros(n_sites)
+    rows, cols, weights = [], [], []
+    for p, (area, scale, r, c, w, _) in enumerate(built):
+        if redo.size:
+            redo_area, redo_scale, redo_r, redo_c, redo_w, _ = _cells(
+                Q[p], redo, more, names, n_plane=k
+            )
+            area[redo], scale[redo] = redo_area, redo_scale
+            keep = ~clipped[r]
+            r, c, w = (np.concatenate([a[keep], b]) for a, b in
+                       ((r, redo_r), (c, redo_c), (w, redo_w)))
+        with np.errstate(over="ignore"):
+            mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
+        rows.append(r)
+        cols.append(c)
+        weights.append(w / n_poses)
+    return mass, *(np.concatenate(a) for a in (rows, cols, weights))
 
 
 def _cells(Q, centers, neighbors, names, n_plane=None):

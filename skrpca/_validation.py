@@ -229,3 +229,37 @@ def check_points(P):
     """
     P = _check_positions(P, "points", "point", "n_points", widths=(3,))
     return np.ascontiguousarray(P)
+
+
+def check_point_poses(P):
+    """Validate one or several poses of a point cloud; return a (n_poses, n_points, 3) array.
+
+    Checks: a 2-D (n_points, 3) array (one pose) or a 3-D (n_poses, n_points,
+    3) array with at least one pose and one point, of finite real numbers.
+    """
+    if isinstance(P, (list, tuple)) and P and all(np.ndim(pose) == 2 for pose in P):
+        counts = sorted({np.shape(pose)[0] for pose in P})
+        if len(counts) > 1:
+            raise ValueError(
+                "the poses of points must be the same points in the same order, got poses "
+                f"of {', '.join(map(str, counts))} points."
+            )
+    array = _as_float_array(P, "points")
+    if array.ndim == 2:
+        return check_points(array)[np.newaxis]
+    if array.ndim != 3 or array.shape[2] != 3:
+        raise ValueError(
+            "points must be a 2-D (n_points, 3) array of point positions or a 3-D "
+            f"(n_poses, n_points, 3) array of several poses of them, got shape {array.shape}."
+        )
+    if array.shape[0] == 0:
+        raise ValueError(f"points must hold at least one pose, got shape {array.shape}.")
+    if array.shape[1] == 0:
+        raise ValueError(f"points must hold at least one point, got shape {array.shape}.")
+    finite = np.all(np.isfinite(array), axis=2)
+    if not np.all(finite):
+        pose, row = (int(a[0]) for a in np.nonzero(~finite))
+        raise ValueError(
+            f"points has NaN or infinite coordinates (first at point {row} of pose {pose})."
+        )
+    return np.ascontiguousarray(array)
