@@ -58,6 +58,22 @@ _GROWTH = 4
 _MERGE = 1e-6
 _MERGE_ROUNDS = 3
 
+# A neighbour that rises above the point's tangent plane by more than this
+# times its distance in the plane (45 degrees), or sees the point so from its
+# own plane, is across a thin gap or around a thin part: it is ignored, unless
+# fewer than _MIN_KEPT neighbours would be left.
+_STEEP = 1.0
+_MIN_KEPT = 6
+
+# A regrown cell (see _GROWTH) is clipped to the hull of this many times
+# n_neighbors of its nearest neighbours, not of all: the larger hull would
+# reach across the holes of an open surface.
+_HULL_GROWTH = 2
+
+# Of several poses, a neighbour whose distance in one pose exceeds this many
+# times its distance in another is not a neighbour on the surface.
+_STRETCH = 2.0
+
 
 def _points_of(points):
     """The (n_points, 3) array of ``points``, reading open3d clouds without importing open3d."""
@@ -86,12 +102,61 @@ def _tangent_coordinates(P, centers, neighbors, n_plane=None):
     offsets = P[neighbors] - centers[:, None, :]
     _, exponent = np.frexp(np.abs(offsets).max(axis=(1, 2)))
     offsets = np.ldexp(offsets, -exponent[:, None, None])
+    axes = _principal_axes(offsets, n_plane)
+    planar = np.matmul(offsets, axes[:, :, [2, 1, 0]])
+    return planar[:, :, 0], planar[:, :, 1], planar[:, :, 2], exponent
+
+
+def _principal_axes(offsets, n_plane=None):
+    """The principal axes (columns, the normal first) of the point and its first ``n_plane`` offsets."""
     near = offsets[:, :n_plane]
     centered = near - near.sum(axis=1, keepdims=True) / (near.shape[1] + 1)
     covariance = np.matmul(centered.transpose(0, 2, 1), centered)
-    _, axes = np.linalg.eigh(covariance)  # ascending eigenvalues
-    planar = np.matmul(offsets, axes[:, :, [2, 1]])
-    return planar[:, :, 0], planar[:, :, 1], exponent
+    return np.linalg.eigh(covariance)[1]  # ascending eigenvalues
+
+
+def _normals(Q, neighbors):
+    """The unit normal of each site's estimated tangent plane (unoriented)."""
+    normals = np.empty((Q.shape[0], 3))
+    for start in range(0, Q.shape[0], _BLOCK):
+        block = neighbors[start : start + _BLOCK]
+        offsets = Q[block] - Q[start : start + _BLOCK, None, :]
+        _, exponent = np.frexp(np.abs(offsets).max(axis=(1, 2)))
+        normals[start : start + _BLOCK] = _principal_axes(
+            np.ldexp(offsets, -exponent[:, None, None]))[:, :, 0]
+    return normals
+
+
+def _off_surface(x, y, z, offsets, normals, stretched):
+    """Neighbours that are not on the point's sheet of the surface.
+
+    ``x, y, z`` are the neighbours' coordinates in the point's frame (z along
+    its normal), ``offsets`` (n_rows, n_neighbors, 3) their offsets from it,
+    ``normals`` their own normals and ``stretched`` the neighbours whose
+    distance changes too much between the poses. A neighbour is off the
+    sheet if it rises more than ``_STEEP`` times its distance in the tangent
+    plane above the point's plane, or the point above its plane (a point
+    across a thin gap or around a thin part), or if it is stretched.
+    """
+    steep = np.abs(z) > _STEEP * np.hypot(x, y)
+    across = np.abs(np.sum(offsets * normals, axis=2))
+    along2 = np.maximum(np.sum(offsets * offsets, axis=2) - across * across, 0.0)
+    off = steep | stretched | (across * across > _STEEP**2 * along2)
+    # A neighbourhood too curved for the tests (the tip of a thin part) keeps
+    # what its own plane accepts, or else every neighbour.
+    for fallback in (steep | stretched, np.zeros_like(off)):
+        few = (x.shape[1] - off.sum(axis=1)) < _MIN_KEPT
+        off[few] = fallback[few]
+    return off
+
+
+def _stretched(Q, centers, neighbors):
+    """Neighbours whose distance in one pose exceeds ``_STRETCH`` times that in another."""
+    if Q.shape[0] == 1:
+        return np.zeros(neighbors.shape, dtype=bool)
+    offsets = Q[:, neighbors] - Q[:, centers, np.newaxis]
+    squared = np.sum(offsets * offsets, axis=3)
+    return squared.max(axis=0) > _STRETCH**2 * squared.min(axis=0)
 
 
 def _shift(a, count, step):
@@ -253,7 +318,7 @@ def _local_hulls(x, y):
     return gx, gy, nx, ny, h, count, solid
 
 
-def _local_voronoi(x, y, neighbors, first=0):
+def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_hull=None):
     """Voronoi cell of the origin among the projected neighbours, row by row.
 
     The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
@@ -283,6 +348,8 @@ def _local_voronoi(x, y, neighbors, first=0):
     squared = x * x + y * y
     radius2 = squared.max(axis=1, keepdims=True)
     usable = squared > (_MIN_PROJECTED**2) * radius2
+    if ignored is not None:
+        usable &= ~ignored
     if not np.all(usable.any(axis=1)):
         raise _cell_error(
             first, np.flatnonzero(~usable.any(axis=1))[0], f"all its {n_neighbors} neighbours project onto it in the estimated tangent plane"
@@ -300,7 +367,7 @@ def _local_voronoi(x, y, neighbors, first=0):
     if redo.size:
         x, y, neighbors = x[redo], y[redo], neighbors[redo]
         usable, squared, radius2 = usable[redo], squared[redo], radius2[redo]
-        gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(x, y)
+        gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(x[:, :n_hull], y[:, :n_hull])
         in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
         # Distance of the origin from the hull's boundary, and of the nearest neighbour.
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -717,18 +784,22 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     n_poses, n_sites = Q.shape[:2]
     k = neighbors.shape[1]
     centers = np.arange(n_sites)
-    built = [_cells(Q[p], centers, neighbors, names) for p in range(n_poses)]
+    normals = [_normals(Q[p], neighbors) for p in range(n_poses)]
+    stretched = _stretched(Q, centers, neighbors)
+    built = [_cells(Q[p], centers, neighbors, names, normals[p], stretched)
+             for p in range(n_poses)]
     clipped = np.any([cells[-1] for cells in built], axis=0)
     grown = min(_GROWTH * k, n_sites - 1)
     redo = np.flatnonzero(clipped) if grown > k else np.zeros(0, dtype=np.intp)
     if redo.size:
         more = _nearest(Q, tree, redo, grown + 1, workers)[1][:, 1:]
+        more_stretched = _stretched(Q, redo, more)
     mass = np.zeros(n_sites)
     rows, cols, weights = [], [], []
     for p, (area, scale, r, c, w, _) in enumerate(built):
         if redo.size:
             redo_area, redo_scale, redo_r, redo_c, redo_w, _ = _cells(
-                Q[p], redo, more, names, n_plane=k
+                Q[p], redo, more, names, normals[p], more_stretched, n_plane=k
             )
             area[redo], scale[redo] = redo_area, redo_scale
             keep = ~clipped[r]
@@ -742,7 +813,7 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     return mass, *(np.concatenate(a) for a in (rows, cols, weights))
 
 
-def _cells(Q, centers, neighbors, names, n_plane=None):
+def _cells(Q, centers, neighbors, names, normals, stretched, n_plane=None):
     """Cell areas, weight triplets and clipped rows of ``centers``.
 
     The areas are returned as ``area * 2**(2 * scale)`` in the units of
@@ -756,9 +827,13 @@ def _cells(Q, centers, neighbors, names, n_plane=None):
     rows, cols, weights = [], [], []
     for start in range(0, n_centers, _BLOCK):
         block = neighbors[start : start + _BLOCK]
-        x, y, scale = _tangent_coordinates(Q, Q[centers[start : start + _BLOCK]], block, n_plane)
+        own = centers[start : start + _BLOCK]
+        x, y, z, scale = _tangent_coordinates(Q, Q[own], block, n_plane)
+        ignored = _off_surface(x, y, z, Q[block] - Q[own, None, :], normals[block],
+                               stretched[start : start + _BLOCK])
         area, r, c, w, cut = _local_voronoi(
-            x, y, block, first=names[centers[start : start + _BLOCK]]
+            x, y, block, first=names[own], ignored=ignored,
+            n_hull=None if n_plane is None else _HULL_GROWTH * n_plane,
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut

@@ -538,3 +538,111 @@ def test_fuzz_cloud_builder_raises_cleanly_or_returns_a_valid_operator():
         random_cloud_input, assert_valid_operator, count=300, seed=2025,
     )
     assert min(outcomes.values()) > 40
+
+
+# --- several poses ------------------------------------------------------------
+
+
+def torus_points(n_points, seed, radius=2.0, tube=0.6):
+    """Uniform random points on a torus (by rejection), with its area."""
+    rng = np.random.default_rng(seed)
+    u, v = rng.uniform(0, 2 * np.pi, (2, 4 * n_points))
+    keep = rng.uniform(0, 1, u.size) < (radius + tube * np.cos(v)) / (radius + tube)
+    u, v = u[keep][:n_points], v[keep][:n_points]
+    ring = radius + tube * np.cos(v)
+    P = np.column_stack([ring * np.cos(u), ring * np.sin(u), tube * np.sin(v)])
+    return P, 4 * np.pi**2 * radius * tube
+
+
+def square_with_holes(n_points, seed):
+    """Uniform random points of the unit square outside three discs, with the area."""
+    xy = np.random.default_rng(seed).uniform(0, 1, (n_points, 2))
+    centres = np.array([[0.3, 0.3], [0.7, 0.6], [0.3, 0.75]])
+    radii = np.array([0.12, 0.15, 0.08])
+    keep = np.all(np.linalg.norm(xy[:, None] - centres, axis=2) > radii, axis=1)
+    return np.column_stack([xy[keep], np.zeros(keep.sum())]), 1 - np.pi * np.sum(radii**2)
+
+
+@pytest.mark.parametrize(
+    "surface", ["sphere", "torus", "square with holes"]
+)
+def test_masses_sum_to_the_area_of_closed_and_open_surfaces(surface):
+    if surface == "sphere":
+        P, area = sphere_points(4000, seed=41), 4 * np.pi
+    elif surface == "torus":
+        P, area = torus_points(6000, seed=42)
+    else:
+        P, area = square_with_holes(6000, seed=43)
+    np.testing.assert_allclose(knn_laplacian(P).mass.sum(), area, rtol=0.02)
+
+
+def hinged_squares(pose):
+    """Two 10 x 10 grids of spacing 0.1: side by side one spacing apart in pose 0, the
+    second turned 90 degrees about the line x = 1 and lifted in pose 1. Returns the
+    points and the mask of the second grid."""
+    g = 0.1 * np.arange(10.0)
+    grid = np.array([[x, y, 0.0] for x in g for y in g])
+    second = grid + [1.0, 0.0, 0.0]
+    if pose == 1:
+        second = np.column_stack([np.full(100, 1.0), second[:, 1], second[:, 0] - 0.9 + 0.5])
+    return np.vstack([grid, second]), np.repeat([False, True], 100)
+
+
+def test_parts_that_touch_in_one_pose_only_are_not_joined():
+    touching, part = hinged_squares(0)
+    apart, _ = hinged_squares(1)
+    one = knn_laplacian(touching, n_neighbors=12).stiffness
+    assert abs(one[part][:, ~part]).sum() > 0  # the cloud of pose 0 joins them
+    lap = knn_laplacian(np.stack([touching, apart]), n_neighbors=12)
+    assert_valid_operator(lap)
+    assert lap.stiffness[part][:, ~part].nnz == 0
+    assert lap.stiffness[~part][:, part].nnz == 0
+    # Each grid spans 0.9 x 0.9, in both poses.
+    np.testing.assert_allclose(lap.mass[part].sum(), 0.81, rtol=1e-9)
+    np.testing.assert_allclose(lap.mass[~part].sum(), 0.81, rtol=1e-9)
+
+
+def test_one_pose_as_a_3d_array_is_the_2d_operator():
+    P = sphere_points(500, seed=44)
+    flat, stacked = knn_laplacian(P), knn_laplacian(P[np.newaxis])
+    np.testing.assert_array_equal(flat.mass, stacked.mass)
+    assert (flat.stiffness != stacked.stiffness).nnz == 0
+
+
+def test_poses_that_differ_by_a_rigid_motion_give_the_one_pose_operator():
+    P = sphere_points(800, seed=45)
+    moved = P @ random_rotation(46).T + [3.0, -1.0, 2.0]
+    one, two = knn_laplacian(P), knn_laplacian(np.stack([P, moved]))
+    np.testing.assert_allclose(two.mass, one.mass, rtol=1e-9)
+    np.testing.assert_allclose(two.stiffness.toarray(), one.stiffness.toarray(), atol=1e-9)
+
+
+def test_neighbours_are_the_nearest_in_the_largest_distance_over_the_poses():
+    from skrpca._knn import _nearest
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(47)
+    Q = rng.uniform(0, 1, (3, 300, 3))
+    Q[1] = Q[0] + 0.2 * rng.uniform(0, 1, (300, 3))  # neighbours reorder between poses
+    distances, neighbors = _nearest(Q, cKDTree(Q[0]), np.arange(300), 11, workers=1)
+    largest = np.max(np.linalg.norm(Q[:, :, None] - Q[:, None], axis=3), axis=0)
+    expected = np.sort(largest, axis=1)[:, :11]
+    np.testing.assert_allclose(distances, expected, rtol=1e-12)
+    np.testing.assert_allclose(np.take_along_axis(largest, neighbors, axis=1), expected,
+                               rtol=1e-12)
+
+
+def test_invalid_poses_raise():
+    P = sphere_points(100, seed=48)
+    with pytest.raises(ValueError, match="same points in the same order, got poses of 90, 100"):
+        knn_laplacian([P, P[:90]])
+    poses = np.stack([P, P])
+    poses[1, 7, 2] = np.inf
+    with pytest.raises(ValueError, match=r"first at point 7 of pose 1"):
+        knn_laplacian(poses)
+    with pytest.raises(ValueError, match="at least one pose"):
+        knn_laplacian(np.zeros((0, 100, 3)))
+    with pytest.raises(ValueError, match=r"\(n_poses, n_points, 3\) array"):
+        knn_laplacian(np.zeros((2, 100, 2)))
+    with pytest.raises(ValueError, match=r"\(n_poses, n_points, 3\) array"):
+        knn_laplacian(np.zeros((1, 2, 100, 3)))
