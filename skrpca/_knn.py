@@ -65,10 +65,11 @@ _MERGE_ROUNDS = 3
 _STEEP = 1.0
 _MIN_KEPT = 6
 
-# A regrown cell (see _GROWTH) is clipped to the hull of this many times
-# n_neighbors of its nearest neighbours, not of all: the larger hull would
-# reach across the holes of an open surface.
-_HULL_GROWTH = 2
+# A regrown cell (see _GROWTH) that reaches past its _REACH-th neighbour is
+# clipped to the hull of its nearest n_neighbors neighbours, not of all: the
+# hull of all reaches across the holes of an open surface. (A cell on the
+# straight side of an open cloud reaches about as far as its 3rd neighbour.)
+_REACH = 8
 
 # Of several poses, a neighbour whose distance in one pose exceeds this many
 # times its distance in another is not a neighbour on the surface.
@@ -318,7 +319,7 @@ def _local_hulls(x, y):
     return gx, gy, nx, ny, h, count, solid
 
 
-def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_hull=None):
+def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None):
     """Voronoi cell of the origin among the projected neighbours, row by row.
 
     The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
@@ -336,8 +337,12 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_hull=None):
     on a chord (zero-length edges) are removed, so consecutive cell
     half-planes are never parallel. The cells are built without the hull
     first; those that :func:`_inside_neighbourhood_hull` cannot place inside
-    it are built again with it. ``first`` is the point index of row 0, or of
-    every row, for messages.
+    it are built again with it; with ``n_near`` (the neighbours are more
+    than the cell needs, to bound it where the cloud is sparse), a clipped
+    cell that reaches past the ``_REACH``-th neighbour is clipped to the hull
+    of the nearest ``n_near`` instead. Neighbours marked ``ignored`` bound no
+    cell. ``first`` is the point index of row 0, or of every row, for
+    messages.
 
     Returns the cell areas (n_points,); for every cell edge shared with a
     neighbour, the triplets ``(row, neighbour, weight)`` with weight
@@ -365,31 +370,65 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_hull=None):
     clipped = np.zeros(n_points, dtype=bool)
     redo = np.flatnonzero(~_inside_neighbourhood_hull(x, y, usable, squared, reach2))
     if redo.size:
-        x, y, neighbors = x[redo], y[redo], neighbors[redo]
-        usable, squared, radius2 = usable[redo], squared[redo], radius2[redo]
-        gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(x[:, :n_hull], y[:, :n_hull])
-        in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
-        # Distance of the origin from the hull's boundary, and of the nearest neighbour.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
-        nearest = np.sqrt(np.min(np.where(usable, squared, np.inf), axis=1))
-        step = 0.25 * nearest
-        moved = solid & (margin < step)
-        towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)),
-                           0.0)
-        redo_area, redo_rows, redo_cols, redo_weight, _, redo_clipped = _cells_from_half_planes(
-            x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
-            (towards * gx)[:, None], (towards * gy)[:, None], first[redo], clipped=True,
-        )
-        area[redo] = redo_area
-        clipped[redo] = redo_clipped
-        keep = np.ones(n_points, dtype=bool)
-        keep[redo] = False
-        keep = keep[rows]
-        rows = np.concatenate([rows[keep], redo[redo_rows]])
-        cols = np.concatenate([cols[keep], redo_cols])
-        weight = np.concatenate([weight[keep], redo_weight])
+        cells = _hull_clipped_cells(x[redo], y[redo], neighbors[redo], usable[redo],
+                                    squared[redo], radius2[redo], first[redo], None)
+        area, rows, cols, weight, clipped = _replace_rows(
+            (area, rows, cols, weight, clipped), redo, cells)
+        if n_near is not None:
+            # A clipped cell reaching past the _REACH-th neighbour reaches into
+            # a hole that the hull spans: it is clipped to the hull of the
+            # nearest n_near neighbours instead.
+            # (The margin keeps a cell vertex at that neighbour, on the hull, in.)
+            far = redo[cells[4] > (1 + 1e-6) * squared[redo, min(_REACH, n_near) - 1]]
+            if far.size:
+                cells = _hull_clipped_cells(x[far], y[far], neighbors[far], usable[far],
+                                            squared[far], radius2[far], first[far],
+                                            n_near)
+                area, rows, cols, weight, clipped = _replace_rows(
+                    (area, rows, cols, weight, clipped), far, cells)
     return area, rows, cols, weight, clipped
+
+
+def _replace_rows(cells, redo, new):
+    """``cells`` (areas, rows, columns, weights, clipped) with rows ``redo`` from ``new``.
+
+    ``new`` holds the areas, rows (numbered within ``redo``), columns,
+    weights, squared reaches and clipped flags of the rows ``redo``.
+    """
+    area, rows, cols, weight, clipped = cells
+    new_area, new_rows, new_cols, new_weight, _, new_clipped = new
+    area, clipped = area.copy(), clipped.copy()
+    area[redo], clipped[redo] = new_area, new_clipped
+    keep = np.ones(area.size, dtype=bool)
+    keep[redo] = False
+    keep = keep[rows]
+    return (area, np.concatenate([rows[keep], redo[new_rows]]),
+            np.concatenate([cols[keep], new_cols]),
+            np.concatenate([weight[keep], new_weight]), clipped)
+
+
+def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull):
+    """The cells of :func:`_local_voronoi` clipped to the hull of the first ``n_hull`` neighbours.
+
+    Returns the areas, the weight triplets (rows numbered from 0), the
+    squared distance of the farthest cell vertex from the origin and the
+    rows whose cell has an edge on the hull.
+    """
+    # Neighbours off the sheet (see _off_surface) tell nothing of where it ends.
+    gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(
+        np.where(usable, x, 0.0)[:, :n_hull], np.where(usable, y, 0.0)[:, :n_hull])
+    in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
+    # Distance of the origin from the hull's boundary, and of the nearest neighbour.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
+    nearest = np.sqrt(np.min(np.where(usable, squared, np.inf), axis=1))
+    step = 0.25 * nearest
+    moved = solid & (margin < step)
+    towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)), 0.0)
+    return _cells_from_half_planes(
+        x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
+        (towards * gx)[:, None], (towards * gy)[:, None], first, clipped=True,
+    )
 
 
 def _inside_neighbourhood_hull(x, y, usable, squared, reach2):
@@ -503,9 +542,13 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
 
     Parameters
     ----------
-    points : array-like of shape (n_points, 3) or open3d PointCloud
+    points : array-like of shape (n_points, 3) or (n_poses, n_points, 3), or open3d PointCloud
         Point positions, or an ``open3d.geometry.PointCloud`` (or
-        ``open3d.t.geometry.PointCloud``). open3d is never imported.
+        ``open3d.t.geometry.PointCloud``; open3d is never imported), or
+        several poses of the same points: point ``i`` is the same point of
+        the surface in every pose. Several poses tell the points that are
+        neighbours on the surface from those that are merely close in one
+        pose (legs that touch, lips that close); see the Notes.
     n_neighbors : int, default=30
         Number of nearest neighbours per point, at least 3. They estimate the
         tangent plane and must surround the point's Voronoi cell: about 6
@@ -528,9 +571,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         If ``points`` is not numeric or ``n_neighbors`` or ``n_jobs`` is not
         an integer.
     ValueError
-        If ``points`` has the wrong shape, is not finite or holds fewer than
-        3 distinct points; or if a cell area is too small or too large for
-        double precision (rescale the points).
+        If ``points`` has the wrong shape (or its poses different numbers of
+        points), no pose, is not finite or holds fewer than 3 distinct
+        points; or if a cell area is too small or too large for double
+        precision (rescale the points).
 
     Warns
     -----
@@ -551,7 +595,13 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
 
     1. The tangent plane is spanned by the two leading principal axes of the
        neighbourhood, and the neighbours are projected to it, giving planar
-       offsets ``q_j`` from ``p_i``.
+       offsets ``q_j`` from ``p_i``. A neighbour that rises above the plane
+       by more than its distance in the plane (45 degrees), or above whose
+       own plane ``p_i`` rises so, is ignored: it lies across a thin gap
+       (the other leg, the other lip) or around a thin part (the far side of
+       a tail), not on the sheet of the surface through ``p_i``. Where this
+       would leave fewer than 6 neighbours (the tip of a thin part), only
+       the test in the plane of ``p_i`` applies, or none.
     2. The cell of ``p_i`` is its Voronoi cell among the ``q_j``, the
        intersection of the half-planes ``2 q_j . z <= |q_j|^2``. It is found
        for all points at once: the polar-dual points ``2 q_j / |q_j|^2`` are
@@ -560,7 +610,9 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        the cell. The cell is clipped to the convex hull of the point and its
        neighbours, which changes only the cells on or near the boundary of
        an open cloud; such a cell is built again from ``4 * n_neighbors``
-       neighbours, whose hull is closer to the cloud's own.
+       neighbours (which bound it where a closed surface is sparse) and
+       clipped to the hull of the nearest ``2 * n_neighbors`` of them (the
+       hull of all would reach across the holes of an open surface).
     3. The mass of ``p_i`` is the cell's area, and
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
@@ -582,8 +634,25 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     masses sum to 0.989 (2000 points) and 0.993 (8000 points), and the first
     15 nonzero Neumann eigenvalues ``pi**2 (i**2 + j**2)`` are within 1.0%
     and 0.8%, mean relative error. A part of a closed surface thinner than
-    the neighbourhood looks like a boundary in the tangent plane, and its
-    cells are clipped too (they lose area).
+    the neighbourhood is flattened by the projection to the tangent plane
+    and its cells lose some area: on a torus of tube radius 0.1 (ring radius
+    2) sampled by 6000 random points, about 17 around the tube, the masses
+    sum to 0.963 of the area.
+
+    Several poses, ``(n_poses, n_points, 3)``, are taken to be near-isometric
+    (the surface bends but does not stretch much, as an animal's skin from
+    pose to pose), with the same points in the same order. The distance of
+    two points is then the largest of their distances over the poses: points
+    near on the surface stay near in every pose, while points that are only
+    close in one pose (parts that touch) are far in another, so the
+    neighbours are the ``n_neighbors`` nearest in this distance (found
+    exactly). Where the poses disagree about a neighbour, its distance in
+    one pose more than twice that in another, it is not a neighbour on the
+    surface and is ignored as in step 1. The cells are built in every pose
+    from these neighbours and their masses and weights averaged over the
+    poses (for poses that differ by rigid motions this is the one-pose
+    operator). A single pose, as a 2-D array or of shape ``(1, n_points,
+    3)``, gives one operator.
 
     Degenerate clouds give a finite operator: a collinear cloud gives
     strip-shaped cells as wide as the neighbourhood. A neighbour whose
@@ -627,6 +696,14 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     >>> row = lap.stiffness[center].toarray().ravel()
     >>> {int(j): float(row[j]) for j in np.flatnonzero(row)}
     {7: -1.0, 11: -1.0, 12: 4.0, 13: -1.0, 17: -1.0}
+
+    Several poses of the same points: poses that differ by a rigid motion
+    (here a quarter turn) give the operator of one pose.
+
+    >>> turned = P @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    >>> both = knn_laplacian(np.stack([P, turned]), n_neighbors=8)
+    >>> bool(np.allclose(both.mass, lap.mass)), abs(both.stiffness - lap.stiffness).max() < 1e-12
+    (True, True)
     """
     poses = check_point_poses(_points_of(points))
     n_points = poses.shape[1]
@@ -833,7 +910,7 @@ def _cells(Q, centers, neighbors, names, normals, stretched, n_plane=None):
                                stretched[start : start + _BLOCK])
         area, r, c, w, cut = _local_voronoi(
             x, y, block, first=names[own], ignored=ignored,
-            n_hull=None if n_plane is None else _HULL_GROWTH * n_plane,
+            n_near=n_plane,
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut
