@@ -610,9 +610,9 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        the cell. The cell is clipped to the convex hull of the point and its
        neighbours, which changes only the cells on or near the boundary of
        an open cloud; such a cell is built again from ``4 * n_neighbors``
-       neighbours (which bound it where a closed surface is sparse) and
-       clipped to the hull of the nearest ``2 * n_neighbors`` of them (the
-       hull of all would reach across the holes of an open surface).
+       neighbours, which bound it where a closed surface is sparse; if it
+       then reaches past its 8th neighbour, into a hole that the larger hull
+       spans, it is clipped to the hull of its nearest ``n_neighbors``.
     3. The mass of ``p_i`` is the cell's area, and
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
