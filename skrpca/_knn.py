@@ -702,7 +702,7 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
 
     >>> turned = P @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     >>> both = knn_laplacian(np.stack([P, turned]), n_neighbors=8)
-    >>> bool(np.allclose(both.mass, lap.mass)), abs(both.stiffness - lap.stiffness).max() < 1e-12
+    >>> bool(np.allclose(both.mass, lap.mass)), bool(abs(both.stiffness - lap.stiffness).max() < 1e-12)
     (True, True)
     """
     poses = check_point_poses(_points_of(points))
