@@ -12,10 +12,12 @@ Each case is a pose set with one connectivity, built from what skrpca ships:
   neighbours are more than 4 mesh edges apart, against 1.5% in ``horse0``);
 - ``articulated-close``: ``make_articulated`` with joints bent up to 90
   degrees (seed 2, resolution 7) and the operator built from ``pose-1``,
-  in which legs, neck and tail touch or nearly touch the body;
+  in which legs, neck and tail touch or nearly touch the body (3.8% of its
+  10-nearest neighbours are more than 4 mesh edges apart);
 - ``tosca-holes``: ``tosca-5k`` with 8 holes cut into it (the triangles
   around 8 patches of 40 points each, the points of the patch removed), an
-  open surface with nine boundary loops counting none of its own.
+  open surface with nine boundary loops (the eight holes and a small one the
+  remeshing leaves).
 
 For each case: two training poses (the operator is built from the first),
 100 components, ``mu = 0.01``, the other poses held out, the poses aligned

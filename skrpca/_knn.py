@@ -377,8 +377,8 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None):
         if n_near is not None:
             # A clipped cell reaching past the _REACH-th neighbour reaches into
             # a hole that the hull spans: it is clipped to the hull of the
-            # nearest n_near neighbours instead.
-            # (The margin keeps a cell vertex at that neighbour, on the hull, in.)
+            # nearest n_near neighbours instead. The margin keeps a cell whose
+            # vertex is that neighbour (a hull vertex) from flipping on rounding.
             far = redo[cells[4] > (1 + 1e-6) * squared[redo, min(_REACH, n_near) - 1]]
             if far.size:
                 cells = _hull_clipped_cells(x[far], y[far], neighbors[far], usable[far],
