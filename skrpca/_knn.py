@@ -87,45 +87,49 @@ def _points_of(points):
     return points
 
 
-def _tangent_coordinates(P, centers, neighbors, n_plane=None):
-    """Coordinates of each point's neighbours in its estimated tangent plane.
+def _scaled_offsets(P, centers, neighbors):
+    """Offsets of the neighbours ``P[neighbors]`` from ``centers``, scaled row by row.
 
-    ``centers`` are the points, ``P[neighbors]`` their neighbours. The plane is
-    spanned by the two leading principal axes of the neighbourhood (the point
-    and its first ``n_plane`` neighbours, all by default); coordinates are
-    taken relative to the point. Each
-    neighbourhood is scaled by a power of two (exactly) to a largest offset
-    coordinate in [0.5, 1), so that no square of an offset under- or
-    overflows. Returns ``x, y`` of shape (n_centers, n_neighbors) in these
-    units and the exponents ``e`` (n_centers,): true lengths are ``2**e``
-    times as large.
+    Each neighbourhood is scaled by a power of two (exactly) to a largest
+    offset coordinate in [0.5, 1), so that no square of an offset under- or
+    overflows. Returns the offsets (n_centers, n_neighbors, 3) in these units
+    and the exponents ``e`` (n_centers,): true lengths are ``2**e`` times as
+    large.
     """
     offsets = P[neighbors] - centers[:, None, :]
     _, exponent = np.frexp(np.abs(offsets).max(axis=(1, 2)))
-    offsets = np.ldexp(offsets, -exponent[:, None, None])
-    axes = _principal_axes(offsets, n_plane)
-    planar = np.matmul(offsets, axes[:, :, [2, 1, 0]])
+    return np.ldexp(offsets, -exponent[:, None, None]), exponent
+
+
+def _tangent_coordinates(P, centers, neighbors, frames):
+    """Coordinates of each point's neighbours in its tangent frame.
+
+    ``centers`` are the points, ``P[neighbors]`` their neighbours and
+    ``frames`` (n_centers, 3, 3) the points' frames from :func:`_frames`;
+    coordinates are taken relative to the point, in the scaled units of
+    :func:`_scaled_offsets`. Returns ``x, y`` (in the tangent plane) and
+    ``z`` (along the normal) of shape (n_centers, n_neighbors) and the
+    exponents of the scaling.
+    """
+    offsets, exponent = _scaled_offsets(P, centers, neighbors)
+    planar = np.matmul(offsets, frames[:, :, [2, 1, 0]])
     return planar[:, :, 0], planar[:, :, 1], planar[:, :, 2], exponent
 
 
-def _principal_axes(offsets, n_plane=None):
-    """The principal axes (columns, the normal first) of the point and its first ``n_plane`` offsets."""
-    near = offsets[:, :n_plane]
-    centered = near - near.sum(axis=1, keepdims=True) / (near.shape[1] + 1)
-    covariance = np.matmul(centered.transpose(0, 2, 1), centered)
-    return np.linalg.eigh(covariance)[1]  # ascending eigenvalues
+def _frames(Q, neighbors):
+    """The principal axes of each site's neighbourhood, the normal first.
 
-
-def _normals(Q, neighbors):
-    """The unit normal of each site's estimated tangent plane (unoriented)."""
-    normals = np.empty((Q.shape[0], 3))
+    The axes (columns of each (3, 3) frame) of the covariance of the site
+    and its neighbours, by ascending variance: the last two span the
+    estimated tangent plane and the first is its (unoriented) normal.
+    """
+    frames = np.empty((Q.shape[0], 3, 3))
     for start in range(0, Q.shape[0], _BLOCK):
-        block = neighbors[start : start + _BLOCK]
-        offsets = Q[block] - Q[start : start + _BLOCK, None, :]
-        _, exponent = np.frexp(np.abs(offsets).max(axis=(1, 2)))
-        normals[start : start + _BLOCK] = _principal_axes(
-            np.ldexp(offsets, -exponent[:, None, None]))[:, :, 0]
-    return normals
+        offsets, _ = _scaled_offsets(Q, Q[start : start + _BLOCK], neighbors[start : start + _BLOCK])
+        centered = offsets - offsets.sum(axis=1, keepdims=True) / (offsets.shape[1] + 1)
+        covariance = np.matmul(centered.transpose(0, 2, 1), centered)
+        frames[start : start + _BLOCK] = np.linalg.eigh(covariance)[1]
+    return frames
 
 
 def _off_surface(x, y, z, offsets, normals, stretched):
@@ -861,9 +865,9 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     n_poses, n_sites = Q.shape[:2]
     k = neighbors.shape[1]
     centers = np.arange(n_sites)
-    normals = [_normals(Q[p], neighbors) for p in range(n_poses)]
+    frames = [_frames(Q[p], neighbors) for p in range(n_poses)]
     stretched = _stretched(Q, centers, neighbors)
-    built = [_cells(Q[p], centers, neighbors, names, normals[p], stretched)
+    built = [_cells(Q[p], centers, neighbors, names, frames[p], stretched)
              for p in range(n_poses)]
     clipped = np.any([cells[-1] for cells in built], axis=0)
     grown = min(_GROWTH * k, n_sites - 1)
@@ -876,7 +880,7 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     for p, (area, scale, r, c, w, _) in enumerate(built):
         if redo.size:
             redo_area, redo_scale, redo_r, redo_c, redo_w, _ = _cells(
-                Q[p], redo, more, names, normals[p], more_stretched, n_plane=k
+                Q[p], redo, more, names, frames[p], more_stretched, n_near=k
             )
             area[redo], scale[redo] = redo_area, redo_scale
             keep = ~clipped[r]
@@ -890,9 +894,12 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     return mass, *(np.concatenate(a) for a in (rows, cols, weights))
 
 
-def _cells(Q, centers, neighbors, names, normals, stretched, n_plane=None):
+def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):
     """Cell areas, weight triplets and clipped rows of ``centers``.
 
+    ``frames`` are the tangent frames of all sites (from their first
+    ``n_neighbors`` neighbours) and ``stretched`` the neighbours to ignore
+    for the poses' sake; ``n_near`` is passed on to :func:`_local_voronoi`.
     The areas are returned as ``area * 2**(2 * scale)`` in the units of
     ``Q``, so that none under- or overflows. ``names`` are the point indices
     of the sites, for messages.
@@ -905,12 +912,11 @@ def _cells(Q, centers, neighbors, names, normals, stretched, n_plane=None):
     for start in range(0, n_centers, _BLOCK):
         block = neighbors[start : start + _BLOCK]
         own = centers[start : start + _BLOCK]
-        x, y, z, scale = _tangent_coordinates(Q, Q[own], block, n_plane)
-        ignored = _off_surface(x, y, z, Q[block] - Q[own, None, :], normals[block],
+        x, y, z, scale = _tangent_coordinates(Q, Q[own], block, frames[own])
+        ignored = _off_surface(x, y, z, Q[block] - Q[own, None, :], frames[block, :, 0],
                                stretched[start : start + _BLOCK])
         area, r, c, w, cut = _local_voronoi(
-            x, y, block, first=names[own], ignored=ignored,
-            n_near=n_plane,
+            x, y, block, first=names[own], ignored=ignored, n_near=n_near
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut
