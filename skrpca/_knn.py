@@ -9,7 +9,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from ._laplacian import Laplacian
-from ._validation import check_int, check_points
+from ._validation import check_int, check_point_poses
 
 __all__ = ["knn_laplacian"]
 
@@ -58,6 +58,23 @@ _GROWTH = 4
 _MERGE = 1e-6
 _MERGE_ROUNDS = 3
 
+# A neighbour that rises above the point's tangent plane by more than this
+# times its distance in the plane (45 degrees), or sees the point so from its
+# own plane, is across a thin gap or around a thin part: it is ignored, unless
+# fewer than _MIN_KEPT neighbours would be left.
+_STEEP = 1.0
+_MIN_KEPT = 6
+
+# A regrown cell (see _GROWTH) that reaches past its _REACH-th neighbour is
+# clipped to the hull of its nearest n_neighbors neighbours, not of all: the
+# hull of all reaches across the holes of an open surface. (A cell on the
+# straight side of an open cloud reaches about as far as its 3rd neighbour.)
+_REACH = 8
+
+# Of several poses, a neighbour whose distance in one pose exceeds this many
+# times its distance in another is not a neighbour on the surface.
+_STRETCH = 2.0
+
 
 def _points_of(points):
     """The (n_points, 3) array of ``points``, reading open3d clouds without importing open3d."""
@@ -70,28 +87,81 @@ def _points_of(points):
     return points
 
 
-def _tangent_coordinates(P, centers, neighbors, n_plane=None):
-    """Coordinates of each point's neighbours in its estimated tangent plane.
+def _scaled_offsets(P, centers, neighbors):
+    """Offsets of the neighbours ``P[neighbors]`` from ``centers``, scaled row by row.
 
-    ``centers`` are the points, ``P[neighbors]`` their neighbours. The plane is
-    spanned by the two leading principal axes of the neighbourhood (the point
-    and its first ``n_plane`` neighbours, all by default); coordinates are
-    taken relative to the point. Each
-    neighbourhood is scaled by a power of two (exactly) to a largest offset
-    coordinate in [0.5, 1), so that no square of an offset under- or
-    overflows. Returns ``x, y`` of shape (n_centers, n_neighbors) in these
-    units and the exponents ``e`` (n_centers,): true lengths are ``2**e``
-    times as large.
+    Each neighbourhood is scaled by a power of two (exactly) to a largest
+    offset coordinate in [0.5, 1), so that no square of an offset under- or
+    overflows. Returns the offsets (n_centers, n_neighbors, 3) in these units
+    and the exponents ``e`` (n_centers,): true lengths are ``2**e`` times as
+    large.
     """
     offsets = P[neighbors] - centers[:, None, :]
     _, exponent = np.frexp(np.abs(offsets).max(axis=(1, 2)))
-    offsets = np.ldexp(offsets, -exponent[:, None, None])
-    near = offsets[:, :n_plane]
-    centered = near - near.sum(axis=1, keepdims=True) / (near.shape[1] + 1)
-    covariance = np.matmul(centered.transpose(0, 2, 1), centered)
-    _, axes = np.linalg.eigh(covariance)  # ascending eigenvalues
-    planar = np.matmul(offsets, axes[:, :, [2, 1]])
-    return planar[:, :, 0], planar[:, :, 1], exponent
+    return np.ldexp(offsets, -exponent[:, None, None]), exponent
+
+
+def _tangent_coordinates(P, centers, neighbors, frames):
+    """Coordinates of each point's neighbours in its tangent frame.
+
+    ``centers`` are the points, ``P[neighbors]`` their neighbours and
+    ``frames`` (n_centers, 3, 3) the points' frames from :func:`_frames`;
+    coordinates are taken relative to the point, in the scaled units of
+    :func:`_scaled_offsets`. Returns ``x, y`` (in the tangent plane) and
+    ``z`` (along the normal) of shape (n_centers, n_neighbors) and the
+    exponents of the scaling.
+    """
+    offsets, exponent = _scaled_offsets(P, centers, neighbors)
+    planar = np.matmul(offsets, frames[:, :, [2, 1, 0]])
+    return planar[:, :, 0], planar[:, :, 1], planar[:, :, 2], exponent
+
+
+def _frames(Q, neighbors):
+    """The principal axes of each site's neighbourhood, the normal first.
+
+    The axes (columns of each (3, 3) frame) of the covariance of the site
+    and its neighbours, by ascending variance: the last two span the
+    estimated tangent plane and the first is its (unoriented) normal.
+    """
+    frames = np.empty((Q.shape[0], 3, 3))
+    for start in range(0, Q.shape[0], _BLOCK):
+        offsets, _ = _scaled_offsets(Q, Q[start : start + _BLOCK], neighbors[start : start + _BLOCK])
+        centered = offsets - offsets.sum(axis=1, keepdims=True) / (offsets.shape[1] + 1)
+        covariance = np.matmul(centered.transpose(0, 2, 1), centered)
+        frames[start : start + _BLOCK] = np.linalg.eigh(covariance)[1]
+    return frames
+
+
+def _off_surface(x, y, z, offsets, normals, stretched):
+    """Neighbours that are not on the point's sheet of the surface.
+
+    ``x, y, z`` are the neighbours' coordinates in the point's frame (z along
+    its normal), ``offsets`` (n_rows, n_neighbors, 3) their offsets from it,
+    ``normals`` their own normals and ``stretched`` the neighbours whose
+    distance changes too much between the poses. A neighbour is off the
+    sheet if it rises more than ``_STEEP`` times its distance in the tangent
+    plane above the point's plane, or the point above its plane (a point
+    across a thin gap or around a thin part), or if it is stretched.
+    """
+    steep = np.abs(z) > _STEEP * np.hypot(x, y)
+    across = np.abs(np.sum(offsets * normals, axis=2))
+    along2 = np.maximum(np.sum(offsets * offsets, axis=2) - across * across, 0.0)
+    off = steep | stretched | (across * across > _STEEP**2 * along2)
+    # A neighbourhood too curved for the tests (the tip of a thin part) keeps
+    # what its own plane accepts, or else every neighbour.
+    for fallback in (steep | stretched, np.zeros_like(off)):
+        few = (x.shape[1] - off.sum(axis=1)) < _MIN_KEPT
+        off[few] = fallback[few]
+    return off
+
+
+def _stretched(Q, centers, neighbors):
+    """Neighbours whose distance in one pose exceeds ``_STRETCH`` times that in another."""
+    if Q.shape[0] == 1:
+        return np.zeros(neighbors.shape, dtype=bool)
+    offsets = Q[:, neighbors] - Q[:, centers, np.newaxis]
+    squared = np.sum(offsets * offsets, axis=3)
+    return squared.max(axis=0) > _STRETCH**2 * squared.min(axis=0)
 
 
 def _shift(a, count, step):
@@ -253,7 +323,7 @@ def _local_hulls(x, y):
     return gx, gy, nx, ny, h, count, solid
 
 
-def _local_voronoi(x, y, neighbors, first=0):
+def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None):
     """Voronoi cell of the origin among the projected neighbours, row by row.
 
     The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
@@ -271,8 +341,12 @@ def _local_voronoi(x, y, neighbors, first=0):
     on a chord (zero-length edges) are removed, so consecutive cell
     half-planes are never parallel. The cells are built without the hull
     first; those that :func:`_inside_neighbourhood_hull` cannot place inside
-    it are built again with it. ``first`` is the point index of row 0, or of
-    every row, for messages.
+    it are built again with it; with ``n_near`` (the neighbours are more
+    than the cell needs, to bound it where the cloud is sparse), a clipped
+    cell that reaches past the ``_REACH``-th neighbour is clipped to the hull
+    of the nearest ``n_near`` instead. Neighbours marked ``ignored`` bound no
+    cell. ``first`` is the point index of row 0, or of every row, for
+    messages.
 
     Returns the cell areas (n_points,); for every cell edge shared with a
     neighbour, the triplets ``(row, neighbour, weight)`` with weight
@@ -283,6 +357,8 @@ def _local_voronoi(x, y, neighbors, first=0):
     squared = x * x + y * y
     radius2 = squared.max(axis=1, keepdims=True)
     usable = squared > (_MIN_PROJECTED**2) * radius2
+    if ignored is not None:
+        usable &= ~ignored
     if not np.all(usable.any(axis=1)):
         raise _cell_error(
             first, np.flatnonzero(~usable.any(axis=1))[0], f"all its {n_neighbors} neighbours project onto it in the estimated tangent plane"
@@ -298,31 +374,65 @@ def _local_voronoi(x, y, neighbors, first=0):
     clipped = np.zeros(n_points, dtype=bool)
     redo = np.flatnonzero(~_inside_neighbourhood_hull(x, y, usable, squared, reach2))
     if redo.size:
-        x, y, neighbors = x[redo], y[redo], neighbors[redo]
-        usable, squared, radius2 = usable[redo], squared[redo], radius2[redo]
-        gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(x, y)
-        in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
-        # Distance of the origin from the hull's boundary, and of the nearest neighbour.
-        with np.errstate(divide="ignore", invalid="ignore"):
-            margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
-        nearest = np.sqrt(np.min(np.where(usable, squared, np.inf), axis=1))
-        step = 0.25 * nearest
-        moved = solid & (margin < step)
-        towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)),
-                           0.0)
-        redo_area, redo_rows, redo_cols, redo_weight, _, redo_clipped = _cells_from_half_planes(
-            x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
-            (towards * gx)[:, None], (towards * gy)[:, None], first[redo], clipped=True,
-        )
-        area[redo] = redo_area
-        clipped[redo] = redo_clipped
-        keep = np.ones(n_points, dtype=bool)
-        keep[redo] = False
-        keep = keep[rows]
-        rows = np.concatenate([rows[keep], redo[redo_rows]])
-        cols = np.concatenate([cols[keep], redo_cols])
-        weight = np.concatenate([weight[keep], redo_weight])
+        cells = _hull_clipped_cells(x[redo], y[redo], neighbors[redo], usable[redo],
+                                    squared[redo], radius2[redo], first[redo], None)
+        area, rows, cols, weight, clipped = _replace_rows(
+            (area, rows, cols, weight, clipped), redo, cells)
+        if n_near is not None:
+            # A clipped cell reaching past the _REACH-th neighbour reaches into
+            # a hole that the hull spans: it is clipped to the hull of the
+            # nearest n_near neighbours instead. The margin keeps a cell whose
+            # vertex is that neighbour (a hull vertex) from flipping on rounding.
+            far = redo[cells[4] > (1 + 1e-6) * squared[redo, min(_REACH, n_near) - 1]]
+            if far.size:
+                cells = _hull_clipped_cells(x[far], y[far], neighbors[far], usable[far],
+                                            squared[far], radius2[far], first[far],
+                                            n_near)
+                area, rows, cols, weight, clipped = _replace_rows(
+                    (area, rows, cols, weight, clipped), far, cells)
     return area, rows, cols, weight, clipped
+
+
+def _replace_rows(cells, redo, new):
+    """``cells`` (areas, rows, columns, weights, clipped) with rows ``redo`` from ``new``.
+
+    ``new`` holds the areas, rows (numbered within ``redo``), columns,
+    weights, squared reaches and clipped flags of the rows ``redo``.
+    """
+    area, rows, cols, weight, clipped = cells
+    new_area, new_rows, new_cols, new_weight, _, new_clipped = new
+    area, clipped = area.copy(), clipped.copy()
+    area[redo], clipped[redo] = new_area, new_clipped
+    keep = np.ones(area.size, dtype=bool)
+    keep[redo] = False
+    keep = keep[rows]
+    return (area, np.concatenate([rows[keep], redo[new_rows]]),
+            np.concatenate([cols[keep], new_cols]),
+            np.concatenate([weight[keep], new_weight]), clipped)
+
+
+def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull):
+    """The cells of :func:`_local_voronoi` clipped to the hull of the first ``n_hull`` neighbours.
+
+    Returns the areas, the weight triplets (rows numbered from 0), the
+    squared distance of the farthest cell vertex from the origin and the
+    rows whose cell has an edge on the hull.
+    """
+    # Neighbours off the sheet (see _off_surface) tell nothing of where it ends.
+    gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(
+        np.where(usable, x, 0.0)[:, :n_hull], np.where(usable, y, 0.0)[:, :n_hull])
+    in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
+    # Distance of the origin from the hull's boundary, and of the nearest neighbour.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
+    nearest = np.sqrt(np.min(np.where(usable, squared, np.inf), axis=1))
+    step = 0.25 * nearest
+    moved = solid & (margin < step)
+    towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)), 0.0)
+    return _cells_from_half_planes(
+        x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
+        (towards * gx)[:, None], (towards * gy)[:, None], first, clipped=True,
+    )
 
 
 def _inside_neighbourhood_hull(x, y, usable, squared, reach2):
@@ -436,9 +546,13 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
 
     Parameters
     ----------
-    points : array-like of shape (n_points, 3) or open3d PointCloud
+    points : array-like of shape (n_points, 3) or (n_poses, n_points, 3), or open3d PointCloud
         Point positions, or an ``open3d.geometry.PointCloud`` (or
-        ``open3d.t.geometry.PointCloud``). open3d is never imported.
+        ``open3d.t.geometry.PointCloud``; open3d is never imported), or
+        several poses of the same points: point ``i`` is the same point of
+        the surface in every pose. Several poses tell the points that are
+        neighbours on the surface from those that are merely close in one
+        pose (legs that touch, lips that close); see the Notes.
     n_neighbors : int, default=30
         Number of nearest neighbours per point, at least 3. They estimate the
         tangent plane and must surround the point's Voronoi cell: about 6
@@ -461,9 +575,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         If ``points`` is not numeric or ``n_neighbors`` or ``n_jobs`` is not
         an integer.
     ValueError
-        If ``points`` has the wrong shape, is not finite or holds fewer than
-        3 distinct points; or if a cell area is too small or too large for
-        double precision (rescale the points).
+        If ``points`` has the wrong shape (or its poses different numbers of
+        points), no pose, is not finite or holds fewer than 3 distinct
+        points; or if a cell area is too small or too large for double
+        precision (rescale the points).
 
     Warns
     -----
@@ -484,7 +599,13 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
 
     1. The tangent plane is spanned by the two leading principal axes of the
        neighbourhood, and the neighbours are projected to it, giving planar
-       offsets ``q_j`` from ``p_i``.
+       offsets ``q_j`` from ``p_i``. A neighbour that rises above the plane
+       by more than its distance in the plane (45 degrees), or above whose
+       own plane ``p_i`` rises so, is ignored: it lies across a thin gap
+       (the other leg, the other lip) or around a thin part (the far side of
+       a tail), not on the sheet of the surface through ``p_i``. Where this
+       would leave fewer than 6 neighbours (the tip of a thin part), only
+       the test in the plane of ``p_i`` applies, or none.
     2. The cell of ``p_i`` is its Voronoi cell among the ``q_j``, the
        intersection of the half-planes ``2 q_j . z <= |q_j|^2``. It is found
        for all points at once: the polar-dual points ``2 q_j / |q_j|^2`` are
@@ -493,7 +614,9 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        the cell. The cell is clipped to the convex hull of the point and its
        neighbours, which changes only the cells on or near the boundary of
        an open cloud; such a cell is built again from ``4 * n_neighbors``
-       neighbours, whose hull is closer to the cloud's own.
+       neighbours, which bound it where a closed surface is sparse; if it
+       then reaches past its 8th neighbour, into a hole that the larger hull
+       spans, it is clipped to the hull of its nearest ``n_neighbors``.
     3. The mass of ``p_i`` is the cell's area, and
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
@@ -515,8 +638,25 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     masses sum to 0.989 (2000 points) and 0.993 (8000 points), and the first
     15 nonzero Neumann eigenvalues ``pi**2 (i**2 + j**2)`` are within 1.0%
     and 0.8%, mean relative error. A part of a closed surface thinner than
-    the neighbourhood looks like a boundary in the tangent plane, and its
-    cells are clipped too (they lose area).
+    the neighbourhood is flattened by the projection to the tangent plane
+    and its cells lose some area: on a torus of tube radius 0.1 (ring radius
+    2) sampled by 6000 random points, about 17 around the tube, the masses
+    sum to 0.963 of the area.
+
+    Several poses, ``(n_poses, n_points, 3)``, are taken to be near-isometric
+    (the surface bends but does not stretch much, as an animal's skin from
+    pose to pose), with the same points in the same order. The distance of
+    two points is then the largest of their distances over the poses: points
+    near on the surface stay near in every pose, while points that are only
+    close in one pose (parts that touch) are far in another, so the
+    neighbours are the ``n_neighbors`` nearest in this distance (found
+    exactly). Where the poses disagree about a neighbour, its distance in
+    one pose more than twice that in another, it is not a neighbour on the
+    surface and is ignored as in step 1. The cells are built in every pose
+    from these neighbours and their masses and weights averaged over the
+    poses (for poses that differ by rigid motions this is the one-pose
+    operator). A single pose, as a 2-D array or of shape ``(1, n_points,
+    3)``, gives one operator.
 
     Degenerate clouds give a finite operator: a collinear cloud gives
     strip-shaped cells as wide as the neighbourhood. A neighbour whose
@@ -560,9 +700,17 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     >>> row = lap.stiffness[center].toarray().ravel()
     >>> {int(j): float(row[j]) for j in np.flatnonzero(row)}
     {7: -1.0, 11: -1.0, 12: 4.0, 13: -1.0, 17: -1.0}
+
+    Several poses of the same points: poses that differ by a rigid motion
+    (here a quarter turn) give the operator of one pose.
+
+    >>> turned = P @ np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    >>> both = knn_laplacian(np.stack([P, turned]), n_neighbors=8)
+    >>> bool(np.allclose(both.mass, lap.mass)), bool(abs(both.stiffness - lap.stiffness).max() < 1e-12)
+    (True, True)
     """
-    P = check_points(_points_of(points))
-    n_points = P.shape[0]
+    poses = check_point_poses(_points_of(points))
+    n_points = poses.shape[1]
     n_neighbors = check_int(n_neighbors, "n_neighbors", minimum=3)
     if n_jobs is not None:
         n_jobs = check_int(n_jobs, "n_jobs")
@@ -575,12 +723,12 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
 
     # Scale by a power of two (exactly) so that no coordinate difference and no
     # squared distance overflows, whatever the units.
-    _, exponent = np.frexp(np.abs(P).max())
-    P = np.ldexp(P, -exponent)
+    _, exponent = np.frexp(np.abs(poses).max())
+    poses = np.ldexp(poses, -exponent)
 
-    site_of, sites, tree, neighbors = _sites(P, n_neighbors, workers)
+    site_of, sites, tree, neighbors = _sites(poses, n_neighbors, workers)
     n_sites = sites.size
-    Q = P[sites]
+    Q = poses[:, sites]
     if n_sites < n_points:
         warnings.warn(
             f"{n_points - n_sites} points coincide with another point (or lie closer to it "
@@ -599,21 +747,7 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
             stacklevel=2,
         )
 
-    area, scale, rows, cols, weights, clipped = _cells(Q, np.arange(n_sites), neighbors, sites)
-    grown = min(_GROWTH * k, n_sites - 1)
-    if clipped.any() and grown > k:
-        redo = np.flatnonzero(clipped)
-        more = tree.query(Q[redo], grown + 1, workers=workers)[1][:, 1:]
-        redo_area, redo_scale, redo_rows, redo_cols, redo_weights, _ = _cells(
-            Q, redo, more, sites, n_plane=k
-        )
-        area[redo], scale[redo] = redo_area, redo_scale
-        keep = ~clipped[rows]
-        rows = np.concatenate([rows[keep], redo_rows])
-        cols = np.concatenate([cols[keep], redo_cols])
-        weights = np.concatenate([weights[keep], redo_weights])
-    with np.errstate(over="ignore"):
-        mass = np.ldexp(area, 2 * (scale + exponent))
+    mass, rows, cols, weights = _mean_cells(Q, neighbors, sites, tree, workers, exponent)
     bad = ~((mass >= np.finfo(np.float64).tiny) & (mass <= np.finfo(np.float64).max))
     if bad.any():
         i = int(sites[np.flatnonzero(bad)[0]])
@@ -638,17 +772,19 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     return Laplacian(stiffness.tocsr(), mass)
 
 
-def _sites(P, n_neighbors, workers):
+def _sites(poses, n_neighbors, workers):
     """Merge coincident and nearly coincident points; query the sites' neighbours.
 
-    Returns the site of each point (n_points,), the index of the first point
-    of each site (n_sites,), numbered in order of first appearance, the
-    KD-tree of the sites, and the neighbours of each site among the sites
-    (n_sites, k), without the site itself, with ``k = min(n_neighbors,
-    n_sites - 1)``.
+    Points are coincident when they are in every pose, and distances are the
+    largest over the poses (see :func:`_nearest`). Returns the site of each
+    point (n_points,), the index of the first point of each site (n_sites,),
+    numbered in order of first appearance, the KD-tree of the sites in the
+    first pose, and the neighbours of each site among the sites (n_sites,
+    k), without the site itself, with ``k = min(n_neighbors, n_sites - 1)``.
     """
-    n_points = P.shape[0]
-    _, first, site_of = np.unique(P, axis=0, return_index=True, return_inverse=True)
+    n_poses, n_points = poses.shape[:2]
+    together = poses.transpose(1, 0, 2).reshape(n_points, 3 * n_poses)
+    _, first, site_of = np.unique(together, axis=0, return_index=True, return_inverse=True)
     site_of = site_of.ravel()
     for attempt in range(_MERGE_ROUNDS):
         # Renumber the sites in order of first appearance.
@@ -663,8 +799,9 @@ def _sites(P, n_neighbors, workers):
                 f"(of {n_points} points)."
             )
         k = min(n_neighbors, n_sites - 1)
-        tree = cKDTree(P[sites])
-        distances, neighbors = tree.query(P[sites], k + 1, workers=workers)
+        Q = poses[:, sites]
+        tree = cKDTree(Q[0])
+        distances, neighbors = _nearest(Q, tree, np.arange(n_sites), k + 1, workers)
         close = distances[:, 1:] <= _MERGE * distances[:, -1:]
         if attempt == _MERGE_ROUNDS - 1 or not close.any():
             # Sites still this close after the last round (merging changes the
@@ -683,9 +820,86 @@ def _sites(P, n_neighbors, workers):
     return site_of, sites, tree, neighbors[:, 1:]
 
 
-def _cells(Q, centers, neighbors, names, n_plane=None):
+def _nearest(Q, tree, centers, k, workers):
+    """The ``k`` nearest sites of ``centers`` in the largest distance over the poses.
+
+    ``Q`` (n_poses, n_sites, 3) holds the sites in every pose and ``tree``
+    those of the first pose. The distance of two sites is the largest of
+    their distances in the poses, so sites that are near in one pose and far
+    in another are far. The result is exact: a site within distance ``r`` in
+    every pose is within ``r`` in the first, so the candidates, the nearest
+    in the first pose, are enough once the farthest of them in the first
+    pose is at least as far as the ``k``-th nearest found; rows for which it
+    is not get twice as many, until it is. Returns the distances and the
+    sites (n_centers, k), nearest first, the center itself in column 0.
+    """
+    n_poses, n_sites = Q.shape[:2]
+    if n_poses == 1:
+        return tree.query(Q[0, centers], k, workers=workers)
+    distances = np.empty((centers.size, k))
+    neighbors = np.empty((centers.size, k), dtype=np.intp)
+    todo = np.arange(centers.size)
+    count = min(2 * k, n_sites)
+    while todo.size:
+        reach, candidates = tree.query(Q[0, centers[todo]], count, workers=workers)
+        offsets = Q[:, candidates] - Q[:, centers[todo], np.newaxis]
+        largest = np.sqrt(np.max(np.sum(offsets * offsets, axis=3), axis=0))
+        order = np.argsort(largest, axis=1, kind="stable")[:, :k]
+        distances[todo] = np.take_along_axis(largest, order, axis=1)
+        neighbors[todo] = np.take_along_axis(candidates, order, axis=1)
+        if count == n_sites:
+            break
+        todo = todo[reach[:, -1] < distances[todo, -1]]
+        count = min(2 * count, n_sites)
+    return distances, neighbors
+
+
+def _mean_cells(Q, neighbors, names, tree, workers, exponent):
+    """Cell masses and weight triplets of the sites, averaged over the poses.
+
+    The cells of each pose are built from the same neighbours (and, where a
+    cell is clipped by the hull of its neighbourhood in any pose, from
+    ``_GROWTH`` times as many in every pose). ``exponent`` undoes the scaling
+    of the points. Returns the masses and the rows, columns and weights.
+    """
+    n_poses, n_sites = Q.shape[:2]
+    k = neighbors.shape[1]
+    centers = np.arange(n_sites)
+    frames = [_frames(Q[p], neighbors) for p in range(n_poses)]
+    stretched = _stretched(Q, centers, neighbors)
+    built = [_cells(Q[p], centers, neighbors, names, frames[p], stretched)
+             for p in range(n_poses)]
+    clipped = np.any([cells[-1] for cells in built], axis=0)
+    grown = min(_GROWTH * k, n_sites - 1)
+    redo = np.flatnonzero(clipped) if grown > k else np.zeros(0, dtype=np.intp)
+    if redo.size:
+        more = _nearest(Q, tree, redo, grown + 1, workers)[1][:, 1:]
+        more_stretched = _stretched(Q, redo, more)
+    mass = np.zeros(n_sites)
+    rows, cols, weights = [], [], []
+    for p, (area, scale, r, c, w, _) in enumerate(built):
+        if redo.size:
+            redo_area, redo_scale, redo_r, redo_c, redo_w, _ = _cells(
+                Q[p], redo, more, names, frames[p], more_stretched, n_near=k
+            )
+            area[redo], scale[redo] = redo_area, redo_scale
+            keep = ~clipped[r]
+            r, c, w = (np.concatenate([a[keep], b]) for a, b in
+                       ((r, redo_r), (c, redo_c), (w, redo_w)))
+        with np.errstate(over="ignore"):
+            mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
+        rows.append(r)
+        cols.append(c)
+        weights.append(w / n_poses)
+    return mass, *(np.concatenate(a) for a in (rows, cols, weights))
+
+
+def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):
     """Cell areas, weight triplets and clipped rows of ``centers``.
 
+    ``frames`` are the tangent frames of all sites (from their first
+    ``n_neighbors`` neighbours) and ``stretched`` the neighbours to ignore
+    for the poses' sake; ``n_near`` is passed on to :func:`_local_voronoi`.
     The areas are returned as ``area * 2**(2 * scale)`` in the units of
     ``Q``, so that none under- or overflows. ``names`` are the point indices
     of the sites, for messages.
@@ -697,9 +911,12 @@ def _cells(Q, centers, neighbors, names, n_plane=None):
     rows, cols, weights = [], [], []
     for start in range(0, n_centers, _BLOCK):
         block = neighbors[start : start + _BLOCK]
-        x, y, scale = _tangent_coordinates(Q, Q[centers[start : start + _BLOCK]], block, n_plane)
+        own = centers[start : start + _BLOCK]
+        x, y, z, scale = _tangent_coordinates(Q, Q[own], block, frames[own])
+        ignored = _off_surface(x, y, z, Q[block] - Q[own, None, :], frames[block, :, 0],
+                               stretched[start : start + _BLOCK])
         area, r, c, w, cut = _local_voronoi(
-            x, y, block, first=names[centers[start : start + _BLOCK]]
+            x, y, block, first=names[own], ignored=ignored, n_near=n_near
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut
