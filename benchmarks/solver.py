@@ -137,8 +137,8 @@ def run_stages(level, n_components, n_samples):
     import re
 
     from skrpca import RegularizedPCA
-    from skrpca._operators import apply_pinv, one_blas_pool
-    from skrpca._solvers import LANCZOS_BLOCK, _orthogonalize
+    from skrpca._operators import one_blas_pool
+    from skrpca._solvers import _orthogonalize, lanczos_block
 
     laplacian, X = make_problem(level, n_samples)
     n = laplacian.n_vertices
@@ -161,7 +161,7 @@ def run_stages(level, n_components, n_samples):
            "vectors": vectors, "operator": float(found.group(3)),
            "orthogonalization": float(found.group(4)), "ritz": float(found.group(5))}
 
-    # The pieces alone: a solve of LANCZOS_BLOCK right-hand sides, a single solve, and
+    # The pieces alone: a sparse solve of one block's right-hand sides, a single one, and
     # one orthogonalization of a block against a basis as wide as the final one's mean.
     rng = np.random.default_rng(1)
 
@@ -174,14 +174,17 @@ def run_stages(level, n_components, n_samples):
         return min(times)
 
     with one_blas_pool("numpy"):
-        block = rng.standard_normal((n, LANCZOS_BLOCK))
-        row["block solve"] = best(lambda: apply_pinv(laplacian, block))
+        factor = laplacian._factor()
+        width = lanczos_block(n_components)
+        block = rng.standard_normal((n, width))
+        row["block solve"] = best(lambda: factor.solve(block))
         single = rng.standard_normal((n, 1))
-        row["single solve"] = best(lambda: apply_pinv(laplacian, single))
-        width = max(LANCZOS_BLOCK, (vectors // 2) // LANCZOS_BLOCK * LANCZOS_BLOCK)
-        basis = np.asfortranarray(np.linalg.qr(rng.standard_normal((n, width)))[0])
+        row["single solve"] = best(lambda: factor.solve(single))
+        half = max(2 * width, (vectors // 2) // width * width)
+        basis = np.asfortranarray(np.linalg.qr(rng.standard_normal((n, half)))[0])
         row["orthogonalization pass"] = best(
-            lambda: _orthogonalize(block.copy(), basis, width - 2 * LANCZOS_BLOCK, width))
+            lambda: _orthogonalize(block.copy(), basis, half - 2 * width, half,
+                                   np.empty_like(block)))
     row["floor"] = blocks * (row["block solve"] + row["orthogonalization pass"])
     return row
 
@@ -223,7 +226,7 @@ def print_stages(args):
               f"{rest + eigen_other:>4.2f} | {r['fit']:>5.2f} | {r['vectors']:>7} | "
               f"{r['floor']:>5.2f} | {1e3 * r['block solve']:>8.1f} ms | "
               f"{1e3 * r['single solve']:>9.1f} ms", flush=True)
-    print("floor: the eigen solve's blocks times (one solve with 8 right-hand sides + one "
+    print("floor: the eigen solve's blocks times (one sparse solve of a block + one "
           "orthogonalization pass against half the final basis), each measured alone")
 
 

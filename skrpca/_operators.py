@@ -111,6 +111,15 @@ class PinnedFactor:
         # CHOLMOD's factor is not visible to Python; count the matrix twice.
         self.nbytes = 2 * 12 * (stiffness.nnz + n_vertices) + pinned.nbytes
 
+    def solve_into(self, rhs, out):
+        """:meth:`solve` of the C-contiguous float64 ``rhs`` (changed) into ``out``."""
+        if self._solver is None:
+            out.fill(0.0)
+            return out
+        rhs[self.pinned] = 0.0
+        self._solver.solve(rhs, out)
+        return out
+
     def solve(self, rhs, overwrite=False):
         """``W^+``-type solve of the columns of ``rhs`` (see the class docstring).
 
@@ -121,10 +130,7 @@ class PinnedFactor:
             return np.zeros_like(rhs)
         if not (overwrite and rhs.flags.c_contiguous):
             rhs = np.array(rhs, order="C")
-        rhs[self.pinned] = 0.0
-        solution = np.empty_like(rhs)
-        self._solver.solve(rhs, solution)
-        return solution
+        return self.solve_into(rhs, np.empty_like(rhs))
 
 
 def project_out(basis, vectors):

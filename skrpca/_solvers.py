@@ -149,10 +149,17 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
 
 
 # --- block Lanczos for one problem ----------------------------------------------------
-# Width of the blocks of "lanczos": a CHOLMOD solve with 8 right-hand sides costs about
-# 0.4 of 8 single solves, while the Krylov space needs only about 1.3 times the vectors
-# of a single-vector one for 100 pairs (benchmarks/solver.py --stages).
-LANCZOS_BLOCK = 8
+# The widest block of "lanczos": a CHOLMOD solve with 4 right-hand sides costs about 0.4
+# of 4 single solves, and for 100 pairs the Krylov space of 4-column blocks needs as
+# many vectors as ARPACK's applications; wider blocks need more vectors and were slower
+# at 10k and 164k vertices (benchmarks/solver.py --stages). Fewer pairs want narrower
+# blocks: one vector at a time below 50 pairs.
+LANCZOS_BLOCK = 4
+
+
+def lanczos_block(n_components):
+    """The block width of "lanczos" for ``n_components`` pairs."""
+    return int(np.clip(n_components // 25, 1, LANCZOS_BLOCK))
 
 
 def lanczos_capacity(dimension, n_components, block=LANCZOS_BLOCK):
@@ -166,7 +173,7 @@ def _ritz_check_due(stop, next_check, n_components, block):
 
 
 def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_state=None,
-                  block=LANCZOS_BLOCK, capacity=None, verbose=0):
+                  block=None, capacity=None, verbose=0):
     """Leading eigenpairs by block Lanczos with full reorthogonalization.
 
     The basis ``B`` grows by blocks of ``block`` columns, each the operator
@@ -183,7 +190,8 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
 
     Same parameters and returns as :func:`solve_dense`, plus ``tol``,
     ``random_state`` (a :class:`numpy.random.RandomState` for the start
-    block), ``block``, ``capacity`` (default :func:`lanczos_capacity`) and
+    block), ``block`` (default :func:`lanczos_block`), ``capacity`` (default
+    :func:`lanczos_capacity`) and
     ``verbose`` (2 prints each check). Returns None if the basis is full, or
     the space exhausted, before every pair meets the tolerance.
     """
@@ -191,21 +199,16 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
     n_vertices = laplacian.n_vertices
     n_forced = 0 if forced is None else forced.shape[1]
     dimension = n_vertices - n_forced
+    block = lanczos_block(n_components) if block is None else block
     block = max(1, min(block, dimension))
     capacity = lanczos_capacity(dimension, n_components, block) if capacity is None else capacity
     capacity = max(capacity, block)
-    if t > 0:
-        laplacian._factor()
     rng = np.random.default_rng(random_state.randint(np.iinfo(np.int32).max))
-
-    def apply(Q):  # Q lies in range(Pi)
-        out = t * apply_pinv(laplacian, Q) if t > 0 else np.zeros_like(Q)
-        if G is not None:
-            out += G @ (G.T @ Q)
-        return project_out(forced, out)
-
+    operator = _BlockOperator(laplacian, G, t, forced, block)
+    scratch = operator.scratch
     B = np.zeros((n_vertices, capacity), order="F")  # pages are touched only when used
     H = np.zeros((capacity + block, capacity))
+    spare = np.empty((n_vertices, block))  # the next block when the basis is full
     clock = {"operator": 0.0, "orthogonalization": 0.0, "Ritz checks": 0.0}
     with one_blas_pool("numpy"):
         Q = project_out(forced, rng.standard_normal((n_vertices, block)))
@@ -217,27 +220,27 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
         dropped = []  # per block, what the step from it dropped (enters the bound)
         while True:
             tic = time.perf_counter()
-            W = apply(B[:, start:stop])
+            W = operator(B[:, start:stop])
             toc = time.perf_counter()
-            coefficients, W = _orthogonalize(W, B, previous, stop)
+            coefficients = _orthogonalize(W, B, previous, stop, scratch)
             lost = 0.0
             if n_forced:
                 # Rounding in the basis would otherwise carry the forced span back in,
                 # and grow there step by step.
-                inside = project_out(forced, W)
-                lost = float(np.linalg.norm(W - inside))
-                W = inside
+                lost = float(np.linalg.norm(_remove(forced, W, scratch)))
             scale = max(scale, np.abs(coefficients).max())
-            Q, R = _cholesky_qr(W)
+            full = stop + block > capacity
+            target = spare if full else B[:, stop:stop + block]
+            R = _cholesky_qr(W, target, scratch)
             if R is None or np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
                 Q, R, refilled = _refill(W, B[:, :stop], forced, rng, _DROP_RTOL * scale)
+                target[:] = Q
                 lost += refilled
             dropped.append(lost)
             H[:stop, start:stop] = coefficients
             H[stop:stop + block, start:stop] = R
             clock["operator"] += toc - tic
             clock["orthogonalization"] += time.perf_counter() - toc
-            full = stop + block > capacity
             if full or _ritz_check_due(stop, next_check, n_components, block):
                 tic = time.perf_counter()
                 result = _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped,
@@ -251,49 +254,91 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
                               flush=True)
                     return result
                 next_check = stop + block * max(1, int(round(0.04 * stop / block)))
-            B[:, stop:stop + block] = Q
             previous, start, stop = start, stop, stop + block
 
 
-def _orthogonalize(W, B, previous, stop):
-    """Remove from ``W`` the span of ``B[:, :stop]``: first its last two blocks
-    (``B[:, previous:stop]``, where the Lanczos recurrence puts nearly all of it),
-    then the whole basis, twice if once removed much. Returns the coefficients
-    and the remainder."""
+class _BlockOperator:
+    """``Pi (t L^+ + G G^T) Q`` for blocks ``Q`` in ``range(Pi)``, into buffers reused
+    from block to block: a new array per intermediate costs its page faults, together
+    about a third of the sparse solve."""
+
+    def __init__(self, laplacian, G, t, forced, block):
+        n_vertices = laplacian.n_vertices
+        self.G, self.t, self.forced = G, t, forced
+        if t > 0:
+            self.factor = laplacian._factor()
+            self.null = laplacian._null_basis()
+            self.sqrt_mass = np.sqrt(laplacian.mass)[:, None]
+            self.mass_null = self.sqrt_mass * self.null
+            self.rhs = np.empty((n_vertices, block))
+        self.out = np.empty((n_vertices, block))
+        self.scratch = np.empty((n_vertices, block))
+
+    def __call__(self, Q):
+        out, scratch = self.out, self.scratch
+        if self.t > 0:
+            # apply_pinv: A^(1/2) times the part of Q off the null space, solved, times
+            # A^(1/2), and projected off the null space.
+            rhs = self.rhs
+            np.multiply(self.sqrt_mass, Q, out=rhs)
+            np.matmul(self.mass_null, self.null.T @ Q, out=scratch)
+            rhs -= scratch
+            self.factor.solve_into(rhs, out)
+            out *= self.sqrt_mass
+            _remove(self.null, out, scratch)
+            out *= self.t
+        else:
+            out.fill(0.0)
+        if self.G is not None:
+            np.matmul(self.G, self.G.T @ Q, out=scratch)
+            out += scratch
+        if self.forced is not None:
+            _remove(self.forced, out, scratch)
+        return out
+
+
+def _remove(basis, W, scratch):
+    """``W -= basis (basis^T W)`` in place (``scratch`` shaped like ``W``); returns
+    ``basis^T W``."""
+    coefficients = basis.T @ W
+    np.matmul(basis, coefficients, out=scratch)
+    W -= scratch
+    return coefficients
+
+
+def _orthogonalize(W, B, previous, stop, scratch):
+    """Remove from ``W``, in place, the span of ``B[:, :stop]``: first its last two
+    blocks (``B[:, previous:stop]``, where the Lanczos recurrence puts nearly all of
+    it), then the whole basis, twice if once removed much. Returns the coefficients."""
     coefficients = np.zeros((stop, W.shape[1]))
-    recent = B[:, previous:stop]
-    local = recent.T @ W
-    W -= recent @ local
-    coefficients[previous:stop] = local
-    basis = B[:, :stop]
+    coefficients[previous:stop] = _remove(B[:, previous:stop], W, scratch)
     for _ in range(2):
         before = np.linalg.norm(W)
-        again = basis.T @ W
-        W -= basis @ again
-        coefficients += again
+        coefficients += _remove(B[:, :stop], W, scratch)
         if np.linalg.norm(W) > 0.5 * before:
             break
-    return coefficients, W
+    return coefficients
 
 
-def _cholesky_qr(W):
-    """``Q, R`` of ``W`` by Cholesky QR, twice (one product per pass, where
-    Householder QR of a tall block works column by column); ``R`` is None if
-    ``W`` is too ill-conditioned for it."""
+def _cholesky_qr(W, out, scratch):
+    """``R`` of ``W = Q R`` by Cholesky QR, twice (one product per pass, where
+    Householder QR of a tall block works column by column), ``Q`` into ``out``;
+    None if ``W`` is too ill-conditioned for it."""
     R = np.eye(W.shape[1])
     Q = W
-    for _ in range(2):
-        gram = Q.T @ Q
+    for target in (scratch, out):
         try:
-            upper = scipy.linalg.cholesky(gram)
+            upper = scipy.linalg.cholesky(Q.T @ Q)
         except np.linalg.LinAlgError:
-            return None, None
+            return None
         diagonal = np.abs(np.diag(upper))
         if diagonal.min() <= 1e-6 * diagonal.max():
-            return None, None
-        Q = scipy.linalg.solve_triangular(upper, Q.T, trans="T").T
+            return None
+        inverse = scipy.linalg.solve_triangular(upper, np.eye(len(upper)))
+        np.matmul(Q, inverse, out=target)
+        Q = target
         R = upper @ R
-    return Q, R
+    return R
 
 
 def _refill(W, basis, forced, rng, threshold):
