@@ -50,7 +50,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
       the solution of every fold and every ``mu`` (see
       ``solver="krylov"`` of :class:`RegularizedPCA`); each problem then
       costs a small dense eigenproblem, accepted only if a bound on its
-      true residual meets the tolerance, and solved by ARPACK otherwise;
+      true residual meets the tolerance, and solved by block Lanczos
+      otherwise;
     - each problem is solved once, for the largest ``n_components``: the
       leading components of a solution are the solution for fewer;
     - with the default ``scoring`` (the log-likelihood of
@@ -87,17 +88,17 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     refit : bool or str, default=True
         Refit the best candidate on all of ``X``. With several metrics, the
         name of the one that chooses.
-    solver : {"auto", "krylov", "arpack", "dense"}, default="auto"
+    solver : {"auto", "krylov", "lanczos", "arpack", "dense"}, default="auto"
         How the problems of the grid are solved. ``"auto"`` is ``"dense"``
         where :class:`RegularizedPCA` would be dense, otherwise ``"krylov"``
         when one basis of ``max(8 max(n_components), 800)`` vectors fits in
         1 GiB with room for 12 block steps as wide as the data, and
-        ``"arpack"`` (one solve per fold and ``mu``) when it does not.
+        ``"lanczos"`` (one solve per fold and ``mu``) when it does not.
     tol : float, default=0.0
         As in :class:`RegularizedPCA`.
     random_state : int, RandomState instance or None, default=None
-        Seeds the random functions of the Krylov basis and ARPACK's start
-        vectors.
+        Seeds the random functions of the Krylov basis and the start blocks
+        of the other iterative solvers.
     verbose : int, default=0
         0 prints nothing; 1 prints the stages with their times (the
         factorization, ``lambda_1``, the Krylov basis, the grid, the refit);
@@ -130,8 +131,9 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     n_splits_ : int
         Number of folds.
     solver_ : str
-        How the grid was solved: ``"dense"``, ``"krylov"`` or ``"arpack"``
-        (``"krylov"`` also when ARPACK took over for some problems).
+        How the grid was solved: ``"dense"``, ``"krylov"``, ``"lanczos"`` or
+        ``"arpack"`` (``"krylov"`` also when another solver took over for
+        some problems).
     components_ : ndarray of shape (``n_components_``, n_features)
         Those of ``best_estimator_``, as are ``explained_variance_``,
         ``explained_variance_ratio_``, ``mean_``, ``prior_scale_``,

@@ -98,48 +98,57 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         (and multiply back in ``inverse_transform``). Components with zero
         explained variance are left unscaled.
 
-    solver : {"auto", "dense", "arpack", "krylov"}, default="auto"
+    solver : {"auto", "dense", "lanczos", "arpack", "krylov"}, default="auto"
         - ``"dense"``: a symmetric dense eigendecomposition
           (:func:`scipy.linalg.eigh`) in the ``A^(1/2)`` frame; exact, but
           ``O(n_features^3)`` time and ``O(n_features^2)`` memory.
-        - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the
+        - ``"lanczos"``: block Lanczos with full reorthogonalization on the
           operator ``G G^T + t L^+``, applied matrix-free with one sparse
-          Cholesky factorization of the stiffness, cached on the Laplacian.
-          Memory ``O(nnz(factor) + n_features * n_components)``; the pseudo-
-          inverse is never formed.
+          Cholesky factorization of the stiffness, cached on the Laplacian:
+          each step is one solve with a block of up to 4 right-hand sides
+          and the orthogonalization of that block by matrix products. Each
+          pair is accepted only if a bound on its true residual meets
+          ``tol * sigma + 1e-13 * sigma_max`` (``tol=0`` meaning
+          ``1e-12``); ARPACK takes over if that fails within
+          ``max(6 n_components, n_components + 40 * block)`` vectors.
+          Memory ``O(nnz(factor) + n_features * 3 n_components)``; the
+          pseudo-inverse is never formed.
+        - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the same
+          operator, one single-vector solve per iteration.
         - ``"krylov"``: Rayleigh-Ritz in the block Krylov space
           ``span{S, L^+ S, (L^+)^2 S, ...}`` of the span ``S`` of this
-          fit's data and a few random functions, with each pair accepted
-          only if a bound on its true residual meets
-          ``tol * sigma + 1e-13 * sigma_max`` (``tol=0`` meaning
-          ``1e-10``); ARPACK takes over if that fails within
-          ``max(8 n_components, 800)`` vectors. The same space serves every
-          ``mu``, which is what :class:`RegularizedPCACV` uses; for one fit
-          it is rarely faster than ARPACK.
+          fit's data and a few random functions, with each pair accepted on
+          the same kind of bound (``tol=0`` meaning ``1e-10``); ARPACK takes
+          over if that fails within ``max(8 n_components, 800)`` vectors.
+          The same space serves every ``mu``, which is what
+          :class:`RegularizedPCACV` uses; for one fit it is slower than
+          ``"lanczos"``.
         - ``"auto"``: ``"dense"`` up to 1000 vertices or when
           ``n_components`` is at least a third of ``n_features``, otherwise
-          ``"arpack"``; decided from the shape of the problem alone.
+          ``"lanczos"``; decided from the shape of the problem alone.
 
         A fit depends only on the parameters and ``X``: nothing is kept
-        between fits but the operator's own factorization, on the
-        ``Laplacian``.
-        Both agree to the tolerance; ``solver_`` tells which ran. ARPACK's
+        between fits but the operator's own factorization and spectrum
+        bounds, on the ``Laplacian``.
+        All agree to the tolerance; ``solver_`` tells which ran. ARPACK's
         failure to converge raises :class:`~skrpca.ConvergenceError`.
 
     tol : float, default=0.0
         Relative tolerance of the iterative solvers: ARPACK's on the Ritz
-        values (``0`` means machine precision), ``"krylov"``'s on the
-        residuals (``0`` means ``1e-10``). Ignored by ``"dense"``.
+        values (``0`` means machine precision), ``"lanczos"``'s and
+        ``"krylov"``'s on the residuals (``0`` means ``1e-12`` and
+        ``1e-10``). Ignored by ``"dense"``.
 
     random_state : int, RandomState instance or None, default=None
-        Seeds the start vector of ARPACK and the random functions of
-        ``"krylov"``. Pass an int for reproducible output across calls.
+        Seeds the start block of ``"lanczos"``, the start vector of ARPACK
+        and the random functions of ``"krylov"``. Pass an int for
+        reproducible output across calls.
 
     verbose : int, default=0
         0 prints nothing; 1 prints each stage of a fit with its time (the
         factorization, ``lambda_1``, the eigen solve); 2 also the progress of
-        the iterative solvers (operator applications of ARPACK, basis sizes
-        and residual checks of ``"krylov"``).
+        the iterative solvers (basis sizes, residual checks and stage times
+        of ``"lanczos"`` and ``"krylov"``, operator applications of ARPACK).
 
     Attributes
     ----------
@@ -196,10 +205,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         time).
 
     solver_ : str
-        The solver that ran: ``"dense"``, ``"arpack"`` or ``"krylov"``; at ``mu = 0``,
-        ``"svd"`` (the thin SVD of the data), or ``"svd+dense"``,
-        ``"svd+arpack"`` or ``"svd+krylov"`` when components past the data
-        rank were computed.
+        The solver that ran: ``"dense"``, ``"lanczos"``, ``"arpack"`` or
+        ``"krylov"``; at ``mu = 0``, ``"svd"`` (the thin SVD of the data), or
+        ``"svd+"`` and one of those when components past the data rank were
+        computed.
 
     n_features_in_ : int
         Number of features seen during fit.

@@ -149,17 +149,17 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
 
 
 # --- block Lanczos for one problem ----------------------------------------------------
-# The widest block of "lanczos": a CHOLMOD solve with 4 right-hand sides costs about 0.4
-# of 4 single solves, and for 100 pairs the Krylov space of 4-column blocks needs as
-# many vectors as ARPACK's applications; wider blocks need more vectors and were slower
-# at 10k and 164k vertices (benchmarks/solver.py --stages). Fewer pairs want narrower
-# blocks: one vector at a time below 50 pairs.
+# The block width of "lanczos": a CHOLMOD solve with 4 right-hand sides costs about 0.4
+# of 4 single solves, and for 100 pairs the Krylov space of 4-column blocks needs about
+# as many vectors as ARPACK needs applications. 3-, 6- and 8-column blocks were slower
+# at 40k and 164k vertices (benchmarks/solver.py --stages). Below 25 pairs one vector
+# at a time is as fast, and faster for one pair.
 LANCZOS_BLOCK = 4
 
 
 def lanczos_block(n_components):
     """The block width of "lanczos" for ``n_components`` pairs."""
-    return int(np.clip(n_components // 25, 1, LANCZOS_BLOCK))
+    return 1 if n_components < 25 else LANCZOS_BLOCK
 
 
 def lanczos_capacity(dimension, n_components, block=LANCZOS_BLOCK):

@@ -89,14 +89,14 @@ def test_matches_grid_search_with_mirror_symmetric_data():
 
 @pytest.mark.parametrize("keep_constants", [True, False])
 @pytest.mark.parametrize("center", [True, False])
-def test_matches_grid_search_with_the_dense_and_arpack_solvers(keep_constants, center):
+def test_matches_grid_search_with_every_solver(keep_constants, center):
     rng = np.random.default_rng(1)
     t = np.linspace(0, 1, 80)
     X = np.array([np.sin(2 * np.pi * (t - s)) + 0.5 for s in rng.uniform(size=10)])
     X += 0.05 * rng.normal(size=X.shape)
     params = dict(keep_constants=keep_constants, center=center)
     mus, ns = (0.0, 0.01, 1.0), (2, 12)
-    for solver in ["auto", "arpack", "krylov"]:
+    for solver in ["auto", "lanczos", "arpack", "krylov"]:
         fast = RegularizedPCACV(ns, mus, cv=3, solver=solver, random_state=0, **params).fit(X)
         assert fast.solver_ == ("dense" if solver == "auto" else solver)
         assert_same_search(fast, grid_search(None, mus, ns, 3, X, **params))
