@@ -213,7 +213,7 @@ class Laplacian:
         """Smallest nonzero eigenvalue of ``W v = lambda A v``, or None if ``W = 0``.
 
         Computed densely up to ``DENSE_MAX_VERTICES`` vertices, else by
-        ARPACK on ``L^+`` from a fixed start vector: a function of the
+        Lanczos on ``L^+`` from a fixed start vector: a function of the
         operator alone.
         """
 
@@ -226,7 +226,7 @@ class Laplacian:
                 values = scipy.linalg.eigh(self._dense_operator(), eigvals_only=True,
                                            subset_by_index=[count, count])
                 return float(values[0])
-            values, _ = self._pinv_eigsh(1, return_vectors=False)
+            values, _ = self._pinv_leading(1, return_vectors=False)
             return float(1.0 / values[0])
 
         return self._cached("lambda_1", compute)
@@ -269,7 +269,7 @@ class Laplacian:
         inv_sqrt = 1.0 / np.sqrt(self._mass)
         return self._stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
 
-    def _pinv_eigsh(self, k, *, return_vectors=True):
+    def _pinv_leading(self, k, *, return_vectors=True):
         """The ``k`` largest eigenpairs of ``L^+``, from a fixed start: block Lanczos,
         or ARPACK if that does not converge in its basis."""
         null = self._null_basis()
@@ -305,8 +305,9 @@ class Laplacian:
         that ``RegularizedPCA`` tends to as ``mu`` grows.
 
         Dense up to ``1000`` vertices (or for a third of them or more),
-        otherwise ARPACK on the pseudo-inverse through the cached sparse
-        factorization. The largest set computed is cached; a smaller request
+        otherwise block Lanczos on the pseudo-inverse through the cached
+        sparse factorization, from a fixed start (ARPACK if it does not
+        converge). The largest set computed is cached; a smaller request
         returns its leading part (equal to a direct computation to the
         solver's tolerance).
 
@@ -356,7 +357,7 @@ class Laplacian:
                 rest_values, rest = scipy.linalg.eigh(
                     self._dense_operator(), subset_by_index=[count, count + n_rest - 1])
             else:
-                inverse, rest = self._pinv_eigsh(n_rest)
+                inverse, rest = self._pinv_leading(n_rest)
                 rest_values = 1.0 / inverse
             values[count:] = rest_values
             vectors[:, count:] = rest / np.sqrt(self._mass)[:, None]
