@@ -328,14 +328,13 @@ def _cholesky_qr(W, out, scratch):
     Q = W
     for target in (scratch, out):
         try:
-            upper = scipy.linalg.cholesky(Q.T @ Q)
+            upper = np.linalg.cholesky(Q.T @ Q).T  # numpy's: less call overhead
         except np.linalg.LinAlgError:
             return None
         diagonal = np.abs(np.diag(upper))
         if diagonal.min() <= 1e-6 * diagonal.max():
             return None
-        inverse = scipy.linalg.solve_triangular(upper, np.eye(len(upper)))
-        np.matmul(Q, inverse, out=target)
+        np.matmul(Q, np.linalg.inv(upper), out=target)
         Q = target
         R = upper @ R
     return R

@@ -67,6 +67,7 @@ def test_matches_dense_reference(mesh_problem, center, keep_constants, mu, solve
     n_components = 20
     model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, center=center,
                            keep_constants=keep_constants, solver=solver, random_state=0).fit(X)
+    assert model.solver_ == solver
     sigma, P_ref, s, K = reference(laplacian, X, mu, n_components, center=center,
                                    keep_constants=keep_constants)
     mass = laplacian.mass
