@@ -274,7 +274,8 @@ class Laplacian:
         or ARPACK if that does not converge in its basis."""
         null = self._null_basis()
         if k < self.n_vertices - null.shape[1]:
-            result = solve_lanczos(self, None, 1.0, k, null, random_state=np.random.RandomState(0))
+            result = solve_lanczos(self, None, 1.0, k, null,
+                                   random_state=np.random.RandomState(0))
             if result is not None:
                 return result[0], (result[1] if return_vectors else None)
         operator = regularized_operator(self, None, 1.0, None)

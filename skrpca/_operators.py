@@ -63,11 +63,12 @@ NOT_PSD = (
 
 
 class PinnedFactor:
-    """Cholesky factorization of ``W`` with one vertex per connected component removed.
+    """Cholesky factorization of ``W`` with one vertex per connected component pinned.
 
-    ``solve(B)`` returns ``Z`` with ``W Z = B`` for every column of ``B`` that
-    sums to zero on each connected component, and ``Z = 0`` at the pinned
-    vertices.
+    The row and column of each pinned vertex are replaced by those of the
+    identity, which leaves a positive definite matrix. ``solve(B)`` returns
+    ``Z`` with ``W Z = B`` for every column of ``B`` that sums to zero on each
+    connected component, and ``Z = 0`` at the pinned vertices.
 
     Parameters
     ----------
