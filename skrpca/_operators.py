@@ -33,12 +33,14 @@ __all__ = [
     "DENSE_MAX_VERTICES",
     "PinnedFactor",
     "apply_pinv",
+    "apply_pinv_into",
     "dense_pinv",
     "flip_signs",
     "one_blas_pool",
     "prefers_dense",
     "project_out",
     "regularized_operator",
+    "remove_span",
 ]
 
 # Up to this many vertices dense linear algebra (O(n^3) time, O(n^2) memory) is
@@ -121,16 +123,9 @@ class PinnedFactor:
         self._solver.solve(rhs, out)
         return out
 
-    def solve(self, rhs, overwrite=False):
-        """``W^+``-type solve of the columns of ``rhs`` (see the class docstring).
-
-        With ``overwrite``, a C-contiguous float64 ``rhs`` may be changed.
-        """
-        rhs = np.asarray(rhs, dtype=np.float64)
-        if self._solver is None:
-            return np.zeros_like(rhs)
-        if not (overwrite and rhs.flags.c_contiguous):
-            rhs = np.array(rhs, order="C")
+    def solve(self, rhs):
+        """``W^+``-type solve of the columns of ``rhs`` (see the class docstring)."""
+        rhs = np.array(rhs, dtype=np.float64, order="C")  # a copy: the solve changes it
         return self.solve_into(rhs, np.empty_like(rhs))
 
 
@@ -139,6 +134,18 @@ def project_out(basis, vectors):
     if basis is None or basis.shape[1] == 0:
         return vectors
     return vectors - basis @ (basis.T @ vectors)
+
+
+def remove_span(basis, vectors, scratch):
+    """``vectors -= basis (basis^T vectors)`` in place; returns ``basis^T vectors``.
+
+    The in-place form of :func:`project_out`, for loops that reuse their
+    buffers: ``scratch``, shaped like ``vectors``, takes the product.
+    """
+    coefficients = basis.T @ vectors
+    np.matmul(basis, coefficients, out=scratch)
+    vectors -= scratch
+    return coefficients
 
 
 def apply_pinv(laplacian, vectors, *, orthogonal=False):
@@ -156,16 +163,27 @@ def apply_pinv(laplacian, vectors, *, orthogonal=False):
     -------
     ndarray of the same shape
     """
-    null = laplacian._null_basis()
-    sqrt_mass = np.sqrt(laplacian.mass)
     one_dim = vectors.ndim == 1
     y = vectors[:, None] if one_dim else vectors
+    rhs, scratch, out = (np.empty(y.shape) for _ in range(3))
+    apply_pinv_into(laplacian, y, out, rhs, scratch, orthogonal=orthogonal)
+    return out[:, 0] if one_dim else out
+
+
+def apply_pinv_into(laplacian, vectors, out, rhs, scratch, *, orthogonal=False):
+    """:func:`apply_pinv` of the 2-D ``vectors`` into ``out``, through the buffers
+    ``rhs`` and ``scratch``; all three C-contiguous float64 arrays shaped like
+    ``vectors``, which a loop can reuse from call to call."""
+    null = laplacian._null_basis()
+    sqrt_mass = np.sqrt(laplacian.mass)[:, None]
+    np.copyto(rhs, vectors)
     if not orthogonal:
-        y = project_out(null, y)
-    z = laplacian._factor().solve(np.multiply(sqrt_mass[:, None], y, order="C"),
-                                  overwrite=True)
-    x = project_out(null, sqrt_mass[:, None] * z)
-    return x[:, 0] if one_dim else x
+        remove_span(null, rhs, scratch)
+    rhs *= sqrt_mass
+    laplacian._factor().solve_into(rhs, out)
+    out *= sqrt_mass
+    remove_span(null, out, scratch)
+    return out
 
 
 def dense_pinv(laplacian):

@@ -28,11 +28,13 @@ from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 from ._operators import (
     ConvergenceError,
     apply_pinv,
+    apply_pinv_into,
     dense_pinv,
     one_blas_pool,
     prefers_dense,
     project_out,
     regularized_operator,
+    remove_span,
 )
 
 __all__ = [
@@ -227,7 +229,7 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
             if n_forced:
                 # Rounding in the basis would otherwise carry the forced span back in,
                 # and grow there step by step.
-                lost = float(np.linalg.norm(_remove(forced, W, scratch)))
+                lost = float(np.linalg.norm(remove_span(forced, W, scratch)))
             scale = max(scale, np.abs(coefficients).max())
             full = stop + block > capacity
             target = spare if full else B[:, stop:stop + block]
@@ -264,28 +266,15 @@ class _BlockOperator:
 
     def __init__(self, laplacian, G, t, forced, block):
         n_vertices = laplacian.n_vertices
-        self.G, self.t, self.forced = G, t, forced
-        if t > 0:
-            self.factor = laplacian._factor()
-            self.null = laplacian._null_basis()
-            self.sqrt_mass = np.sqrt(laplacian.mass)[:, None]
-            self.mass_null = self.sqrt_mass * self.null
-            self.rhs = np.empty((n_vertices, block))
+        self.laplacian, self.G, self.t, self.forced = laplacian, G, t, forced
+        self.rhs = np.empty((n_vertices, block)) if t > 0 else None
         self.out = np.empty((n_vertices, block))
         self.scratch = np.empty((n_vertices, block))
 
     def __call__(self, Q):
         out, scratch = self.out, self.scratch
         if self.t > 0:
-            # apply_pinv: A^(1/2) times the part of Q off the null space, solved, times
-            # A^(1/2), and projected off the null space.
-            rhs = self.rhs
-            np.multiply(self.sqrt_mass, Q, out=rhs)
-            np.matmul(self.mass_null, self.null.T @ Q, out=scratch)
-            rhs -= scratch
-            self.factor.solve_into(rhs, out)
-            out *= self.sqrt_mass
-            _remove(self.null, out, scratch)
+            apply_pinv_into(self.laplacian, Q, out, self.rhs, scratch)
             out *= self.t
         else:
             out.fill(0.0)
@@ -293,17 +282,8 @@ class _BlockOperator:
             np.matmul(self.G, self.G.T @ Q, out=scratch)
             out += scratch
         if self.forced is not None:
-            _remove(self.forced, out, scratch)
+            remove_span(self.forced, out, scratch)
         return out
-
-
-def _remove(basis, W, scratch):
-    """``W -= basis (basis^T W)`` in place (``scratch`` shaped like ``W``); returns
-    ``basis^T W``."""
-    coefficients = basis.T @ W
-    np.matmul(basis, coefficients, out=scratch)
-    W -= scratch
-    return coefficients
 
 
 def _orthogonalize(W, B, previous, stop, scratch):
@@ -311,10 +291,10 @@ def _orthogonalize(W, B, previous, stop, scratch):
     blocks (``B[:, previous:stop]``, where the Lanczos recurrence puts nearly all of
     it), then the whole basis, twice if once removed much. Returns the coefficients."""
     coefficients = np.zeros((stop, W.shape[1]))
-    coefficients[previous:stop] = _remove(B[:, previous:stop], W, scratch)
+    coefficients[previous:stop] = remove_span(B[:, previous:stop], W, scratch)
     for _ in range(2):
         before = np.linalg.norm(W)
-        coefficients += _remove(B[:, :stop], W, scratch)
+        coefficients += remove_span(B[:, :stop], W, scratch)
         if np.linalg.norm(W) > 0.5 * before:
             break
     return coefficients
@@ -352,11 +332,16 @@ def _refill(W, basis, forced, rng, threshold):
     fresh = rng.standard_normal((W.shape[0], W.shape[1] - rank))
     kept = Q[:, :rank]
     for _ in range(2):
-        fresh = project_out(forced, fresh)
-        fresh -= basis @ (basis.T @ fresh)
-        fresh -= kept @ (kept.T @ fresh)
+        fresh = project_out(kept, project_out(basis, project_out(forced, fresh)))
     Q[:, rank:] = np.linalg.qr(fresh)[0]
     return Q, R, lost
+
+
+def _allowed_residuals(theta, tol):
+    """What the residual bound of each Ritz pair may be: ``tol * |theta| + 1e-13 *
+    |theta_max|`` (the Lanczos and Krylov solvers' acceptance rule)."""
+    top = max(abs(theta[0]), np.finfo(float).tiny)
+    return tol * np.abs(theta) + 1e-13 * top
 
 
 def _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped, verbose):
@@ -371,8 +356,7 @@ def _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped, verbose)
     if any(dropped):
         per_block = np.linalg.norm(Y.reshape(stop // block, block, -1), axis=1)
         bound += np.asarray(dropped) @ per_block
-    top = max(abs(theta[0]), np.finfo(float).tiny)
-    allowed = tol * np.abs(theta) + 1e-13 * top
+    allowed = _allowed_residuals(theta, tol)
     if verbose >= 2:
         print(f"[Lanczos] {stop} vectors, {n_components} pairs: largest residual bound "
               f"{np.max(bound / allowed):.2g} x the tolerance", flush=True)
@@ -464,7 +448,8 @@ class KrylovBasis:
         if laplacian._lambda_1() is not None:
             laplacian._factor()
         with one_blas_pool("numpy"):
-            self._append(project_out(self.null, np.asarray(start, dtype=np.float64)))
+            # A copy: the orthogonalization works in place.
+            self._append(project_out(self.null, np.array(start, dtype=np.float64)))
         self.rows = rows
         if rows is not None:
             self._row_coordinates = self.B[:, :self.size].T @ rows
@@ -486,19 +471,11 @@ class KrylovBasis:
 
     def _append(self, W):
         p = self.size
-        basis = self.B[:, :p]
         scale = max(np.linalg.norm(W, axis=0).max(initial=0.0), np.finfo(float).tiny)
-        if len(self.blocks) > 1:
-            # L^+ (last block) is, in exact arithmetic, orthogonal to every block but the
-            # last two (the block three-term recurrence): remove those first.
-            recent = self.B[:, self.blocks[-2][0]:p]
-            W = W - recent @ (recent.T @ W)
-        # Then the whole basis, once more where that removed much ("twice is enough").
-        for _ in range(2):
-            before = np.linalg.norm(W)
-            W = W - basis @ (basis.T @ W)
-            if np.linalg.norm(W) > 0.5 * before:
-                break
+        # L^+ (last block) is, in exact arithmetic, orthogonal to every block but the
+        # last two (the block three-term recurrence): those first, then the whole basis.
+        previous = self.blocks[-2][0] if len(self.blocks) > 1 else p
+        _orthogonalize(W, self.B, previous, p, np.empty_like(W))
         Q, R, _ = scipy.linalg.qr(W, mode="economic", pivoting=True)
         Q = Q[:, np.abs(np.diag(R)) > _DROP_RTOL * scale]
         width = Q.shape[1]
@@ -599,8 +576,7 @@ class KrylovBasis:
         bound += t * error
         if outside:
             bound += outside * np.linalg.norm(C.T @ coefficients, axis=0)
-        top = max(abs(theta[0]), np.finfo(float).tiny)
-        allowed = tol * np.abs(theta) + 1e-13 * top
+        allowed = _allowed_residuals(theta, tol)
         if self.verbose >= 2:
             print(f"[Krylov] {p} vectors, {n_components} pairs: largest residual bound "
                   f"{np.max(bound / allowed):.2g} x the tolerance", flush=True)
