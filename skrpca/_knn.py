@@ -71,6 +71,15 @@ _MIN_KEPT = 6
 # straight side of an open cloud reaches about as far as its 3rd neighbour.)
 _REACH = 8
 
+# The tangent plane of a point is that of its nearest this many neighbours
+# (about six bound its cell, so they hold its ring and a few more): a wider
+# neighbourhood reaches where the surface has turned away from the plane, as
+# around a leg or an ear. Where that plane is more than 45 degrees (_STEEP)
+# from the plane of all n_neighbors, the nearest lie along a curve rather than
+# on a sheet (one ring of a tube sampled in rings much farther apart than the
+# points of a ring), and the plane of all is taken.
+_FRAME_NEIGHBORS = 10
+
 # Of several poses, a neighbour whose distance in one pose exceeds this many
 # times its distance in another is not a neighbour on the surface.
 _STRETCH = 2.0
@@ -130,6 +139,23 @@ def _frames(Q, neighbors):
         covariance = np.matmul(centered.transpose(0, 2, 1), centered)
         frames[start : start + _BLOCK] = np.linalg.eigh(covariance)[1]
     return frames
+
+
+def _tangent_frames(Q, neighbors):
+    """The frame of each site from its nearest ``_FRAME_NEIGHBORS`` neighbours, or from all.
+
+    The nearest give the frame unless their normal makes an angle above
+    ``arctan(_STEEP)`` with the normal of all the ``neighbors``; then (and
+    where there are no more neighbours than the nearest) all of them do.
+    """
+    wide = _frames(Q, neighbors)
+    if neighbors.shape[1] <= _FRAME_NEIGHBORS:
+        return wide
+    near = _frames(Q, neighbors[:, :_FRAME_NEIGHBORS])
+    cosine = np.abs(np.sum(near[:, :, 0] * wide[:, :, 0], axis=1))
+    curve = cosine < 1.0 / np.sqrt(1.0 + _STEEP**2)
+    near[curve] = wide[curve]
+    return near
 
 
 def _off_surface(x, y, z, offsets, normals, stretched):
@@ -554,10 +580,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         neighbours on the surface from those that are merely close in one
         pose (legs that touch, lips that close); see the Notes.
     n_neighbors : int, default=30
-        Number of nearest neighbours per point, at least 3. They estimate the
-        tangent plane and must surround the point's Voronoi cell: about 6
-        neighbours form the cell on average, and fewer than about 20
-        neighbours miss some. A cloud of no more than ``n_neighbors``
+        Number of nearest neighbours per point, at least 3. They must
+        surround the point's Voronoi cell (the nearest 10 of them give the
+        tangent plane): about 6 neighbours form the cell on average, and
+        fewer than about 20 neighbours miss some. A cloud of no more than ``n_neighbors``
         distinct points uses all of them, with a warning.
     n_jobs : int, default=None
         Threads for the nearest-neighbour query (scipy's ``cKDTree``
@@ -598,7 +624,12 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     (Euclidean, from a KD-tree):
 
     1. The tangent plane is spanned by the two leading principal axes of the
-       neighbourhood, and the neighbours are projected to it, giving planar
+       nearest 10 neighbours (the point's ring and a few more: a wider
+       neighbourhood reaches where the surface has turned away from the
+       plane, around a leg or an ear), or of all ``n_neighbors`` where
+       their plane is more than 45 degrees from that of the nearest 10
+       (which then lie along a curve, as one ring of a tube sampled in
+       rings far apart). The neighbours are projected to it, giving planar
        offsets ``q_j`` from ``p_i``. A neighbour that rises above the plane
        by more than its distance in the plane (45 degrees), or above whose
        own plane ``p_i`` rises so, is ignored: it lies across a thin gap
@@ -865,7 +896,7 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     n_poses, n_sites = Q.shape[:2]
     k = neighbors.shape[1]
     centers = np.arange(n_sites)
-    frames = [_frames(Q[p], neighbors) for p in range(n_poses)]
+    frames = [_tangent_frames(Q[p], neighbors) for p in range(n_poses)]
     stretched = _stretched(Q, centers, neighbors)
     built = [_cells(Q[p], centers, neighbors, names, frames[p], stretched)
              for p in range(n_poses)]
@@ -897,8 +928,8 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
 def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):
     """Cell areas, weight triplets and clipped rows of ``centers``.
 
-    ``frames`` are the tangent frames of all sites (from their first
-    ``n_neighbors`` neighbours) and ``stretched`` the neighbours to ignore
+    ``frames`` are the tangent frames of all sites (from
+    :func:`_tangent_frames`) and ``stretched`` the neighbours to ignore
     for the poses' sake; ``n_near`` is passed on to :func:`_local_voronoi`.
     The areas are returned as ``area * 2**(2 * scale)`` in the units of
     ``Q``, so that none under- or overflows. ``names`` are the point indices

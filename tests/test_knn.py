@@ -166,6 +166,42 @@ def test_triangular_lattice_by_hand(n_neighbors):
     np.testing.assert_allclose(lap.mass[center], np.sqrt(3) / 2, rtol=1e-12)
 
 
+def test_tangent_plane_comes_from_the_nearest_neighbours():
+    # A unit triangular lattice, flat within 1.6 of the centre in x and rising
+    # steeply beyond. The centre's 10 nearest neighbours (its ring and four at
+    # distance sqrt(3)) are flat, so its plane is z = 0 and its cell the regular
+    # hexagon of area sqrt(3) / 2; the rising points among its 30 nearest would
+    # tilt a plane fitted to all of them, and the projected hexagon would shrink.
+    P = triangular_lattice(12)
+    center = 6 * 12 + 6
+    P[:, 2] = 3.0 * np.maximum(P[:, 0] - P[center, 0] - 1.6, 0.0)
+    distance = np.linalg.norm(P - P[center], axis=1)
+    assert np.sort(distance)[10] < 1.8 < np.sort(distance)[13]
+    assert np.count_nonzero(P[np.argsort(distance)[:31], 2]) >= 3
+    lap = knn_laplacian(P, n_neighbors=30)
+    np.testing.assert_allclose(lap.mass[center], np.sqrt(3) / 2, rtol=1e-12)
+    row = lap.stiffness[center].toarray().ravel()
+    assert np.count_nonzero(row) == 7
+    np.testing.assert_array_equal(np.flatnonzero(row < 0), np.flatnonzero(np.abs(distance - 1) < 1e-9))
+
+
+def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
+    # Rings of 36 points on the unit cylinder, 1 apart: a point's 10 nearest
+    # neighbours are all in its ring, whose plane is across the tube; its 30
+    # nearest reach the rings beside it. The tangent plane is that of all 30,
+    # along the tube, and each cell the rectangle between the bisectors:
+    # sin(10 degrees) wide (the projected ring neighbours) and 1 high.
+    n_around, n_rings = 36, 12
+    angle = 2 * np.pi * np.arange(n_around) / n_around
+    P = np.array([[np.cos(t), np.sin(t), float(r)] for r in range(n_rings) for t in angle])
+    near = np.argsort(np.linalg.norm(P - P[5 * n_around], axis=1))
+    assert np.all(P[near[:11], 2] == 5.0) and np.any(P[near[:31], 2] != 5.0)
+    lap = knn_laplacian(P)
+    assert lap.n_connected_components == 1
+    inner = lap.mass.reshape(n_rings, n_around)[3:-3]
+    np.testing.assert_allclose(inner, np.sin(2 * np.pi / n_around), rtol=1e-3)
+
+
 @pytest.mark.parametrize("n_neighbors", [8, 30, 60])
 @pytest.mark.parametrize("rotated", [False, True])
 def test_square_grid_gives_the_five_point_stencil(n_neighbors, rotated):
