@@ -349,7 +349,7 @@ def _local_hulls(x, y):
     return gx, gy, nx, ny, h, count, solid
 
 
-def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, z=None):
+def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None):
     """Voronoi cell of the origin among the projected neighbours, row by row.
 
     The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
@@ -371,9 +371,8 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, z=None):
     than the cell needs, to bound it where the cloud is sparse), a clipped
     cell that reaches past the ``_REACH``-th neighbour is clipped to the hull
     of the nearest ``n_near`` instead. Neighbours marked ``ignored`` bound no
-    cell. ``z`` are the neighbours' heights above the plane (zero if not
-    given): the areas are those of :func:`_lifted_area`. ``first`` is the
-    point index of row 0, or of every row, for messages.
+    cell. ``first`` is the point index of row 0, or of every row, for
+    messages.
 
     Returns the cell areas (n_points,); for every cell edge shared with a
     neighbour, the triplets ``(row, neighbour, weight)`` with weight
@@ -394,16 +393,14 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, z=None):
     # The plain cells first; only those that may reach outside the hull of
     # their neighbourhood are built again, clipped to it.
     no_hull = np.zeros((n_points, 0))
-    if z is None:
-        z = np.zeros_like(x)
     area, rows, cols, weight, reach2 = _cells_from_half_planes(
-        x, y, z, neighbors, usable, squared, radius2, (no_hull,) * 3 + (no_hull > 0,),
+        x, y, neighbors, usable, squared, radius2, (no_hull,) * 3 + (no_hull > 0,),
         np.zeros((n_points, 1)), np.zeros((n_points, 1)), first,
     )
     clipped = np.zeros(n_points, dtype=bool)
     redo = np.flatnonzero(~_inside_neighbourhood_hull(x, y, usable, squared, reach2))
     if redo.size:
-        cells = _hull_clipped_cells(x[redo], y[redo], z[redo], neighbors[redo], usable[redo],
+        cells = _hull_clipped_cells(x[redo], y[redo], neighbors[redo], usable[redo],
                                     squared[redo], radius2[redo], first[redo], None)
         area, rows, cols, weight, clipped = _replace_rows(
             (area, rows, cols, weight, clipped), redo, cells)
@@ -414,7 +411,7 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, z=None):
             # vertex is that neighbour (a hull vertex) from flipping on rounding.
             far = redo[cells[4] > (1 + 1e-6) * squared[redo, min(_REACH, n_near) - 1]]
             if far.size:
-                cells = _hull_clipped_cells(x[far], y[far], z[far], neighbors[far], usable[far],
+                cells = _hull_clipped_cells(x[far], y[far], neighbors[far], usable[far],
                                             squared[far], radius2[far], first[far],
                                             n_near)
                 area, rows, cols, weight, clipped = _replace_rows(
@@ -440,7 +437,7 @@ def _replace_rows(cells, redo, new):
             np.concatenate([weight[keep], new_weight]), clipped)
 
 
-def _hull_clipped_cells(x, y, z, neighbors, usable, squared, radius2, first, n_hull):
+def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull):
     """The cells of :func:`_local_voronoi` clipped to the hull of the first ``n_hull`` neighbours.
 
     Returns the areas, the weight triplets (rows numbered from 0), the
@@ -459,7 +456,7 @@ def _hull_clipped_cells(x, y, z, neighbors, usable, squared, radius2, first, n_h
     moved = solid & (margin < step)
     towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)), 0.0)
     return _cells_from_half_planes(
-        x, y, z, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
+        x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
         (towards * gx)[:, None], (towards * gy)[:, None], first, clipped=True,
     )
 
@@ -495,53 +492,7 @@ def _inside_neighbourhood_hull(x, y, usable, squared, reach2):
     return surrounded & (reach2 < (1 - 1e-9) * reach)
 
 
-def _voronoi_corners(ax, ay, az, bx, by, bz, cross):
-    """The origin's Voronoi part of the triangles ``(0, a, b)``: ``(|b|^2 cot A + |a|^2 cot B) / 8``.
-
-    ``cross`` is the length of ``a x b``, twice the triangle's area. The part
-    is signed, as the parts of a cell are: where the angle at ``a`` or ``b``
-    is obtuse it can be negative (the circumcentre lies beyond the edge
-    opposite that angle).
-    """
-    aa, bb = ax * ax + ay * ay + az * az, bx * bx + by * by + bz * bz
-    ab = ax * bx + ay * by + az * bz
-    return (2 * aa * bb - (aa + bb) * ab) / (8 * cross)
-
-
-def _lifted_area(area, x, y, z, column, count, valid):
-    """Cell areas with their triangles' parts taken on the surface, not in the plane.
-
-    Each cell vertex where the bisectors of two neighbours ``a`` and ``b``
-    meet is the circumcentre of the local Delaunay triangle ``(0, a, b)``,
-    and the part of the cell at that vertex is the origin's Voronoi part of
-    the triangle. That part is replaced by the part of the triangle through
-    the points themselves, lifted off the plane by their heights ``z``: the
-    cell area becomes that of a mesh through the points (on a plane nothing
-    changes). ``column`` is the neighbour of each half-plane of the sorted,
-    pruned rows (-1 for a hull or square edge). A cell that this would not
-    leave with a positive area keeps its area in the plane.
-    """
-    nxt = _shift(column, count, 1)
-    pair = valid & (column >= 0) & (nxt >= 0)
-    a, b = np.where(pair, column, 0), np.where(pair, nxt, 0)
-    ax, ay, az = (np.take_along_axis(t, a, axis=1) for t in (x, y, z))
-    bx, by, bz = (np.take_along_axis(t, b, axis=1) for t in (x, y, z))
-    planar = ax * by - ay * bx
-    pair &= planar > 0
-    if not pair.any():
-        return area
-    cx, cy, cz = ay * bz - az * by, az * bx - ax * bz, planar
-    lifted = np.sqrt(cx * cx + cy * cy + cz * cz)
-    one = np.ones_like(planar)
-    zero = np.zeros_like(planar)
-    change = np.where(pair, _voronoi_corners(ax, ay, az, bx, by, bz, np.where(pair, lifted, one))
-                      - _voronoi_corners(ax, ay, zero, bx, by, zero, np.where(pair, planar, one)),
-                      0.0)
-    new = area + change.sum(axis=1)
-    return np.where(new > 0, new, area)
-
-
-def _cells_from_half_planes(x, y, z, neighbors, usable, squared, radius2, hull, cx, cy, first,
+def _cells_from_half_planes(x, y, neighbors, usable, squared, radius2, hull, cx, cy, first,
                             clipped=False):
     """The cells of :func:`_local_voronoi`, with the hull half-planes given.
 
@@ -563,8 +514,6 @@ def _cells_from_half_planes(x, y, z, neighbors, usable, squared, radius2, hull, 
         [np.where(usable, 1.0 / np.sqrt(np.where(usable, squared, 1.0)), 0.0),
          np.zeros(hx.shape), np.zeros((n_points, 4))], axis=1)
     label = np.concatenate([neighbors, np.full(hx.shape, -1), np.full((n_points, 4), -2)], axis=1)
-    column = np.concatenate([np.broadcast_to(np.arange(n_neighbors), x.shape),
-                             np.full(hx.shape, -1), np.full((n_points, 4), -1)], axis=1)
     offset = h - (nx * cx + ny * cy)
     outside = np.flatnonzero(np.any(kept & ~(offset > 0), axis=1))
     if outside.size:
@@ -575,13 +524,13 @@ def _cells_from_half_planes(x, y, z, neighbors, usable, squared, radius2, hull, 
         offset[outside] = h[outside]
     with np.errstate(divide="ignore"):
         scale = np.where(kept, 1.0 / np.where(kept, offset, 1.0), 0.0)
-    ax, ay, label, inverse_distance, column = _sort_by_angle(
-        scale * nx, scale * ny, kept, (label, inverse_distance, column)
+    ax, ay, label, inverse_distance = _sort_by_angle(
+        scale * nx, scale * ny, kept, (label, inverse_distance)
     )
     count = kept.sum(axis=1)
-    arrays = (ax, ay, label, inverse_distance, column)
+    arrays = (ax, ay, label, inverse_distance)
     arrays, count = _prune(arrays, count, _same_ray)
-    (ax, ay, label, inverse_distance, column), count = _prune(arrays, count, _not_convex)
+    (ax, ay, label, inverse_distance), count = _prune(arrays, count, _not_convex)
 
     # Vertex k of the cell is where the lines of hull points k and k + 1 meet.
     valid = np.arange(ax.shape[1]) < count[:, None]
@@ -597,7 +546,6 @@ def _cells_from_half_planes(x, y, z, neighbors, usable, squared, radius2, hull, 
     vy = np.where(valid, (ax - bx) / det, 0.0)
     ux, uy = _shift(vx, count, -1), _shift(vy, count, -1)
     area = 0.5 * np.sum(np.where(valid, ux * vy - uy * vx, 0.0), axis=1)
-    area = _lifted_area(area, x, y, z, column, count, valid)
     shared = valid & (label >= 0)
     # Edge of hull point k runs from vertex k - 1 to vertex k.
     weight = np.hypot(vx - ux, vy - uy)[shared] * inverse_distance[shared]
@@ -700,15 +648,7 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        neighbours, which bound it where a closed surface is sparse; if it
        then reaches past its 8th neighbour, into a hole that the larger hull
        spans, it is clipped to the hull of its nearest ``n_neighbors``.
-    3. The mass of ``p_i`` is the cell's area, its parts taken on the
-       surface: the part of the cell in a triangle ``(p_i, p_j, p_k)`` of
-       the Delaunay triangulation of the neighbourhood is the Voronoi part
-       of ``p_i`` in that triangle, and it is taken in the triangle through
-       the points themselves rather than in its projection, ``(|p_i p_k|^2
-       cot(angle at p_j) + |p_i p_j|^2 cot(angle at p_k)) / 8``. The masses
-       are then the Voronoi areas of a mesh through the points (of an
-       icosphere's vertices, its mesh's masses), and on a plane the cell
-       areas. The weight is
+    3. The mass of ``p_i`` is the cell's area, and
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
        the neighbourhood.
@@ -729,10 +669,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     masses sum to 0.989 (2000 points) and 0.993 (8000 points), and the first
     15 nonzero Neumann eigenvalues ``pi**2 (i**2 + j**2)`` are within 1.0%
     and 0.8%, mean relative error. A part of a closed surface thinner than
-    the neighbourhood keeps its area, as its cells' parts are taken on the
-    surface: on a torus of tube radius 0.1 (ring radius 2) sampled by 6000
-    random points, about 17 around the tube, the masses sum to 0.994 of the
-    area.
+    the neighbourhood is flattened by the projection to the tangent plane
+    and its cells lose some area: on a torus of tube radius 0.1 (ring radius
+    2) sampled by 6000 random points, about 17 around the tube, the masses
+    sum to 0.963 of the area.
 
     Several poses, ``(n_poses, n_points, 3)``, are taken to be near-isometric
     (the surface bends but does not stretch much, as an animal's skin from
@@ -1007,7 +947,7 @@ def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):
         ignored = _off_surface(x, y, z, Q[block] - Q[own, None, :], frames[block, :, 0],
                                stretched[start : start + _BLOCK])
         area, r, c, w, cut = _local_voronoi(
-            x, y, block, first=names[own], ignored=ignored, n_near=n_near, z=z
+            x, y, block, first=names[own], ignored=ignored, n_near=n_near
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut

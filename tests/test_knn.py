@@ -7,7 +7,7 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
 from scipy.spatial import ConvexHull, Delaunay, Voronoi
-from conftest import assert_valid_laplacian, fuzz, icosphere, random_positions
+from conftest import assert_valid_laplacian, fuzz, random_positions
 from test_cotangent import sphere_spectrum_error
 
 from skrpca import Laplacian, RegularizedPCA, cotangent_laplacian, knn_laplacian
@@ -185,24 +185,12 @@ def test_tangent_plane_comes_from_the_nearest_neighbours():
     np.testing.assert_array_equal(np.flatnonzero(row < 0), np.flatnonzero(np.abs(distance - 1) < 1e-9))
 
 
-@pytest.mark.parametrize("level", [2, 3])
-def test_masses_of_a_mesh_through_the_points_are_its_voronoi_areas(level):
-    # The local Delaunay triangles of an icosphere's vertices are its faces:
-    # each cell's parts are the Voronoi parts of those triangles in space,
-    # so the masses are the mesh's (its triangles are all acute). In the
-    # tangent plane they would be up to 0.8% smaller.
-    V, F = icosphere(level)
-    lap = knn_laplacian(V)
-    np.testing.assert_allclose(lap.mass, cotangent_laplacian((V, F)).mass, rtol=1e-12)
-
-
 def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
     # Rings of 36 points on the unit cylinder, 1 apart: a point's 10 nearest
     # neighbours are all in its ring, whose plane is across the tube; its 30
     # nearest reach the rings beside it. The tangent plane is that of all 30,
-    # along the tube, and each cell's area that of the mesh through the
-    # points: the rectangle of the chord 2 sin(5 degrees) between ring
-    # neighbours and the ring spacing 1.
+    # along the tube, and each cell the rectangle between the bisectors:
+    # sin(10 degrees) wide (the projected ring neighbours) and 1 high.
     n_around, n_rings = 36, 12
     angle = 2 * np.pi * np.arange(n_around) / n_around
     P = np.array([[np.cos(t), np.sin(t), float(r)] for r in range(n_rings) for t in angle])
@@ -211,7 +199,7 @@ def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
     lap = knn_laplacian(P)
     assert lap.n_connected_components == 1
     inner = lap.mass.reshape(n_rings, n_around)[3:-3]
-    np.testing.assert_allclose(inner, 2 * np.sin(np.pi / n_around), rtol=1e-9)
+    np.testing.assert_allclose(inner, np.sin(2 * np.pi / n_around), rtol=1e-3)
 
 
 @pytest.mark.parametrize("n_neighbors", [8, 30, 60])
@@ -318,9 +306,7 @@ def test_thin_double_sheet_ignores_the_point_across():
     lap = knn_laplacian(P, n_neighbors=16)
     assert np.all(np.isfinite(lap.stiffness.data)) and np.all(lap.mass > 0)
     center = 3 * 8 + 3
-    # Neighbours of the other sheet, 1e-4 above, lift the cell's triangles:
-    # their areas grow by about (1e-4)^2.
-    np.testing.assert_allclose(lap.mass[center], 1.0, rtol=1e-7)
+    np.testing.assert_allclose(lap.mass[center], 1.0, rtol=1e-9)
 
 
 # --- invalid input ------------------------------------------------------------
