@@ -176,6 +176,104 @@ def _ritz_check_due(stop, next_check, n_components, block):
 
 def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_state=None,
                   block=None, capacity=None, verbose=0):
+    """Leading eigenpairs by block Lanczos with full reorthogonalization,
+    checked for pairs the Krylov space missed.
+
+    A Krylov space from a block of ``b`` columns holds at most ``b``
+    directions of an eigenspace (in exact arithmetic), so an eigenvalue of
+    multiplicity above ``b`` (on a symmetric shape: a round sphere, two equal
+    parts) would lose its other directions, with every residual small. After
+    each solve :func:`_missed_pair` runs a few Lanczos steps on the operator
+    with the pairs found removed, from a fresh random block: a Ritz value
+    above the smallest pair found proves a missed pair, and the solve starts
+    again with blocks twice as wide. Returns None where :func:`_lanczos` does,
+    or where blocks of ``_MAX_BLOCK`` columns still miss a pair.
+
+    Same parameters and returns as :func:`_lanczos`.
+    """
+    block = lanczos_block(n_components) if block is None else block
+    while True:
+        result = _lanczos(laplacian, G, t, n_components, forced, tol=tol,
+                          random_state=random_state, block=block, capacity=capacity,
+                          verbose=verbose)
+        if result is None or n_components == 1 or not _missed_pair(
+                laplacian, G, t, forced, *result, block, random_state, verbose):
+            return result
+        if 2 * block > _MAX_BLOCK:
+            return None
+        block *= 2
+        if verbose >= 2:
+            print(f"[Lanczos] a pair was missed: again with {block}-column blocks", flush=True)
+
+
+# After a solve, this many Lanczos steps look for a missed pair. On a round sphere of
+# 2,562 vertices (10 to 100 pairs, mu from 1e-3 to 1) 3 steps found every missed pair,
+# 1 or 2 steps not all.
+_PROBE_STEPS = 6
+# The widest block tried for an eigenvalue of high multiplicity.
+_MAX_BLOCK = 64
+
+
+def _missed_pair(laplacian, G, t, forced, theta, Z, block, random_state, verbose):
+    """Whether ``M`` has a direction orthogonal to the Ritz vectors ``Z`` whose
+    Rayleigh quotient passes the smallest Ritz value ``theta[-1]`` (beyond
+    rounding): then ``Z`` misses a leading pair. Found with high probability
+    by :func:`_complement_top`, not with certainty.
+    """
+    rng = np.random.default_rng(random_state.randint(np.iinfo(np.int32).max))
+    top = _complement_top(laplacian, G, t, forced, Z, block, rng)
+    if verbose >= 2:
+        print(f"[Lanczos] check for missed pairs: largest Rayleigh quotient off the "
+              f"{len(theta)} pairs {top:.6g}, smallest pair {theta[-1]:.6g}", flush=True)
+    return top > theta[-1] + _allowed_residuals(theta, 1e-10)[-1]
+
+
+def _complement_top(laplacian, G, t, forced, deflate, block, rng):
+    """The largest Rayleigh quotient of ``M`` found on the complement of the
+    orthonormal columns ``deflate`` (and of ``forced``) by ``_PROBE_STEPS``
+    steps of block Lanczos (``block`` columns, at least 4) from a random
+    block: a lower bound of the largest eigenvalue of ``M`` there, and near it
+    where that eigenvalue stands apart; 0 if the complement is empty.
+    """
+    n_vertices = deflate.shape[0]
+    n_forced = 0 if forced is None else forced.shape[1]
+    room = n_vertices - n_forced - deflate.shape[1]
+    block = min(max(block, LANCZOS_BLOCK), room)
+    if block <= 0:
+        return 0.0
+    operator = _BlockOperator(laplacian, G, t, forced, block)
+    scratch = operator.scratch
+    steps = max(1, min(_PROBE_STEPS, room // block))
+    V = np.zeros((n_vertices, steps * block), order="F")
+    T = np.zeros((steps * block, steps * block))
+    with one_blas_pool("numpy"):
+        Q = rng.standard_normal((n_vertices, block))
+        for _ in range(2):
+            Q = project_out(deflate, project_out(forced, Q))
+        V[:, :block] = np.linalg.qr(Q)[0]
+        start, stop, previous = 0, block, 0
+        scale = np.finfo(float).tiny
+        while True:
+            W = operator(V[:, start:stop])
+            for _ in range(2):
+                remove_span(deflate, W, scratch)
+            coefficients = _orthogonalize(W, V, previous, stop, scratch)
+            T[:stop, start:stop] = coefficients
+            scale = max(scale, np.abs(coefficients).max())
+            if stop == V.shape[1]:
+                break
+            Q, R = np.linalg.qr(W)
+            if np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
+                break  # the complement is exhausted
+            V[:, stop:stop + block] = Q
+            T[stop:stop + block, start:stop] = R
+            previous, start, stop = start, stop, stop + block
+    T = T[:stop, :stop]
+    return float(np.linalg.eigvalsh(0.5 * (T + T.T))[-1])
+
+
+def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_state=None,
+             block=None, capacity=None, verbose=0):
     """Leading eigenpairs by block Lanczos with full reorthogonalization.
 
     The basis ``B`` grows by blocks of ``block`` columns, each the operator
@@ -408,8 +506,11 @@ class KrylovBasis:
     basis' size. Each is accepted only if a bound on its true residual,
     ``||M x - theta x|| <= ||H y - theta y|| + t ||E c|| + ||G_out|| ||C^T c||``,
     meets the tolerance: ``E = L^+ B - B H_L`` is formed exactly for the last
-    block and bounded by the parts each earlier step dropped for the others,
-    ``G_out`` is the part of the data outside the basis and ``C = B^T G``.
+    block, and for each earlier block ``i`` its Frobenius norm enters as
+    ``||E_i|| ||c_i||`` (formed when the block after it is added: the
+    rounding the recurrence leaves, what the orthogonalization and the
+    rank-revealing QR removed); ``G_out`` is the part of the data outside
+    the basis and ``C = B^T G``.
 
     Parameters
     ----------
@@ -442,9 +543,10 @@ class KrylovBasis:
         self.LB = np.zeros((n_vertices, self.capacity), order="F")
         self.HL = np.zeros((0, 0))
         self.blocks = []  # (start, stop) of each block
-        self.dropped = 0.0  # sum of the Frobenius norms of what the steps dropped
+        self.block_errors = []  # ||E_i||_F of each block but the last
         self.exhausted = False
         self._last_error = None
+        self._complement = None  # (basis size, what misses_pair found beside it)
         if laplacian._lambda_1() is not None:
             laplacian._factor()
         with one_blas_pool("numpy"):
@@ -475,24 +577,34 @@ class KrylovBasis:
         # L^+ (last block) is, in exact arithmetic, orthogonal to every block but the
         # last two (the block three-term recurrence): those first, then the whole basis.
         previous = self.blocks[-2][0] if len(self.blocks) > 1 else p
-        _orthogonalize(W, self.B, previous, p, np.empty_like(W))
+        scratch = np.empty_like(W)
+        _orthogonalize(W, self.B, previous, p, scratch)
+        if self.null is not None:
+            # Rounding would otherwise carry the constants into the basis, where the
+            # solves (which take it to be orthogonal to them) magnify them.
+            remove_span(self.null, W, scratch)
         Q, R, _ = scipy.linalg.qr(W, mode="economic", pivoting=True)
         Q = Q[:, np.abs(np.diag(R)) > _DROP_RTOL * scale]
         width = Q.shape[1]
         if width == 0 or p + width > self.capacity:
             self.exhausted = True
             return
-        self.dropped += float(np.linalg.norm(W - Q @ (Q.T @ W)))
         LQ = apply_pinv(self.laplacian, Q, orthogonal=self.null is not None)
         last = self.blocks[-1] if self.blocks else (p, p)
-        # B^T L^+ Q = (L^+ B)^T Q couples only with the last block; what the other
-        # blocks would couple with was dropped by earlier steps and is bounded by it.
+        # B^T L^+ Q = (L^+ B)^T Q couples only with the last block, in exact
+        # arithmetic; what it leaves elsewhere enters the last block's E below.
         cross = np.zeros((p, width))
         cross[last[0]:last[1]] = self.LB[:, last[0]:last[1]].T @ Q
         corner = Q.T @ LQ
         self.HL = np.block([[self.HL, cross], [cross.T, 0.5 * (corner + corner.T)]])
         self.B[:, p:p + width] = Q
         self.LB[:, p:p + width] = LQ
+        if self.blocks:
+            # The last block's column of H_L is complete: its E, exactly.
+            lo = self.blocks[-2][0] if len(self.blocks) > 1 else last[0]
+            E = (self.LB[:, last[0]:last[1]]
+                 - self.B[:, lo:p + width] @ self.HL[lo:p + width, last[0]:last[1]])
+            self.block_errors.append(float(np.linalg.norm(E)))
         self.blocks.append((p, p + width))
         self._last_error = None
 
@@ -571,8 +683,9 @@ class KrylovBasis:
         coefficients = Y if Z is None else Z @ Y
         bound = np.linalg.norm(H @ Y - Y * theta, axis=0)
         start, stop = self.blocks[-1]
-        error = (np.linalg.norm(self._last_block_error() @ coefficients[start:stop], axis=0)
-                 + 2 * self.dropped * np.abs(coefficients[:start]).sum(axis=0))
+        error = np.linalg.norm(self._last_block_error() @ coefficients[start:stop], axis=0)
+        for (lo, hi), block_error in zip(self.blocks, self.block_errors):
+            error += block_error * np.linalg.norm(coefficients[lo:hi], axis=0)
         bound += t * error
         if outside:
             bound += outside * np.linalg.norm(C.T @ coefficients, axis=0)
@@ -583,6 +696,25 @@ class KrylovBasis:
         if np.all(bound <= allowed):
             return theta, coefficients
         return None
+
+    def misses_pair(self, t, theta):
+        """Whether a problem's Ritz values ``theta`` (of weight ``t``) miss a pair.
+
+        On the complement of the basis every problem's operator is at least
+        ``t L^+`` there (its data lie inside, or add ``G_out G_out^T``), so a
+        Rayleigh quotient of ``L^+`` found there above ``theta[-1] / t``
+        proves an eigenvalue the basis missed: one of a multiplicity above
+        the random columns' count (a symmetric shape). The quotient is found
+        by :func:`_complement_top` once per basis size.
+        """
+        if t <= 0:
+            return False
+        if self._complement is None or self._complement[0] != self.size:
+            top = _complement_top(self.laplacian, None, 1.0, self.null,
+                                  self.B[:, :self.size], LANCZOS_BLOCK,
+                                  np.random.default_rng(self.size))
+            self._complement = (self.size, top)
+        return t * self._complement[1] > theta[-1] + _allowed_residuals(theta, 1e-10)[-1]
 
     def solve(self, G, t, n_components, forced=None, tol=0.0, *, dense=True):
         """Ritz pairs of one problem, growing the basis as needed; None if it cannot.
@@ -599,6 +731,8 @@ class KrylovBasis:
                 result = self.ritz(G, t, n_components, forced, tol)
             if result is not None:
                 values, coefficients = result
+                if self.misses_pair(t, values):
+                    return None
                 vectors = InBasis(self, coefficients)
                 return values, (vectors.dense() if dense else vectors)
             if self.exhausted:

@@ -11,6 +11,7 @@ from sklearn.decomposition import PCA
 
 from skrpca import _solvers
 from skrpca import Laplacian, RegularizedPCA, generalization_score, path_laplacian
+from skrpca.datasets import make_icosphere
 
 
 # --- an independent reference, in the generalized (p) frame -------------------------
@@ -772,3 +773,18 @@ def test_a_fitted_model_survives_joblib(tmp_path, mesh_problem):
     loaded = joblib.load(tmp_path / "model.joblib")
     np.testing.assert_array_equal(loaded.transform(X), model.transform(X))
     np.testing.assert_array_equal(loaded.score_samples(X), model.score_samples(X))
+
+
+def test_default_solver_on_a_round_sphere_matches_dense():
+    # Past 1000 vertices "auto" is block Lanczos; the sphere's repeated eigenvalues are
+    # where a Krylov space from a narrow block falls short without its check.
+    V, F = make_icosphere(4)
+    laplacian = igl_laplacian(V, F)
+    X = np.vstack([V.T * (1 + 0.1 * i) for i in range(3)])
+    dense = RegularizedPCA(10, laplacian=laplacian, solver="dense").fit(X)
+    model = RegularizedPCA(10, laplacian=laplacian).fit(X)
+    assert model.solver_ == "lanczos"
+    np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
+                               rtol=1e-10)
+    np.testing.assert_allclose(model.inverse_transform(model.transform(X)),
+                               dense.inverse_transform(dense.transform(X)), atol=1e-9)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 import scipy.linalg
-from conftest import igl_laplacian, sphere_poses
+from conftest import bumpy, icosphere, igl_laplacian, sphere_poses
 from sklearn.utils import check_random_state
 
 from skrpca import ConvergenceError, Laplacian, RegularizedPCA, path_laplacian
@@ -131,6 +131,43 @@ def test_lanczos_reaches_the_modes_symmetric_data_miss():
     assert_eigenpairs(M, values, vectors, leading(M, 8, null))
 
 
+@pytest.fixture(scope="module")
+def round_sphere():
+    """A round icosphere of 642 vertices: eigenvalues of multiplicity 3, 5 and 7 (4 + 3)."""
+    return igl_laplacian(*icosphere(3))
+
+
+@pytest.mark.parametrize("t", [1e-3, 1.0])
+def test_lanczos_finds_every_copy_of_a_repeated_eigenvalue(round_sphere, t):
+    # One vector at a time (the block width for 10 pairs) spans one direction of each
+    # eigenspace the data leave repeated; the check for missed pairs brings in the others.
+    V, _ = icosphere(3)
+    X = np.vstack([V.T * (1 + 0.1 * i) for i in range(3)])
+    G = (X * np.sqrt(round_sphere.mass)).T / np.sqrt(len(X) - 1)
+    null = round_sphere._null_basis()
+    M = dense_operator(round_sphere, G, t, null)
+    reference = leading(M, 10, null)
+    assert np.sum(np.isclose(reference, reference[3], rtol=1e-9)) == 5
+    values, vectors = _solvers.solve_lanczos(round_sphere, G, t, 10, null,
+                                             random_state=np.random.RandomState(0))
+    assert_eigenpairs(M, values, vectors, reference)
+
+
+def test_missed_pair_check_finds_a_left_out_copy(round_sphere):
+    null = round_sphere._null_basis()
+    M = dense_operator(round_sphere, None, 1.0, null)
+    basis = scipy.linalg.qr(null, mode="full")[0][:, null.shape[1]:]
+    values, vectors = np.linalg.eigh(basis.T @ M @ basis)
+    values, vectors = values[::-1][:9], (basis @ vectors)[:, ::-1][:, :9]
+    rng = np.random.RandomState(1)
+    # The leading 8 pairs (the first 3 and 5 copies) and one of the 7 copies that follow.
+    assert not _solvers._missed_pair(round_sphere, None, 1.0, null, values, vectors, 1, rng, 0)
+    # Without the second of the leading 3 copies, the 8 others are not the leading 8.
+    kept = np.delete(np.arange(9), 1)
+    assert _solvers._missed_pair(round_sphere, None, 1.0, null, values[kept],
+                                 vectors[:, kept], 1, rng, 0)
+
+
 def test_arpack_rejects_too_many_components(problem):
     laplacian, G = problem
     with pytest.raises(ValueError, match="solver='arpack' needs n_components <"):
@@ -193,6 +230,41 @@ def test_one_krylov_basis_serves_every_t_and_every_fold(sphere_problem, constant
             np.testing.assert_allclose(selected, values, rtol=1e-12, atol=1e-13 * values[0])
             np.testing.assert_allclose(np.abs(np.sum(in_basis.dense() * vectors, axis=0)), 1,
                                        atol=1e-8)
+
+
+@pytest.mark.parametrize("round_", [True, False])
+def test_krylov_residual_bound_holds_over_many_blocks(round_):
+    # Many blocks on a 2,562-vertex sphere: the rounding each step leaves behind
+    # (and any drift of the basis into the constants) must be inside the bound.
+    V, F = icosphere(4)
+    V = V if round_ else bumpy(V)
+    laplacian = igl_laplacian(V, F)
+    X = np.vstack([V.T * (1 + 0.1 * i) for i in range(3)])
+    null = laplacian._null_basis()
+    t = 1.0
+    G = ((X - X.mean(axis=0)) * np.sqrt(laplacian.mass)).T / np.sqrt(len(X) - 1)
+    basis = krylov_basis(laplacian, G, constants=True,
+                         capacity=_solvers.krylov_capacity(laplacian.n_vertices, 100))
+    values, vectors = basis.solve(G, t, 100)
+    M = dense_operator(laplacian, G, t, null)
+    residual = np.linalg.norm(M @ vectors - vectors * values, axis=0)
+    assert np.all(residual <= 1e-10 * values + 1e-13 * values[0])
+    assert_eigenpairs(M, values, vectors, leading(M, 100, null))
+
+
+def test_krylov_gives_up_on_a_pair_its_random_columns_miss(round_sphere):
+    # One random column, data on the first eigenspace only: the Krylov space holds
+    # one direction of each later eigenspace, and the check for missed pairs sees it.
+    V, _ = icosphere(3)
+    X = np.vstack([V.T * (1 + 0.1 * i) for i in range(3)])
+    G = ((X - X.mean(axis=0)) * np.sqrt(round_sphere.mass)).T / np.sqrt(len(X) - 1)
+    null = round_sphere._null_basis()
+    reference = leading(dense_operator(round_sphere, G, 1.0, null), 20, null)
+    basis = krylov_basis(round_sphere, G, constants=True, n_random=1)
+    assert basis.solve(G, 1.0, 20) is None
+    # With the default random columns every pair is there.
+    values, _ = krylov_basis(round_sphere, G, constants=True).solve(G, 1.0, 20)
+    np.testing.assert_allclose(values, reference, rtol=1e-10)
 
 
 def test_krylov_removes_a_forced_data_span(sphere_problem):
