@@ -159,7 +159,8 @@ def run_stages(level, n_components, n_samples):
     row = {"n": n, "fit": fit, "factorization": seconds(r"\] factorization"),
            "lambda_1": seconds(r"\] lambda_1"), "eigen solve": seconds(r"eigen solve"),
            "vectors": vectors, "operator": float(found.group(3)),
-           "orthogonalization": float(found.group(4)), "ritz": float(found.group(5))}
+           "orthogonalization": float(found.group(4)), "ritz": float(found.group(5)),
+           "check": float(re.search(r"check for missed pairs:.*; ([0-9.]+) s", log).group(1))}
 
     # The pieces alone: a sparse solve of one block's right-hand sides, a single one, and
     # one orthogonalization of a block against a basis as wide as the final one's mean.
@@ -211,7 +212,8 @@ def print_stages(args):
     print(f"Where a first fit's time goes: RegularizedPCA(n_components={args.n_components}, "
           f"mu=1), {args.n_samples} samples, bumpy icospheres; seconds")
     header = ("       n | factorization | lambda_1 | eigen solve: operator | orthogonalization "
-              "| Ritz checks | rest | fit | vectors | floor | block solve | single solve")
+              "| Ritz checks | missed-pair check | rest | fit | vectors | floor | block solve "
+              "| single solve")
     print(header)
     print("-" * len(header))
     for level in args.levels:
@@ -220,10 +222,11 @@ def print_stages(args):
             print(f"{10 * 4**level + 2:>8} | -")
             continue
         rest = r["fit"] - r["factorization"] - r["lambda_1"] - r["eigen solve"]
-        eigen_other = r["eigen solve"] - r["operator"] - r["orthogonalization"] - r["ritz"]
+        eigen_other = (r["eigen solve"] - r["operator"] - r["orthogonalization"] - r["ritz"]
+                       - r["check"])
         print(f"{r['n']:>8} | {r['factorization']:>13.2f} | {r['lambda_1']:>8.2f} | "
               f"{r['operator']:>21.2f} | {r['orthogonalization']:>17.2f} | {r['ritz']:>11.2f} | "
-              f"{rest + eigen_other:>4.2f} | {r['fit']:>5.2f} | {r['vectors']:>7} | "
+              f"{r['check']:>17.2f} | {rest + eigen_other:>4.2f} | {r['fit']:>5.2f} | {r['vectors']:>7} | "
               f"{r['floor']:>5.2f} | {1e3 * r['block solve']:>8.1f} ms | "
               f"{1e3 * r['single solve']:>9.1f} ms", flush=True)
     print("floor: the eigen solve's blocks times (one sparse solve of a block + one "

@@ -220,11 +220,13 @@ def _missed_pair(laplacian, G, t, forced, theta, Z, block, random_state, verbose
     rounding): then ``Z`` misses a leading pair. Found with high probability
     by :func:`_complement_top`, not with certainty.
     """
+    tic = time.perf_counter()
     rng = np.random.default_rng(random_state.randint(np.iinfo(np.int32).max))
     top = _complement_top(laplacian, G, t, forced, Z, block, rng)
     if verbose >= 2:
         print(f"[Lanczos] check for missed pairs: largest Rayleigh quotient off the "
-              f"{len(theta)} pairs {top:.6g}, smallest pair {theta[-1]:.6g}", flush=True)
+              f"{len(theta)} pairs {top:.6g}, smallest pair {theta[-1]:.6g}; "
+              f"{time.perf_counter() - tic:.2f} s", flush=True)
     return top > theta[-1] + _allowed_residuals(theta, 1e-10)[-1]
 
 
@@ -255,7 +257,9 @@ def _complement_top(laplacian, G, t, forced, deflate, block, rng):
         scale = np.finfo(float).tiny
         while True:
             W = operator(V[:, start:stop])
-            for _ in range(2):
+            before = np.linalg.norm(W)
+            remove_span(deflate, W, scratch)
+            if np.linalg.norm(W) < 0.5 * before:  # much was in range(deflate): again
                 remove_span(deflate, W, scratch)
             coefficients = _orthogonalize(W, V, previous, stop, scratch)
             T[:stop, start:stop] = coefficients
