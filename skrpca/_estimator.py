@@ -110,8 +110,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           pair is accepted only if a bound on its true residual meets
           ``tol * sigma + 1e-13 * sigma_max`` (``tol=0`` meaning
           ``1e-12``); ARPACK takes over if that fails within
-          ``max(6 n_components, n_components + 40 * block)`` vectors.
-          Memory ``O(nnz(factor) + n_features * 3 n_components)``; the
+          ``max(6 n_components, n_components + 40 * block)`` vectors. A few
+          steps from a fresh random block then look for a pair the Krylov
+          space missed (an eigenvalue repeated more often than the block is
+          wide, as on a round sphere); if one is found, the solve starts
+          again with blocks twice as wide. Memory ``O(nnz(factor) + n_features * 3 n_components)``; the
           pseudo-inverse is never formed.
         - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the same
           operator, one single-vector solve per iteration.

@@ -207,8 +207,8 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
 
 
 # After a solve, this many Lanczos steps look for a missed pair. On a round sphere of
-# 2,562 vertices (10 to 100 pairs, mu from 1e-3 to 1) 3 steps found every missed pair,
-# 1 or 2 steps not all.
+# 2,562 vertices (120 fits: 8 to 70 pairs, mu from 1e-3 to 1, four seeds) 6 steps found
+# every missed pair; 5 steps left 6 of them, 3 or 4 steps 12, all close to the last pair.
 _PROBE_STEPS = 6
 # The widest block tried for an eigenvalue of high multiplicity.
 _MAX_BLOCK = 64
@@ -249,9 +249,7 @@ def _complement_top(laplacian, G, t, forced, deflate, block, rng):
     V = np.zeros((n_vertices, steps * block), order="F")
     T = np.zeros((steps * block, steps * block))
     with one_blas_pool("numpy"):
-        Q = rng.standard_normal((n_vertices, block))
-        for _ in range(2):
-            Q = project_out(deflate, project_out(forced, Q))
+        Q = project_out(deflate, project_out(forced, rng.standard_normal((n_vertices, block))))
         V[:, :block] = np.linalg.qr(Q)[0]
         start, stop, previous = 0, block, 0
         scale = np.finfo(float).tiny
@@ -266,10 +264,9 @@ def _complement_top(laplacian, G, t, forced, deflate, block, rng):
             scale = max(scale, np.abs(coefficients).max())
             if stop == V.shape[1]:
                 break
-            Q, R = np.linalg.qr(W)
-            if np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
+            R = _cholesky_qr(W, V[:, stop:stop + block], scratch)
+            if R is None or np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
                 break  # the complement is exhausted
-            V[:, stop:stop + block] = Q
             T[stop:stop + block, start:stop] = R
             previous, start, stop = start, stop, stop + block
     T = T[:stop, :stop]
