@@ -114,7 +114,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
           steps from a fresh random block then look for a pair the Krylov
           space missed (an eigenvalue repeated more often than the block is
           wide, as on a round sphere); if one is found, the solve starts
-          again with blocks twice as wide. Memory ``O(nnz(factor) + n_features * 3 n_components)``; the
+          again with blocks twice as wide. Memory
+          ``O(nnz(factor) + n_features * 3 n_components)``; the
           pseudo-inverse is never formed.
         - ``"arpack"``: implicitly restarted Lanczos (ARPACK) on the same
           operator, one single-vector solve per iteration.

@@ -208,7 +208,8 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
 
 # After a solve, this many Lanczos steps look for a missed pair. On a round sphere of
 # 2,562 vertices (120 fits: 8 to 70 pairs, mu from 1e-3 to 1, four seeds) 6 steps found
-# every missed pair; 5 steps left 6 of them, 3 or 4 steps 12, all close to the last pair.
+# every missed pair; of the 60 fits of 8 to 40 pairs, 5 steps left 6 wrong and 3 or 4
+# steps 12, all by pairs close to the last one.
 _PROBE_STEPS = 6
 # The widest block tried for an eigenvalue of high multiplicity.
 _MAX_BLOCK = 64
