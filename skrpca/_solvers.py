@@ -228,7 +228,13 @@ def _missed_pair(laplacian, G, t, forced, theta, Z, block, random_state, verbose
         print(f"[Lanczos] check for missed pairs: largest Rayleigh quotient off the "
               f"{len(theta)} pairs {top:.6g}, smallest pair {theta[-1]:.6g}; "
               f"{time.perf_counter() - tic:.2f} s", flush=True)
-    return top > theta[-1] + _allowed_residuals(theta, 1e-10)[-1]
+    return _passes_last(top, theta)
+
+
+def _passes_last(quotient, theta):
+    """Whether a Rayleigh quotient found off the Ritz pairs ``theta`` passes the
+    smallest of them beyond rounding: a proof that a leading pair was missed."""
+    return quotient > theta[-1] + _allowed_residuals(theta, 1e-10)[-1]
 
 
 def _complement_top(laplacian, G, t, forced, deflate, block, rng):
@@ -256,10 +262,7 @@ def _complement_top(laplacian, G, t, forced, deflate, block, rng):
         scale = np.finfo(float).tiny
         while True:
             W = operator(V[:, start:stop])
-            before = np.linalg.norm(W)
-            remove_span(deflate, W, scratch)
-            if np.linalg.norm(W) < 0.5 * before:  # much was in range(deflate): again
-                remove_span(deflate, W, scratch)
+            _orthogonalize(W, deflate, deflate.shape[1], deflate.shape[1], scratch)
             coefficients = _orthogonalize(W, V, previous, stop, scratch)
             T[:stop, start:stop] = coefficients
             scale = max(scale, np.abs(coefficients).max())
@@ -603,9 +606,7 @@ class KrylovBasis:
         self.LB[:, p:p + width] = LQ
         if self.blocks:
             # The last block's column of H_L is complete: its E, exactly.
-            lo = self.blocks[-2][0] if len(self.blocks) > 1 else last[0]
-            E = (self.LB[:, last[0]:last[1]]
-                 - self.B[:, lo:p + width] @ self.HL[lo:p + width, last[0]:last[1]])
+            E = self._recurrence_error(len(self.blocks) - 1, p + width)
             self.block_errors.append(float(np.linalg.norm(E)))
         self.blocks.append((p, p + width))
         self._last_error = None
@@ -619,12 +620,17 @@ class KrylovBasis:
                 start, stop = self.blocks[-1]
                 self._append(self.LB[:, start:stop].copy())
 
+    def _recurrence_error(self, k, stop):
+        """``E`` on block ``k``: ``L^+ B_k`` less its coefficients in ``H_L`` on the
+        blocks from ``k - 1`` to column ``stop`` (where the recurrence puts them)."""
+        start, end = self.blocks[k]
+        lo = self.blocks[k - 1][0] if k > 0 else start
+        return self.LB[:, start:end] - self.B[:, lo:stop] @ self.HL[lo:stop, start:end]
+
     def _last_block_error(self):
         """``R`` of the QR of ``E`` on the last block: ``||E c|| = ||R c||`` there."""
         if self._last_error is None:
-            start, stop = self.blocks[-1]
-            lo = self.blocks[-2][0] if len(self.blocks) > 1 else start
-            E = self.LB[:, start:stop] - self.B[:, lo:stop] @ self.HL[lo:stop, start:stop]
+            E = self._recurrence_error(len(self.blocks) - 1, self.size)
             self._last_error = np.linalg.qr(E, mode="r")
         return self._last_error
 
@@ -716,7 +722,7 @@ class KrylovBasis:
                                   self.B[:, :self.size], LANCZOS_BLOCK,
                                   np.random.default_rng(self.size))
             self._complement = (self.size, top)
-        return t * self._complement[1] > theta[-1] + _allowed_residuals(theta, 1e-10)[-1]
+        return _passes_last(t * self._complement[1], theta)
 
     def solve(self, G, t, n_components, forced=None, tol=0.0, *, dense=True):
         """Ritz pairs of one problem, growing the basis as needed; None if it cannot.
