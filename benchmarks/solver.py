@@ -18,16 +18,20 @@ For bumpy icospheres of 10k, 40k, 160k and 650k vertices and 30 samples
   operator with an exact pseudo-inverse by a factor-once SuperLU solve;
 
 with the ratios of ``fit`` and ``refit`` against the SuperLU and the best LBO
-basis and each run's peak resident memory. ``--stages`` prints instead where a
-first fit's time goes (factorization, ``lambda_1``, the eigen solve's operator
-applications, orthogonalization and Ritz checks) beside the cost of its pieces
-measured alone. Every measurement runs in its own process (so peak memory is its own), with a
-time limit; ``-`` marks a run that did not finish within it.
+basis and each run's peak resident memory; ``--repeat N`` runs every
+measurement N times, interleaved, and keeps the fastest of each (timings on
+the development machine vary by 10% to 25% from run to run). ``--stages``
+prints instead where a first fit's time goes (factorization, ``lambda_1``,
+the eigen solve's operator applications, orthogonalization and Ritz checks)
+beside the cost of its pieces measured alone. Every measurement runs in its
+own process (so peak memory is its own), with a time limit; ``-`` marks a
+run that did not finish within it.
 
 Usage::
 
     python benchmarks/solver.py                      # all four sizes
     python benchmarks/solver.py --levels 5 6         # 10k and 40k only
+    python benchmarks/solver.py --levels 5 --repeat 5 --methods fit refit lbo_chol lbo_chol1
     python benchmarks/solver.py --stages --levels 5 7
     python benchmarks/solver.py --plot docs/images/solver_scaling.png
 """
@@ -138,7 +142,8 @@ def run_stages(level, n_components, n_samples):
 
     from skrpca import RegularizedPCA
     from skrpca._operators import one_blas_pool
-    from skrpca._solvers import _orthogonalize, lanczos_block
+    from skrpca._operators import remove_span
+    from skrpca._solvers import _MAX_LAG, lanczos_block
 
     laplacian, X = make_problem(level, n_samples)
     n = laplacian.n_vertices
@@ -153,17 +158,19 @@ def run_stages(level, n_components, n_samples):
     def seconds(pattern):
         return float(re.search(pattern + r".*?: ([0-9.]+) s", log).group(1))
 
-    found = re.search(r"\[Lanczos\] converged at (\d+) vectors in (\d+) blocks; operator "
-                      r"([0-9.]+) s, orthogonalization ([0-9.]+) s, Ritz checks ([0-9.]+) s", log)
+    found = re.search(r"\[Lanczos\] converged at (\d+) vectors in (\d+) blocks \(rounds of "
+                      r"blocks: ([^)]*)\); operator ([0-9.]+) s, orthogonalization ([0-9.]+) s, "
+                      r"Ritz checks ([0-9.]+) s", log)
     vectors, blocks = int(found.group(1)), int(found.group(2))
     row = {"n": n, "fit": fit, "factorization": seconds(r"\] factorization"),
            "lambda_1": seconds(r"\] lambda_1"), "eigen solve": seconds(r"eigen solve"),
-           "vectors": vectors, "operator": float(found.group(3)),
-           "orthogonalization": float(found.group(4)), "ritz": float(found.group(5)),
+           "vectors": vectors, "rounds": found.group(3), "operator": float(found.group(4)),
+           "orthogonalization": float(found.group(5)), "ritz": float(found.group(6)),
            "check": float(re.search(r"check for missed pairs:.*; ([0-9.]+) s", log).group(1))}
 
     # The pieces alone: a sparse solve of one block's right-hand sides, a single one, and
-    # one orthogonalization of a block against a basis as wide as the final one's mean.
+    # the pass of a round of the longest chains against a basis as wide as the final
+    # one's mean (its two products), per block.
     rng = np.random.default_rng(1)
 
     def best(function, repeat=3):
@@ -183,9 +190,10 @@ def run_stages(level, n_components, n_samples):
         row["single solve"] = best(lambda: factor.solve(single))
         half = max(2 * width, (vectors // 2) // width * width)
         basis = np.asfortranarray(np.linalg.qr(rng.standard_normal((n, half)))[0])
+        chain = np.asfortranarray(rng.standard_normal((n, width * (_MAX_LAG + 1))))
+        buffer = np.empty_like(chain)
         row["orthogonalization pass"] = best(
-            lambda: _orthogonalize(block.copy(), basis, half - 2 * width, half,
-                                   np.empty_like(block)))
+            lambda: remove_span(basis, chain, buffer)) / (_MAX_LAG + 1)
     row["floor"] = blocks * (row["block solve"] + row["orthogonalization pass"])
     return row
 
@@ -229,8 +237,8 @@ def print_stages(args):
               f"{r['check']:>17.2f} | {rest + eigen_other:>4.2f} | {r['fit']:>5.2f} | {r['vectors']:>7} | "
               f"{r['floor']:>5.2f} | {1e3 * r['block solve']:>8.1f} ms | "
               f"{1e3 * r['single solve']:>9.1f} ms", flush=True)
-    print("floor: the eigen solve's blocks times (one sparse solve of a block + one "
-          "orthogonalization pass against half the final basis), each measured alone")
+    print("floor: the eigen solve's blocks times (one sparse solve of a block + a quarter "
+          "of the pass of 4 blocks against half the final basis), each measured alone")
 
 
 def main():
@@ -239,6 +247,9 @@ def main():
     parser.add_argument("--n-components", type=int, default=100)
     parser.add_argument("--n-samples", type=int, default=30)
     parser.add_argument("--timeout", type=float, default=600.0)
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="run every measurement this many times, interleaved, and keep "
+                             "the fastest of each (peak memory: the largest)")
     parser.add_argument("--methods", nargs="+", default=METHODS, choices=METHODS)
     parser.add_argument("--stages", action="store_true",
                         help="print where a first fit's time goes instead")
@@ -265,14 +276,21 @@ def main():
               + " | fit/lbo | refit/lbo | fit/best | refit/best | alg1/lbo"
               + " | peak GiB (fit, lbo, best)")
     print(f"RegularizedPCA(n_components={args.n_components}, mu=1), {args.n_samples} samples, "
-          "bumpy icospheres; best = the faster CHOLMOD LBO basis")
+          "bumpy icospheres; best = the faster CHOLMOD LBO basis"
+          + (f"; fastest of {args.repeat} interleaved runs" if args.repeat > 1 else ""))
     print(header)
     print("-" * len(header))
     for level in args.levels:
         n = 10 * 4**level + 2
-        results = {m: measure(m, level, args) for m in args.methods}
+        runs = {m: [] for m in args.methods}
+        for _ in range(args.repeat):  # interleaved, so that a slow spell hits every method
+            for m in args.methods:
+                runs[m].append(measure(m, level, args))
+        results = {m: min((r for r in rs if r), key=lambda r: r["seconds"], default=None)
+                   for m, rs in runs.items()}
         seconds = {m: (r["seconds"] if r else None) for m, r in results.items()}
-        peaks = {m: (r["peak_gib"] if r else None) for m, r in results.items()}
+        peaks = {m: (max(r["peak_gib"] for r in rs if r) if results[m] else None)
+                 for m, rs in runs.items()}
         done = [m for m in lbo_methods if seconds[m] is not None]
         best = min(done, key=seconds.get) if done else None
         seconds["best"] = seconds[best] if best else None

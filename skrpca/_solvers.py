@@ -186,8 +186,11 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
     each solve :func:`_missed_pair` runs a few Lanczos steps on the operator
     with the pairs found removed, from a fresh random block: a Ritz value
     above the smallest pair found proves a missed pair, and the solve starts
-    again with blocks twice as wide. Returns None where :func:`_lanczos` does,
-    or where blocks of ``_MAX_BLOCK`` columns still miss a pair.
+    again with blocks twice as wide. So does a solve with blocks narrower
+    than ``LANCZOS_BLOCK`` that fills its basis unconverged (where rounding
+    brings in copies of a repeated eigenvalue one by one). Returns None where
+    :func:`_lanczos` does with wider blocks, or where blocks of
+    ``_MAX_BLOCK`` columns still miss a pair.
 
     Same parameters and returns as :func:`_lanczos`.
     """
@@ -196,14 +199,22 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
         result = _lanczos(laplacian, G, t, n_components, forced, tol=tol,
                           random_state=random_state, block=block, capacity=capacity,
                           verbose=verbose)
-        if result is None or n_components == 1 or not _missed_pair(
+        if result is None:
+            # Blocks narrower than LANCZOS_BLOCK fill their smaller basis unconverged
+            # where further copies of a repeated eigenvalue appear from rounding.
+            if block >= LANCZOS_BLOCK:
+                return None
+            reason = "not converged"
+        elif n_components == 1 or not _missed_pair(
                 laplacian, G, t, forced, *result, block, random_state, verbose):
             return result
+        else:
+            reason = "a pair was missed"
         if 2 * block > _MAX_BLOCK:
             return None
         block *= 2
         if verbose >= 2:
-            print(f"[Lanczos] a pair was missed: again with {block}-column blocks", flush=True)
+            print(f"[Lanczos] {reason}: again with {block}-column blocks", flush=True)
 
 
 # After a solve, this many Lanczos steps look for a missed pair. On a round sphere of
@@ -285,7 +296,11 @@ def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_stat
     applied to the last block (one sparse solve with ``block`` right-hand
     sides), orthogonalized against the last two blocks and then against the
     whole basis, once more where that removed much ("twice is enough"); no
-    restart. The computed coefficients ``H`` satisfy ``M B = B H + Q R E^T``
+    restart. The blocks come in rounds (:func:`_chained_round`): a chain of
+    up to ``_MAX_LAG + 1`` blocks, each the operator applied to the one
+    before after the local pass only, orthogonalized against the whole basis
+    in one pass; the lag adapts to how much orthogonality the chain loses.
+    The computed coefficients ``H`` satisfy ``M B = B H + Q R E^T``
     (``Q R`` the next block) to rounding, so a Ritz pair ``(theta, B y)`` of
     the symmetric part of ``H`` has the true residual
     ``||M B y - theta B y|| <= ||H y - theta y|| + ||R y_last||`` (plus the
@@ -314,7 +329,9 @@ def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_stat
     B = np.zeros((n_vertices, capacity), order="F")  # pages are touched only when used
     H = np.zeros((capacity + block, capacity))
     spare = np.empty((n_vertices, block))  # the next block when the basis is full
+    workspace = np.empty((n_vertices, block * (_MAX_LAG + 1)), order="F")  # for rounds
     clock = {"operator": 0.0, "orthogonalization": 0.0, "Ritz checks": 0.0}
+    rounds = {}  # how many rounds of each lag (0: one block on its own)
     with one_blas_pool("numpy"):
         Q = project_out(forced, rng.standard_normal((n_vertices, block)))
         Q = np.linalg.qr(project_out(forced, np.linalg.qr(Q)[0]))[0]
@@ -323,29 +340,51 @@ def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_stat
         next_check = 3 * n_components
         scale = np.finfo(float).tiny  # the largest coefficient so far, ~ ||M||
         dropped = []  # per block, what the step from it dropped (enters the bound)
+        lag = min(1, _MAX_LAG) if block >= LANCZOS_BLOCK else 0
         while True:
-            tic = time.perf_counter()
-            W = operator(B[:, start:stop])
-            toc = time.perf_counter()
-            coefficients = _orthogonalize(W, B, previous, stop, scratch)
-            lost = 0.0
-            if n_forced:
-                # Rounding in the basis would otherwise carry the forced span back in,
-                # and grow there step by step.
-                lost = float(np.linalg.norm(remove_span(forced, W, scratch)))
-            scale = max(scale, np.abs(coefficients).max())
-            full = stop + block > capacity
-            target = spare if full else B[:, stop:stop + block]
-            R = _cholesky_qr(W, target, scratch)
-            if R is None or np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
-                Q, R, refilled = _refill(W, B[:, :stop], forced, rng, _DROP_RTOL * scale)
-                target[:] = Q
-                lost += refilled
-            dropped.append(lost)
-            H[:stop, start:stop] = coefficients
-            H[stop:stop + block, start:stop] = R
-            clock["operator"] += toc - tic
-            clock["orthogonalization"] += time.perf_counter() - toc
+            chained = None
+            # A round ends where the next Ritz check is due, not past it.
+            used = min(lag, max(0, -(-(max(next_check, n_components + 2 * block) - stop)
+                                    // block)))
+            if used and stop + block * (used + 1) <= capacity:
+                tic = time.perf_counter()
+                chained = _chained_round(operator, B, H, previous, start, stop, used, scale,
+                                         forced, workspace)
+                seconds = time.perf_counter() - tic
+                if chained is None:  # a QR failed or the chain lost orthogonality
+                    lag = used - 1
+                    clock["orthogonalization"] += seconds
+                else:
+                    round_dropped, scale, losses, operator_seconds = chained
+                    dropped.extend(round_dropped)
+                    clock["operator"] += operator_seconds
+                    clock["orthogonalization"] += seconds - operator_seconds
+                    rounds[used] = rounds.get(used, 0) + 1
+                    full = False
+                    start, stop = stop + block * (used - 1), stop + block * used
+                    previous = start - block
+                    if used == lag or losses[-1] > _LAG_LOSS:
+                        lag = _next_lag(used, losses)
+            if chained is None:
+                tic = time.perf_counter()
+                W = operator(B[:, start:stop])
+                toc = time.perf_counter()
+                coefficients = _orthogonalize(W, B, previous, stop, scratch)
+                lost = float(np.linalg.norm(_remove_forced(forced, W, scratch)))
+                scale = max(scale, np.abs(coefficients).max())
+                full = stop + block > capacity
+                target = spare if full else B[:, stop:stop + block]
+                R = _cholesky_qr(W, target, scratch)
+                if R is None or np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
+                    Q, R, refilled = _refill(W, B[:, :stop], forced, rng, _DROP_RTOL * scale)
+                    target[:] = Q
+                    lost += refilled
+                dropped.append(lost)
+                H[:stop, start:stop] = coefficients
+                H[stop:stop + block, start:stop] = R
+                rounds[0] = rounds.get(0, 0) + 1
+                clock["operator"] += toc - tic
+                clock["orthogonalization"] += time.perf_counter() - toc
             if full or _ritz_check_due(stop, next_check, n_components, block):
                 tic = time.perf_counter()
                 result = _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped,
@@ -354,12 +393,164 @@ def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_stat
                 if result is not None or full:
                     if verbose >= 2:
                         state = "converged" if result is not None else "full, not converged"
-                        print(f"[Lanczos] {state} at {stop} vectors in {stop // block} blocks; "
+                        chains = ", ".join(f"{count} of {lag + 1}" for lag, count
+                                           in sorted(rounds.items()))
+                        print(f"[Lanczos] {state} at {stop} vectors in {stop // block} blocks "
+                              f"(rounds of blocks: {chains}); "
                               + ", ".join(f"{k} {v:.2f} s" for k, v in clock.items()),
                               flush=True)
                     return result
                 next_check = stop + block * max(1, int(round(0.04 * stop / block)))
             previous, start, stop = start, stop, stop + block
+
+
+# --- rounds of chained blocks -------------------------------------------------------
+# A round applies the operator to up to _MAX_LAG + 1 blocks in a chain, each formed from
+# the one before by the local pass alone, and then orthogonalizes them against the basis
+# together: the two products of that pass read the basis once for all of them. With 16
+# columns they cost 1.4 times as much as with 4 at 10k vertices, 1.8 times at 164k,
+# where block by block they would cost 4 times as much. Blocks narrower than
+# LANCZOS_BLOCK (fewer than 25 pairs, small bases) go one at a time: on a round sphere
+# with one-vector blocks, rounds left the residual bound just short where single steps
+# met it, and further copies of a repeated eigenvalue then kept it from converging.
+_MAX_LAG = 3
+# Each block of a chain is further from orthogonal to the basis than the one before, by
+# about 1000 where the data's pairs converge at once (1e-13, 1e-10, 1e-7 for chains of
+# 4 on the 10k-vertex bumpy sphere). The lag of the next round keeps the last block's
+# loss below _LAG_LOSS; a round whose last block passes _LAG_DISCARD is discarded.
+_LAG_LOSS = 1e-6
+_LAG_DISCARD = 1e-4
+
+
+def _next_lag(lag, losses):
+    """The lag of the next round, from the losses of orthogonality of this round's
+    chain (the largest coefficient of each of its blocks on the basis)."""
+    eps = np.finfo(float).eps
+    growth = losses[-1] / max(losses[-2] if lag > 1 else eps, eps)
+    if losses[-1] > _LAG_LOSS:
+        return max(1, lag - 1)
+    if losses[-1] * growth <= _LAG_LOSS:
+        return min(_MAX_LAG, lag + 1)
+    return lag
+
+
+def _remove_forced(forced, W, scratch):
+    """Remove the forced span from ``W`` in place (rounding in the basis would carry
+    it back in, to grow there step by step); returns the coefficients removed,
+    ``F^T W`` (zeros without a forced span)."""
+    if forced is None:
+        return np.zeros((0, W.shape[1]))
+    return remove_span(forced, W, scratch)
+
+
+def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, workspace):
+    """Block ``j = B[:, start:stop]`` and the ``lag`` blocks after it, in one round.
+
+    The operator is applied to block ``j`` and then to each block of the
+    chain ``K_1 .. K_lag`` it starts, each after the local pass against the
+    two blocks before it only: ``M K_i = K_(i-1) g_i + K_i g'_i + K_(i+1)
+    R_(i+1)``, the last remainder ``Y``. One pass over the basis then takes
+    ``S = B^T Z`` out of ``Z = [K, Y]``, and Cholesky QR of ``Z - B S`` gives
+    the round's orthonormal blocks, ``Z = B S + N R_Z``, stored in
+    ``B[:, stop:]``. The operator was applied to ``K``, not to ``N``; with
+    ``K = B S_K + N R_K`` and the recurrence of the earlier blocks,
+    ``M B S_K = B H S_K + N_1 R_Z11 R_1 S_Kj``, so that
+    ``M N R_K = B (tau + S T - H S_K) + N (R_Z T - R_Z1 R_1 S_Kj)``, with
+    ``T`` the chain's coefficients and ``tau`` its part on block ``j``: the
+    columns of ``H`` for block ``j`` and the chain, from small matrices,
+    exact to rounding like those of a block-by-block step.
+
+    Returns ``(dropped, scale, losses, operator seconds)``: the bound's
+    entries for the round's ``lag + 1`` column blocks, the largest
+    coefficient so far, and the chain's losses of orthogonality (the largest
+    coefficient of each block of ``K`` on the basis); or None where a QR
+    fails or the chain lost too much (``B[:, :stop]`` and ``H`` unchanged).
+    ``workspace`` is a buffer of at least ``(n_vertices, block * (lag + 1))``.
+    """
+    block = stop - start
+    n_new = block * (lag + 1)
+    threshold = _DROP_RTOL * scale
+    scratch = operator.scratch
+    Z = B[:, stop:stop + n_new]  # the round's blocks are formed in place
+    local_coefficients, chain_R, chain_lost = [], [], []
+    seconds = 0.0
+    current, local = B[:, start:stop], B[:, previous:stop]
+    for i in range(lag + 1):
+        tic = time.perf_counter()
+        W = operator(current)
+        seconds += time.perf_counter() - tic
+        local_coefficients.append(remove_span(local, W, scratch))
+        chain_lost.append(_remove_forced(forced, W, scratch))
+        if i == lag:
+            Z[:, lag * block:] = W
+            break
+        current = Z[:, i * block:(i + 1) * block]
+        R = _cholesky_qr(W, current, scratch, passes=1)  # N takes two passes below
+        if R is None or np.abs(np.diag(R)).min() <= threshold:
+            return None
+        chain_R.append(R)
+        local = B[:, (start if i == 0 else stop + (i - 1) * block):stop + (i + 1) * block]
+    before = np.einsum("ij,ij->j", Z, Z)
+    basis = B[:, :stop]
+    buffer = workspace[:, :n_new]
+    S = basis.T @ Z
+    losses = [float(np.abs(S[:, i * block:(i + 1) * block]).max()) for i in range(lag)]
+    if losses[-1] > _LAG_DISCARD:
+        return None
+    np.matmul(basis, S, out=buffer)
+    Z -= buffer
+    C = _remove_forced(forced, Z, buffer)
+    gram = Z.T @ Z
+    if np.any(np.diag(gram) <= 0.25 * before):  # removed much: once more
+        again = basis.T @ Z
+        np.matmul(basis, again, out=buffer)
+        Z -= buffer
+        S += again
+        C = C + _remove_forced(forced, Z, buffer)
+        gram = None
+    RZ = _cholesky_qr(Z, Z, buffer, gram=gram)
+    if RZ is None or np.abs(np.diag(RZ)).min() <= threshold:
+        return None
+
+    R1 = chain_R[0]
+    # Block j: M Q_j = B h_0 + K_1 R_1, and K_1 = B S_1 + N_1 R_Z11.
+    H[:stop, start:stop] = S[:, :block] @ R1
+    H[previous:stop, start:stop] += local_coefficients[0]
+    H[stop:stop + n_new, start:stop] = 0.0
+    H[stop:stop + block, start:stop] = RZ[:block, :block] @ R1
+    # The chain: M K = Q_j tau + Z T.
+    T = np.zeros((n_new, lag * block))
+    top = np.zeros((stop, lag * block))
+    for i in range(lag):
+        g = local_coefficients[i + 1]
+        columns = slice(i * block, (i + 1) * block)
+        if i == 0:
+            top[start:stop, columns] = g[:block]
+        else:
+            T[(i - 1) * block:i * block, columns] = g[:block]
+        T[i * block:(i + 1) * block, columns] = g[block:]
+        T[(i + 1) * block:(i + 2) * block, columns] = (
+            chain_R[i + 1] if i < lag - 1 else np.eye(block))
+    SK = S[:, :lag * block]
+    top += S @ T - H[:stop, :stop] @ SK
+    bottom = RZ @ T - RZ[:, :block] @ (R1 @ SK[start:stop])
+    RK = RZ[:lag * block, :lag * block]
+    H[:stop, stop:stop + lag * block] = scipy.linalg.solve_triangular(
+        RK, top.T, trans="T").T
+    H[stop:stop + n_new, stop:stop + lag * block] = scipy.linalg.solve_triangular(
+        RK, bottom.T, trans="T").T
+
+    # What the forced span took, F E, carried through the relations above: M Q_j
+    # misses F (C_1 R_1 + c_0), M K misses F (C T + c_chain - E_j S_Kj), times R_K^-1.
+    missed_j = C[:, :block] @ R1 + chain_lost[0]
+    missed_K = scipy.linalg.solve_triangular(
+        RK, (C @ T + np.hstack(chain_lost[1:]) - missed_j @ SK[start:stop]).T, trans="T").T
+    dropped = [float(np.linalg.norm(missed_j))] + [
+        float(np.linalg.norm(missed_K[:, i * block:(i + 1) * block])) for i in range(lag)]
+    formed = H[:stop + n_new, start:stop + lag * block]
+    scale = max(scale, np.abs(formed).max(),
+                max(np.abs(g).max() for g in local_coefficients))
+    return dropped, scale, losses, seconds
 
 
 class _BlockOperator:
@@ -373,10 +564,31 @@ class _BlockOperator:
         self.rhs = np.empty((n_vertices, block)) if t > 0 else None
         self.out = np.empty((n_vertices, block))
         self.scratch = np.empty((n_vertices, block))
+        # Where the forced span holds the constants (kept constants, lambda_1), the
+        # projection at the end takes them out of the solve's result: L^+'s own copy and
+        # projection of it can go. Its projection of the right-hand side stays, as the
+        # pinned solve needs right-hand sides that sum to zero: a block off the constants
+        # by rounding alone is off them by more once divided by a small R (3e-13 on a
+        # 642-vertex sphere).
+        null = laplacian._null_basis()
+        self.in_range = t > 0 and forced is not None and null.shape[1] > 0 and (
+            np.linalg.norm(project_out(forced, null)) <= 1e-10)
+        if self.in_range:
+            self.null = null
+            self.sqrt_mass = np.sqrt(laplacian.mass)[:, None]
+            self.scaled_null = null * self.sqrt_mass
+            self.scaled_sqrt_mass = t * self.sqrt_mass
 
     def __call__(self, Q):
         out, scratch = self.out, self.scratch
-        if self.t > 0:
+        if self.in_range:
+            rhs = self.rhs
+            np.multiply(Q, self.sqrt_mass, out=rhs)
+            np.matmul(self.scaled_null, self.null.T @ Q, out=scratch)
+            rhs -= scratch  # (Q - N N^T Q) * sqrt(mass)
+            self.laplacian._factor().solve_into(rhs, out)
+            out *= self.scaled_sqrt_mass
+        elif self.t > 0:
             apply_pinv_into(self.laplacian, Q, out, self.rhs, scratch)
             out *= self.t
         else:
@@ -403,15 +615,17 @@ def _orthogonalize(W, B, previous, stop, scratch):
     return coefficients
 
 
-def _cholesky_qr(W, out, scratch):
+def _cholesky_qr(W, out, scratch, *, passes=2, gram=None):
     """``R`` of ``W = Q R`` by Cholesky QR, twice (one product per pass, where
     Householder QR of a tall block works column by column), ``Q`` into ``out``;
-    None if ``W`` is too ill-conditioned for it."""
+    None if ``W`` is too ill-conditioned for it. ``passes=1`` makes one pass;
+    ``gram`` is ``W^T W`` where the caller has it."""
     R = np.eye(W.shape[1])
     Q = W
-    for target in (scratch, out):
+    for target in (scratch, out)[2 - passes:]:
         try:
-            upper = np.linalg.cholesky(Q.T @ Q).T  # numpy's: less call overhead
+            upper = np.linalg.cholesky(Q.T @ Q if gram is None else gram).T
+            gram = None
         except np.linalg.LinAlgError:
             return None
         diagonal = np.abs(np.diag(upper))

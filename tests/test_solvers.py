@@ -104,13 +104,17 @@ def test_lanczos_removes_a_forced_data_span(sphere_problem):
     assert np.abs(forced.T @ vectors).max() < 1e-10
 
 
-def test_accepted_lanczos_pairs_meet_the_tolerance_on_their_true_residual(sphere_problem):
+@pytest.mark.parametrize("n_pairs, capacities", [(15, range(24, 200, 8)),
+                                                  (40, range(60, 260, 16))])
+def test_accepted_lanczos_pairs_meet_the_tolerance_on_their_true_residual(
+        sphere_problem, n_pairs, capacities):
+    # 15 pairs: one vector at a time; 40 pairs: 4-column blocks in rounds of chains.
     laplacian, G = sphere_problem
     null = laplacian._null_basis()
     M = dense_operator(laplacian, G, 0.5, null)
     outcomes = []
-    for capacity in range(24, 200, 8):
-        result = _solvers.solve_lanczos(laplacian, G, 0.5, 15, null, tol=1e-9,
+    for capacity in capacities:
+        result = _solvers.solve_lanczos(laplacian, G, 0.5, n_pairs, null, tol=1e-9,
                                         random_state=np.random.RandomState(2),
                                         capacity=capacity)
         outcomes.append(result is not None)
@@ -120,6 +124,64 @@ def test_accepted_lanczos_pairs_meet_the_tolerance_on_their_true_residual(sphere
             assert np.all(residual <= 1e-9 * values + 1e-13 * values[0])
     # Rejected while the basis was small, accepted once it holds the pairs.
     assert not outcomes[0] and outcomes[-1]
+
+
+def lanczos_rounds(capsys):
+    """The rounds of blocks the last verbose solve reported, as {chain length: count}."""
+    import re
+
+    line = [row for row in capsys.readouterr().out.splitlines() if "rounds of blocks" in row][-1]
+    chains = re.search(r"rounds of blocks: ([^)]*)\)", line).group(1)
+    return {int(b): int(a) for a, b in re.findall(r"(\d+) of (\d+)", chains)}
+
+
+@pytest.mark.parametrize("t", [1e-3, 1e-2, 1.0])
+def test_rounds_of_chained_blocks_match_numpy(sphere_problem, t, capsys):
+    # 40 pairs: 4-column blocks in rounds of up to 4. At t = 1e-3 the data's pairs stand
+    # far above the rest, the chains lose orthogonality fastest and the rounds shorten.
+    laplacian, G = sphere_problem
+    null = laplacian._null_basis()
+    M = dense_operator(laplacian, G, t, null)
+    values, vectors = _solvers.solve_lanczos(laplacian, G, t, 40, null,
+                                             random_state=np.random.RandomState(4), verbose=2)
+    assert_eigenpairs(M, values, vectors, leading(M, 40, null), rtol=1e-10)
+    assert max(lanczos_rounds(capsys)) > 1
+
+
+def test_discarded_rounds_leave_the_blocks_to_single_steps(sphere_problem, monkeypatch, capsys):
+    # A chain that lost more than _LAG_DISCARD is thrown away; here every chain is.
+    monkeypatch.setattr(_solvers, "_LAG_DISCARD", 0.0)
+    laplacian, G = sphere_problem
+    null = laplacian._null_basis()
+    M = dense_operator(laplacian, G, 1.0, null)
+    values, vectors = _solvers.solve_lanczos(laplacian, G, 1.0, 30, null,
+                                             random_state=np.random.RandomState(6), verbose=2)
+    assert_eigenpairs(M, values, vectors, leading(M, 30, null), rtol=1e-10)
+    assert set(lanczos_rounds(capsys)) == {1}
+
+
+def test_a_round_that_exhausts_the_space_hands_over_to_single_steps(sphere_problem, capsys):
+    # Without the prior the operator has the data's rank, 3: the chain's QR fails, and the
+    # block-by-block steps fill the basis with random columns.
+    laplacian, G = sphere_problem
+    null = laplacian._null_basis()
+    M = dense_operator(laplacian, G, 0.0, null)
+    values, vectors = _solvers.solve_lanczos(laplacian, G, 0.0, 2, null, block=4,
+                                             random_state=np.random.RandomState(7), verbose=2)
+    assert_eigenpairs(M, values, vectors, leading(M, 2, null))
+    assert set(lanczos_rounds(capsys)) == {1}
+
+
+@pytest.mark.parametrize("forced", ["constants", "data", None])
+def test_block_operator_applies_the_projected_operator(sphere_problem, forced):
+    laplacian, G = sphere_problem
+    null = laplacian._null_basis()
+    F = {"constants": null, "data": np.linalg.qr(np.hstack([G, null]))[0], None: None}[forced]
+    M = dense_operator(laplacian, G, 0.7, F)
+    Q = _solvers.project_out(F, np.random.default_rng(8).standard_normal((len(M), 4)))
+    operator = _solvers._BlockOperator(laplacian, G, 0.7, F, 4)
+    assert operator.in_range == (forced is not None)
+    np.testing.assert_allclose(operator(Q), M @ Q, atol=1e-12 * np.abs(M).max())
 
 
 def test_lanczos_reaches_the_modes_symmetric_data_miss():
