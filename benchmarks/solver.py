@@ -20,7 +20,11 @@ For bumpy icospheres of 10k, 40k, 160k and 650k vertices and 30 samples
 with the ratios of ``fit`` and ``refit`` against the SuperLU and the best LBO
 basis and each run's peak resident memory; ``--repeat N`` runs every
 measurement N times, interleaved, and keeps the fastest of each (timings on
-the development machine vary by 10% to 25% from run to run). ``--stages``
+the development machine vary by 10% to 25% from run to run); ``--warm`` runs
+each method once on a mesh of 2,562 vertices in the same process before it is
+measured, so that the process's one-off costs (loading and starting the
+libraries, about 0.1 s for the fit and for the LBO basis alike at 10k
+vertices) stay out of the measurement. ``--stages``
 prints instead where a first fit's time goes (factorization, ``lambda_1``,
 the eigen solve's operator applications, orthogonalization and Ritz checks)
 beside the cost of its pieces measured alone. Every measurement runs in its
@@ -201,6 +205,8 @@ def run_stages(level, n_components, n_samples):
 def measure(method, level, args):
     command = [sys.executable, __file__, "--child", method, str(level),
                "--n-components", str(args.n_components), "--n-samples", str(args.n_samples)]
+    if args.warm:
+        command.append("--warm")
     try:
         out = subprocess.run(command, capture_output=True, text=True, timeout=args.timeout,
                              check=True)
@@ -247,6 +253,9 @@ def main():
     parser.add_argument("--n-components", type=int, default=100)
     parser.add_argument("--n-samples", type=int, default=30)
     parser.add_argument("--timeout", type=float, default=600.0)
+    parser.add_argument("--warm", action="store_true",
+                        help="run each method once on a small mesh, in the same process, "
+                             "before the measurement")
     parser.add_argument("--repeat", type=int, default=1,
                         help="run every measurement this many times, interleaved, and keep "
                              "the fastest of each (peak memory: the largest)")
@@ -262,6 +271,8 @@ def main():
         if method == "stages":
             result = run_stages(level, args.n_components, args.n_samples)
         else:
+            if args.warm:  # the process's one-off costs, on a mesh of 2,562 vertices
+                run_child(method, 4, args.n_components, args.n_samples)
             result = {"seconds": run_child(method, level, args.n_components, args.n_samples)}
         result["peak_gib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024**2
         print(json.dumps(result))
@@ -277,7 +288,8 @@ def main():
               + " | peak GiB (fit, lbo, best)")
     print(f"RegularizedPCA(n_components={args.n_components}, mu=1), {args.n_samples} samples, "
           "bumpy icospheres; best = the faster CHOLMOD LBO basis"
-          + (f"; fastest of {args.repeat} interleaved runs" if args.repeat > 1 else ""))
+          + (f"; fastest of {args.repeat} interleaved runs" if args.repeat > 1 else "")
+          + ("; each after the same on a small mesh in its process" if args.warm else ""))
     print(header)
     print("-" * len(header))
     for level in args.levels:
