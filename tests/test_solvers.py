@@ -1,5 +1,7 @@
 """The eigen solvers, against dense linear algebra."""
 
+import re
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -128,8 +130,6 @@ def test_accepted_lanczos_pairs_meet_the_tolerance_on_their_true_residual(
 
 def lanczos_rounds(capsys):
     """The rounds of blocks the last verbose solve reported, as {chain length: count}."""
-    import re
-
     line = [row for row in capsys.readouterr().out.splitlines() if "rounds of blocks" in row][-1]
     chains = re.search(r"rounds of blocks: ([^)]*)\)", line).group(1)
     return {int(b): int(a) for a, b in re.findall(r"(\d+) of (\d+)", chains)}
