@@ -169,9 +169,9 @@ def lanczos_capacity(dimension, n_components, block=LANCZOS_BLOCK):
     return min(dimension, max(6 * n_components, n_components + 40 * block))
 
 
-def _ritz_check_due(stop, next_check, n_components, block):
-    """Whether the basis of ``stop`` vectors is due for a Rayleigh-Ritz check."""
-    return stop >= max(next_check, n_components + 2 * block)
+def _ritz_check_size(next_check, n_components, block):
+    """The basis size from which the next Rayleigh-Ritz check is due."""
+    return max(next_check, n_components + 2 * block)
 
 
 def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_state=None,
@@ -280,7 +280,7 @@ def _complement_top(laplacian, G, t, forced, deflate, block, rng):
             if stop == V.shape[1]:
                 break
             R = _cholesky_qr(W, V[:, stop:stop + block], scratch)
-            if R is None or np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
+            if _qr_failed(R, scale):
                 break  # the complement is exhausted
             T[stop:stop + block, start:stop] = R
             previous, start, stop = start, stop, stop + block
@@ -344,8 +344,8 @@ def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_stat
         while True:
             chained = None
             # A round ends where the next Ritz check is due, not past it.
-            used = min(lag, max(0, -(-(max(next_check, n_components + 2 * block) - stop)
-                                    // block)))
+            due = _ritz_check_size(next_check, n_components, block)
+            used = min(lag, max(0, -(-(due - stop) // block)))  # blocks to reach it
             if used and stop + block * (used + 1) <= capacity:
                 tic = time.perf_counter()
                 chained = _chained_round(operator, B, H, previous, start, stop, used, scale,
@@ -375,7 +375,7 @@ def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_stat
                 full = stop + block > capacity
                 target = spare if full else B[:, stop:stop + block]
                 R = _cholesky_qr(W, target, scratch)
-                if R is None or np.abs(np.diag(R)).min() <= _DROP_RTOL * scale:
+                if _qr_failed(R, scale):
                     Q, R, refilled = _refill(W, B[:, :stop], forced, rng, _DROP_RTOL * scale)
                     target[:] = Q
                     lost += refilled
@@ -385,7 +385,7 @@ def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_stat
                 rounds[0] = rounds.get(0, 0) + 1
                 clock["operator"] += toc - tic
                 clock["orthogonalization"] += time.perf_counter() - toc
-            if full or _ritz_check_due(stop, next_check, n_components, block):
+            if full or stop >= _ritz_check_size(next_check, n_components, block):
                 tic = time.perf_counter()
                 result = _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped,
                                        verbose)
@@ -469,7 +469,6 @@ def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, wo
     """
     block = stop - start
     n_new = block * (lag + 1)
-    threshold = _DROP_RTOL * scale
     scratch = operator.scratch
     Z = B[:, stop:stop + n_new]  # the round's blocks are formed in place
     local_coefficients, chain_R, chain_lost = [], [], []
@@ -486,7 +485,7 @@ def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, wo
             break
         current = Z[:, i * block:(i + 1) * block]
         R = _cholesky_qr(W, current, scratch, passes=1)  # N takes two passes below
-        if R is None or np.abs(np.diag(R)).min() <= threshold:
+        if _qr_failed(R, scale):
             return None
         chain_R.append(R)
         local = B[:, (start if i == 0 else stop + (i - 1) * block):stop + (i + 1) * block]
@@ -509,7 +508,7 @@ def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, wo
         C = C + _remove_forced(forced, Z, buffer)
         gram = None
     RZ = _cholesky_qr(Z, Z, buffer, gram=gram)
-    if RZ is None or np.abs(np.diag(RZ)).min() <= threshold:
+    if _qr_failed(RZ, scale):
         return None
 
     R1 = chain_R[0]
@@ -635,6 +634,12 @@ def _cholesky_qr(W, out, scratch, *, passes=2, gram=None):
         Q = target
         R = upper @ R
     return R
+
+
+def _qr_failed(R, scale):
+    """Whether a block's Cholesky QR failed (None) or left a column below
+    ``_DROP_RTOL * scale``, the largest coefficient so far: the block has lost rank."""
+    return R is None or np.abs(np.diag(R)).min() <= _DROP_RTOL * scale
 
 
 def _refill(W, basis, forced, rng, threshold):
