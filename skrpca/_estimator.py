@@ -862,7 +862,8 @@ def _groups(labels, n_groups):
 
 def _variance_ratio(Q, G, total_variance):
     """Fraction of the sample variance along each (symmetric-frame) column of ``Q``."""
-    captured = np.einsum("ij,ij->j", Q, G @ (G.T @ Q))
+    projected = G.T @ Q  # q^T G G^T q = ||G^T q||^2, one product over Q
+    captured = np.einsum("ij,ij->j", projected, projected)
     if total_variance <= 0:
         return np.zeros_like(captured)
     return captured / total_variance

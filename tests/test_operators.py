@@ -54,6 +54,19 @@ def test_regularized_operator_matches_its_dense_form(mesh_laplacian):
     np.testing.assert_allclose(op @ V[:, 0], expected @ V[:, 0], atol=1e-8)
 
 
+@pytest.mark.parametrize("width", [1, 3])
+@pytest.mark.parametrize("order", ["C", "F"])
+def test_remove_span_removes_the_span_in_place(width, order):
+    rng = np.random.default_rng(4)
+    basis = np.linalg.qr(rng.standard_normal((50, width)))[0]
+    original = rng.standard_normal((50, 4))
+    vectors = np.array(original, order=order)
+    coefficients = _operators.remove_span(basis, vectors, np.empty_like(vectors))
+    expected = original - basis @ np.linalg.lstsq(basis, original, rcond=None)[0]
+    np.testing.assert_allclose(vectors, expected, atol=1e-14)
+    np.testing.assert_allclose(coefficients, basis.T @ original, atol=1e-14)
+
+
 def test_indefinite_stiffness_is_reported_by_every_solver():
     # Edge weights a, b, c of a triangle graph: symmetric, zero row sums and a
     # nonnegative diagonal, but indefinite: x = (0, 1, -1) gives a + b + 4c < 0.

@@ -172,16 +172,20 @@ def test_a_round_that_exhausts_the_space_hands_over_to_single_steps(sphere_probl
     assert set(lanczos_rounds(capsys)) == {1}
 
 
+@pytest.mark.parametrize("t, data", [(0.7, True), (0.7, False), (0.0, True)])
 @pytest.mark.parametrize("forced", ["constants", "data", None])
-def test_block_operator_applies_the_projected_operator(sphere_problem, forced):
+def test_block_operator_applies_the_projected_operator(sphere_problem, forced, t, data):
     laplacian, G = sphere_problem
     null = laplacian._null_basis()
     F = {"constants": null, "data": np.linalg.qr(np.hstack([G, null]))[0], None: None}[forced]
-    M = dense_operator(laplacian, G, 0.7, F)
+    G = G if data else None
+    M = dense_operator(laplacian, G, t, F)
     Q = _solvers.project_out(F, np.random.default_rng(8).standard_normal((len(M), 4)))
-    operator = _solvers._BlockOperator(laplacian, G, 0.7, F, 4)
-    assert operator.in_range == (forced is not None)
-    np.testing.assert_allclose(operator(Q), M @ Q, atol=1e-12 * np.abs(M).max())
+    operator = _solvers._BlockOperator(laplacian, G, t, F, 4)
+    assert operator.in_range == (forced is not None and t > 0)
+    scale = np.abs(dense_operator(laplacian, G, t, None)).max()  # M is 0 for G in F, t 0
+    for _ in range(2):  # the buffers are reused from call to call
+        np.testing.assert_allclose(operator(Q), M @ Q, atol=1e-12 * scale)
 
 
 def test_lanczos_reaches_the_modes_symmetric_data_miss():
