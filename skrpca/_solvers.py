@@ -557,26 +557,23 @@ class _BlockOperator:
     from block to block: a new array per intermediate costs its page faults, together
     about a third of the sparse solve.
 
-    The data term and the removal of the forced span ``F`` come in one product
-    at the end, ``[G F] [G^T Q; -f]`` with ``f = F^T (t L^+ Q) + (F^T G)(G^T Q)``,
-    and ``G^T Q`` in one product with the constants' coefficients at the start:
-    each reads ``G`` once. The result (``out``) and ``scratch`` are column-major,
-    like the basis: numpy's loops over a block of 4 columns in row-major order
-    run row by row, 4 entries at a time (a rank-one update took 145 us at 10k
-    vertices against 13 us column-major). Only the sparse solve, which takes
-    row-major blocks, gets and gives them, through transposed views.
+    The result (``out``) and ``scratch`` are column-major, like the basis: numpy's
+    loops over a row-major block of 4 columns run 4 entries at a time (a rank-one
+    update of one took 145 us at 10k vertices, against 13 us column-major). Only
+    the sparse solve takes and gives row-major blocks, reached through transposed
+    views.
     """
 
     def __init__(self, laplacian, G, t, forced, block):
         n_vertices = laplacian.n_vertices
-        self.laplacian, self.t = laplacian, t
+        self.laplacian, self.G, self.t, self.forced = laplacian, G, t, forced
         shape = (n_vertices, block)
         # The solve's row-major buffers, and the column-major result and scratch.
         self.rhs, self.solved = (np.empty(shape), np.empty(shape)) if t > 0 else (None, None)
         self.out = np.empty(shape, order="F")
         self.scratch = np.empty(shape, order="F")
         # Where the forced span holds the constants (kept constants, lambda_1), the
-        # product at the end takes them out of the solve's result: L^+'s own copy and
+        # projection at the end takes them out of the solve's result: L^+'s own copy and
         # projection of it can go. Its projection of the right-hand side stays, as the
         # pinned solve needs right-hand sides that sum to zero: a block off the constants
         # by rounding alone is off them by more once divided by a small R (3e-13 on a
@@ -584,64 +581,33 @@ class _BlockOperator:
         null = laplacian._null_basis()
         self.in_range = t > 0 and forced is not None and null.shape[1] > 0 and (
             np.linalg.norm(project_out(forced, null)) <= 1e-10)
-        self.forced = forced
-        self.n_data = 0 if G is None else G.shape[1]
-        self.n_null = null.shape[1] if self.in_range else 0
-        parts = ([null] if self.in_range else []) + ([G] if G is not None else [])
-        self.inputs = np.asfortranarray(np.hstack(parts)) if parts else None
-        parts = ([G] if G is not None else []) + ([forced] if forced is not None else [])
-        self.outputs = np.asfortranarray(np.hstack(parts)) if parts else None
-        self.coefficients = np.zeros((0 if self.outputs is None else self.outputs.shape[1],
-                                      block))
-        if forced is not None and G is not None:
-            self.forced_data = forced.T @ G
         if self.in_range:
-            sqrt_mass = np.sqrt(laplacian.mass)
             self.null = null
-            self.sqrt_mass = sqrt_mass[None, :]  # a row, for the transposed views
+            self.sqrt_mass = np.sqrt(laplacian.mass)[None, :]  # a row, for transposed views
             self.scaled_sqrt_mass = t * self.sqrt_mass
-            self.scaled_forced = np.asfortranarray(forced * (t * sqrt_mass)[:, None])
         elif t > 0:
             self.row_scratch = np.empty(shape)
 
     def __call__(self, Q):
         out, scratch = self.out, self.scratch
-        start = None if self.inputs is None else self.inputs.T @ Q
-        data = start[self.n_null:] if self.n_data else None  # G^T Q
-        prior_forced = None  # F^T (t L^+ Q)
         if self.in_range:
             rhs, solved = self.rhs, self.solved
-            if self.n_null == 1:
-                np.multiply(self.null, start[:1], out=scratch)
-            else:
-                np.matmul(self.null, start[:self.n_null], out=scratch)
-            np.subtract(Q, scratch, out=scratch)
+            np.copyto(scratch, Q)
+            remove_span(self.null, scratch, out)
             np.multiply(scratch.T, self.sqrt_mass, out=rhs.T)  # (Q - N N^T Q) sqrt(mass)
             self.laplacian._factor().solve_into(rhs, solved)
-            # From the solve's result x: t L^+ Q = t sqrt(mass) x, and F^T of it.
-            prior_forced = self.scaled_forced.T @ solved
             np.multiply(solved.T, self.scaled_sqrt_mass, out=out.T)
         elif self.t > 0:
             solved = self.solved
             apply_pinv_into(self.laplacian, Q, solved, self.rhs, self.row_scratch)
             np.multiply(solved.T, self.t, out=out.T)
-            if self.forced is not None:
-                prior_forced = self.forced.T @ out
         else:
             out.fill(0.0)
-        if self.outputs is None:
-            return out
-        coefficients = self.coefficients  # [G^T Q; -f]
-        if data is not None:
-            coefficients[:self.n_data] = data
+        if self.G is not None:
+            np.matmul(self.G, self.G.T @ Q, out=scratch)
+            out += scratch
         if self.forced is not None:
-            removed = coefficients[self.n_data:]
-            removed[:] = 0.0 if prior_forced is None else prior_forced
-            if data is not None:
-                removed += self.forced_data @ data
-            np.negative(removed, out=removed)
-        np.matmul(self.outputs, coefficients, out=scratch)
-        out += scratch
+            remove_span(self.forced, out, scratch)
         return out
 
 
