@@ -143,7 +143,7 @@ def remove_span(basis, vectors, scratch):
     buffers: ``scratch``, shaped like ``vectors``, takes the product.
     """
     coefficients = basis.T @ vectors
-    if basis.shape[1] == 1 and scratch.flags.f_contiguous:
+    if basis.shape[1] == 1 and scratch.ndim == 2 and scratch.flags.f_contiguous:
         # An outer product: numpy's broadcast runs down whole columns here, where
         # matmul's rank-one path took ten times as long (13 us against 145 us for
         # 4 columns at 10k vertices).

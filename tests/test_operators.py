@@ -65,6 +65,9 @@ def test_remove_span_removes_the_span_in_place(width, order):
     expected = original - basis @ np.linalg.lstsq(basis, original, rcond=None)[0]
     np.testing.assert_allclose(vectors, expected, atol=1e-14)
     np.testing.assert_allclose(coefficients, basis.T @ original, atol=1e-14)
+    one = original[:, 0].copy()  # a single vector
+    _operators.remove_span(basis, one, np.empty_like(one))
+    np.testing.assert_allclose(one, expected[:, 0], atol=1e-14)
 
 
 def test_indefinite_stiffness_is_reported_by_every_solver():
