@@ -393,7 +393,7 @@ def _lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random_stat
                 if result is not None or full:
                     if verbose >= 2:
                         state = "converged" if result is not None else "full, not converged"
-                        chains = ", ".join(f"{count} of {lag + 1}" for lag, count
+                        chains = ", ".join(f"{count} of {used + 1}" for used, count
                                            in sorted(rounds.items()))
                         print(f"[Lanczos] {state} at {stop} vectors in {stop // block} blocks "
                               f"(rounds of blocks: {chains}); "
