@@ -449,10 +449,12 @@ def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, wo
     The operator is applied to block ``j`` and then to each block of the
     chain ``K_1 .. K_lag`` it starts, each after the local pass against the
     two blocks before it only: ``M K_i = K_(i-1) g_i + K_i g'_i + K_(i+1)
-    R_(i+1)``, the last remainder ``Y``. One pass over the basis then takes
-    ``S = B^T Z`` out of ``Z = [K, Y]``, and Cholesky QR of ``Z - B S`` gives
-    the round's orthonormal blocks, ``Z = B S + N R_Z``, stored in
-    ``B[:, stop:]``. The operator was applied to ``K``, not to ``N``; with
+    R_(i+1)``, with ``K_(lag+1) = Y`` the last; each block has orthonormal
+    columns from one pass of Cholesky QR. One pass over the basis then takes
+    ``S = B^T Z`` out of ``Z = [K, Y]``, and Cholesky QR of ``Z - B S`` (one
+    pass, as ``Z`` is near orthonormal) gives the round's orthonormal
+    blocks, ``Z = B S + N R_Z``, stored in ``B[:, stop:]``. The operator was
+    applied to ``K``, not to ``N``; with
     ``K = B S_K + N R_K`` and the recurrence of the earlier blocks,
     ``M B S_K = B H S_K + N_1 R_Z11 R_1 S_Kj``, so that
     ``M N R_K = B (tau + S T - H S_K) + N (R_Z T - R_Z1 R_1 S_Kj)``, with
@@ -480,26 +482,31 @@ def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, wo
         seconds += time.perf_counter() - tic
         local_coefficients.append(remove_span(local, W, scratch))
         chain_lost.append(_remove_forced(forced, W, scratch))
-        if i == lag:
-            Z[:, lag * block:] = W
-            break
+        # One pass each: the blocks' orthonormal columns make Z near orthonormal, and
+        # one pass of Cholesky QR on Z then orthonormalizes it to rounding (below).
         current = Z[:, i * block:(i + 1) * block]
-        R = _cholesky_qr(W, current, scratch, passes=1)  # N takes two passes below
+        R = _cholesky_qr(W, current, scratch, passes=1)
         if _qr_failed(R, scale):
             return None
         chain_R.append(R)
+        if i == lag:
+            break
         local = B[:, (start if i == 0 else stop + (i - 1) * block):stop + (i + 1) * block]
-    before = np.einsum("ij,ij->j", Z, Z)
     basis = B[:, :stop]
     buffer = workspace[:, :n_new]
-    S = basis.T @ Z
+    # One product reads the basis and Z once for both S = B^T Z and Z^T Z, as Z
+    # follows the basis in B.
+    product = B[:, :stop + n_new].T @ Z
+    S, ZtZ = product[:stop], product[stop:]
     losses = [float(np.abs(S[:, i * block:(i + 1) * block]).max()) for i in range(lag)]
     if losses[-1] > _LAG_DISCARD:
         return None
     np.matmul(basis, S, out=buffer)
     Z -= buffer
     C = _remove_forced(forced, Z, buffer)
-    gram = Z.T @ Z
+    # The Gram matrix of Z - B S - F C, with B and F orthonormal and F^T B = 0.
+    gram = ZtZ - S.T @ S - C.T @ C
+    before = np.diag(ZtZ)
     if np.any(np.diag(gram) <= 0.25 * before):  # removed much: once more
         again = basis.T @ Z
         np.matmul(basis, again, out=buffer)
@@ -528,22 +535,20 @@ def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, wo
         else:
             T[(i - 1) * block:i * block, columns] = g[:block]
         T[i * block:(i + 1) * block, columns] = g[block:]
-        T[(i + 1) * block:(i + 2) * block, columns] = (
-            chain_R[i + 1] if i < lag - 1 else np.eye(block))
+        T[(i + 1) * block:(i + 2) * block, columns] = chain_R[i + 1]
     SK = S[:, :lag * block]
     top += S @ T - H[:stop, :stop] @ SK
     bottom = RZ @ T - RZ[:, :block] @ (R1 @ SK[start:stop])
-    RK = RZ[:lag * block, :lag * block]
-    H[:stop, stop:stop + lag * block] = scipy.linalg.solve_triangular(
-        RK, top.T, trans="T").T
-    H[stop:stop + n_new, stop:stop + lag * block] = scipy.linalg.solve_triangular(
-        RK, bottom.T, trans="T").T
+    # R_K^-1 of the upper triangular R_K: an LU without row exchanges, as exact as a
+    # triangular solve, at a fraction of scipy's call overhead for three of them.
+    RK_inv = np.linalg.inv(RZ[:lag * block, :lag * block])
+    H[:stop, stop:stop + lag * block] = top @ RK_inv
+    H[stop:stop + n_new, stop:stop + lag * block] = bottom @ RK_inv
 
     # What the forced span took, F E, carried through the relations above: M Q_j
     # misses F (C_1 R_1 + c_0), M K misses F (C T + c_chain - E_j S_Kj), times R_K^-1.
     missed_j = C[:, :block] @ R1 + chain_lost[0]
-    missed_K = scipy.linalg.solve_triangular(
-        RK, (C @ T + np.hstack(chain_lost[1:]) - missed_j @ SK[start:stop]).T, trans="T").T
+    missed_K = (C @ T + np.hstack(chain_lost[1:]) - missed_j @ SK[start:stop]) @ RK_inv
     dropped = [float(np.linalg.norm(missed_j))] + [
         float(np.linalg.norm(missed_K[:, i * block:(i + 1) * block])) for i in range(lag)]
     formed = H[:stop + n_new, start:stop + lag * block]
@@ -625,26 +630,55 @@ def _orthogonalize(W, B, previous, stop, scratch):
     return coefficients
 
 
+# Cholesky QR makes one pass only on a block whose Gram matrix, scaled to a unit
+# diagonal, is within this (Frobenius norm) of the identity.
+_NEAR_ORTHOGONAL = 0.1
+
+
 def _cholesky_qr(W, out, scratch, *, passes=2, gram=None):
     """``R`` of ``W = Q R`` by Cholesky QR, twice (one product per pass, where
     Householder QR of a tall block works column by column), ``Q`` into ``out``;
     None if ``W`` is too ill-conditioned for it. ``passes=1`` makes one pass;
-    ``gram`` is ``W^T W`` where the caller has it."""
+    ``gram`` is ``W^T W`` where the caller has it.
+
+    The second pass is skipped where the block is already near orthogonal up
+    to the scale of its columns (its Gram matrix scaled to a unit diagonal
+    within ``_NEAR_ORTHOGONAL`` of the identity): Cholesky QR loses
+    orthogonality in proportion to the condition number of that scaled Gram
+    matrix, below 1.25 there, so that one pass leaves ``Q`` orthonormal to
+    rounding, as the second pass does for the near-orthonormal result of the
+    first.
+    """
     R = np.eye(W.shape[1])
     Q = W
-    for target in (scratch, out)[2 - passes:]:
+    for remaining in range(passes, 0, -1):
+        gram = Q.T @ Q if gram is None else gram
         try:
-            upper = np.linalg.cholesky(Q.T @ Q if gram is None else gram).T
-            gram = None
+            upper = np.linalg.cholesky(gram).T
         except np.linalg.LinAlgError:
             return None
         diagonal = np.abs(np.diag(upper))
         if diagonal.min() <= 1e-6 * diagonal.max():
             return None
+        last = remaining == 1 or _near_orthogonal(gram)
+        target = out if last and out is not Q else scratch
         np.matmul(Q, np.linalg.inv(upper), out=target)
-        Q = target
         R = upper @ R
+        if last:
+            if target is not out:  # W is out: through scratch
+                np.copyto(out, target)
+            return R
+        Q, gram = target, None
     return R
+
+
+def _near_orthogonal(gram):
+    """Whether the Gram matrix ``gram``, scaled to a unit diagonal, is within
+    ``_NEAR_ORTHOGONAL`` of the identity."""
+    scale = 1.0 / np.sqrt(np.diag(gram))
+    deviation = scale[:, None] * gram * scale[None, :]
+    deviation[np.diag_indices_from(deviation)] -= 1.0
+    return np.linalg.norm(deviation) <= _NEAR_ORTHOGONAL
 
 
 def _qr_failed(R, scale):
@@ -694,7 +728,8 @@ def _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped, verbose)
         print(f"[Lanczos] {stop} vectors, {n_components} pairs: largest residual bound "
               f"{np.max(bound / allowed):.2g} x the tolerance", flush=True)
     if np.all(bound <= allowed):
-        return theta, B[:, :stop] @ Y
+        # Column-major like the basis, for the products over the pairs that follow.
+        return theta, np.matmul(B[:, :stop], Y, out=np.empty((B.shape[0], Y.shape[1]), order="F"))
     return None
 
 
@@ -1015,8 +1050,15 @@ class InBasis:
 
 
 def stack(parts):
-    """The columns of ``parts`` (arrays and :class:`InBasis`) as one dense array."""
-    return np.hstack([part.dense() if isinstance(part, InBasis) else part for part in parts])
+    """The columns of ``parts`` (arrays and :class:`InBasis`) as one dense array, in
+    column-major order: its transpose, the components, then has contiguous rows."""
+    dense = [part.dense() if isinstance(part, InBasis) else part for part in parts]
+    out = np.empty((dense[0].shape[0], sum(part.shape[1] for part in dense)), order="F")
+    column = 0
+    for part in dense:
+        out[:, column:column + part.shape[1]] = part
+        column += part.shape[1]
+    return out
 
 
 def krylov_start(laplacian, data, n_random, random_state):
