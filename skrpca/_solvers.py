@@ -273,7 +273,8 @@ def _complement_top(laplacian, G, t, forced, deflate, block, rng):
         scale = np.finfo(float).tiny
         while True:
             W = operator(V[:, start:stop])
-            _orthogonalize(W, deflate, deflate.shape[1], deflate.shape[1], scratch)
+            if stop < V.shape[1]:  # the last block's coefficients on V do not need it
+                _orthogonalize(W, deflate, deflate.shape[1], deflate.shape[1], scratch)
             coefficients = _orthogonalize(W, V, previous, stop, scratch)
             T[:stop, start:stop] = coefficients
             scale = max(scale, np.abs(coefficients).max())
@@ -621,7 +622,8 @@ def _orthogonalize(W, B, previous, stop, scratch):
     blocks (``B[:, previous:stop]``, where the Lanczos recurrence puts nearly all of
     it), then the whole basis, twice if once removed much. Returns the coefficients."""
     coefficients = np.zeros((stop, W.shape[1]))
-    coefficients[previous:stop] = remove_span(B[:, previous:stop], W, scratch)
+    if previous < stop:
+        coefficients[previous:stop] = remove_span(B[:, previous:stop], W, scratch)
     for _ in range(2):
         before = np.linalg.norm(W)
         coefficients += remove_span(B[:, :stop], W, scratch)
