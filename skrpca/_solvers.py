@@ -273,7 +273,9 @@ def _complement_top(laplacian, G, t, forced, deflate, block, rng):
         scale = np.finfo(float).tiny
         while True:
             W = operator(V[:, start:stop])
-            if stop < V.shape[1]:  # the last block's coefficients on V do not need it
+            # The last block's remainder is not used, and its coefficients on V, which
+            # is orthogonal to deflate, are the same without the projection.
+            if stop < V.shape[1]:
                 _orthogonalize(W, deflate, deflate.shape[1], deflate.shape[1], scratch)
             coefficients = _orthogonalize(W, V, previous, stop, scratch)
             T[:stop, start:stop] = coefficients
@@ -731,7 +733,8 @@ def _lanczos_ritz(H, B, start, stop, block, n_components, tol, dropped, verbose)
               f"{np.max(bound / allowed):.2g} x the tolerance", flush=True)
     if np.all(bound <= allowed):
         # Column-major like the basis, for the products over the pairs that follow.
-        return theta, np.matmul(B[:, :stop], Y, out=np.empty((B.shape[0], Y.shape[1]), order="F"))
+        vectors = np.empty((B.shape[0], Y.shape[1]), order="F")
+        return theta, np.matmul(B[:, :stop], Y, out=vectors)
     return None
 
 
