@@ -188,6 +188,30 @@ def test_block_operator_applies_the_projected_operator(sphere_problem, forced, t
         np.testing.assert_allclose(operator(Q), M @ Q, atol=1e-12 * scale)
 
 
+@pytest.mark.parametrize("kind, near_orthogonal", [
+    ("orthogonal columns of unequal norms", True),
+    ("condition number 1e4", False),
+])
+@pytest.mark.parametrize("in_place", [False, True])
+def test_cholesky_qr_matches_householder_qr(kind, near_orthogonal, in_place):
+    rng = np.random.default_rng(3)
+    U = np.linalg.qr(rng.standard_normal((500, 4)))[0]
+    if near_orthogonal:  # one pass: the scaled Gram matrix is the identity to rounding
+        W = U * np.array([1.0, 10.0, 0.1, 3.0])
+    else:
+        V = np.linalg.qr(rng.standard_normal((4, 4)))[0]
+        W = U @ np.diag(np.geomspace(1.0, 1e-4, 4)) @ V.T
+    W = np.asfortranarray(W)
+    assert _solvers._near_orthogonal(W.T @ W) == near_orthogonal
+    out = W.copy(order="F") if in_place else np.empty_like(W, order="F")
+    R = _solvers._cholesky_qr(out if in_place else W, out, np.empty_like(W, order="F"))
+    np.testing.assert_allclose(out.T @ out, np.eye(4), atol=1e-14)
+    np.testing.assert_allclose(out @ R, W, atol=1e-14 * np.abs(W).max())
+    householder = np.linalg.qr(W)[1]
+    signs = np.sign(np.diag(householder))[:, None]
+    np.testing.assert_allclose(R, signs * householder, rtol=1e-10, atol=1e-14)
+
+
 def test_lanczos_reaches_the_modes_symmetric_data_miss():
     laplacian, G = symmetric_problem()
     null = laplacian._null_basis()
