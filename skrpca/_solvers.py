@@ -673,7 +673,6 @@ def _cholesky_qr(W, out, scratch, *, passes=2, gram=None):
                 np.copyto(out, target)
             return R
         Q, gram = target, None
-    return R
 
 
 def _near_orthogonal(gram):
