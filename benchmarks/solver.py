@@ -147,7 +147,7 @@ def run_stages(level, n_components, n_samples):
     from skrpca import RegularizedPCA
     from skrpca._operators import one_blas_pool
     from skrpca._operators import remove_span
-    from skrpca._solvers import _MAX_LAG, lanczos_block
+    from skrpca._solvers.lanczos import _MAX_LAG, lanczos_block
 
     laplacian, X = make_problem(level, n_samples)
     n = laplacian.n_vertices

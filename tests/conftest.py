@@ -5,7 +5,10 @@ import warnings
 
 import numpy as np
 import pytest
+import scipy.linalg
+from sklearn.utils import check_random_state
 
+from skrpca import _solvers, path_laplacian
 from skrpca.datasets import make_icosphere
 
 
@@ -126,3 +129,77 @@ def sphere_poses(level, seed, n_poses):
     rng = np.random.default_rng(seed)
     X = np.vstack([(V * (1 + 0.05 * rng.normal(size=3))).T for _ in range(n_poses)])
     return V, F, laplacian, X
+
+
+# --- problems and dense references for the solvers' tests ------------------------
+@pytest.fixture(scope="module")
+def mesh_laplacian(small_mesh):
+    return igl_laplacian(*small_mesh)
+
+
+@pytest.fixture(scope="module")
+def problem(mesh_laplacian, small_mesh):
+    V, _ = small_mesh
+    rng = np.random.default_rng(0)
+    X = np.vstack([V.T * (1 + 0.1 * rng.normal()) for _ in range(3)])
+    G = (X * np.sqrt(mesh_laplacian.mass)).T / np.sqrt(len(X) - 1)
+    return mesh_laplacian, G
+
+
+@pytest.fixture(scope="module")
+def sphere_problem():
+    """A bumpy icosphere of 642 vertices and three poses: room for Krylov bases."""
+    _, _, laplacian, X = sphere_poses(3, seed=5, n_poses=3)
+    return laplacian, (X * np.sqrt(laplacian.mass)).T / np.sqrt(len(X) - 1)
+
+
+def dense_operator(laplacian, G, t, forced):
+    """``Pi (G G^T + t L^+) Pi`` from numpy's pinv, independently of the package."""
+    inv_sqrt = 1 / np.sqrt(laplacian.mass)
+    L = laplacian.stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+    M = t * np.linalg.pinv(L, rcond=1e-10, hermitian=True)
+    if G is not None:
+        M += G @ G.T
+    if forced is not None:
+        Pi = np.eye(len(M)) - forced @ forced.T
+        M = Pi @ M @ Pi
+    return M
+
+
+def leading(M, n, forced=None):
+    """The ``n`` leading eigenvalues of ``M`` on the complement of ``forced``."""
+    if forced is not None:
+        basis = scipy.linalg.qr(forced, mode="full")[0][:, forced.shape[1]:]
+        M = basis.T @ M @ basis
+    return np.linalg.eigvalsh(M)[::-1][:n]
+
+
+def assert_eigenpairs(M, values, vectors, reference, rtol=1e-8):
+    np.testing.assert_allclose(values, reference, rtol=rtol, atol=1e-12 * reference[0])
+    np.testing.assert_allclose(vectors.T @ vectors, np.eye(len(values)), atol=1e-9)
+    residual = np.linalg.norm(M @ vectors - vectors * values, axis=0)
+    assert np.all(residual <= 1e-8 * values[0])
+
+
+@pytest.fixture(scope="module")
+def round_sphere():
+    """A round icosphere of 642 vertices: eigenvalues of multiplicity 3, 5 and 7 (4 + 3)."""
+    return igl_laplacian(*icosphere(3))
+
+
+def krylov_basis(laplacian, data, *, constants, n_random=_solvers.N_RANDOM, capacity=400,
+                 rows=None):
+    start = _solvers.krylov_start(laplacian, data, n_random, check_random_state(0))
+    return _solvers.KrylovBasis(laplacian, start, constants=constants, capacity=capacity,
+                                rows=rows)
+
+
+def symmetric_problem():
+    """Mirror-symmetric data on a mirror-symmetric chain of 401 features."""
+    laplacian = path_laplacian(401)
+    x = np.linspace(-1, 1, 401)
+    rng = np.random.default_rng(2)
+    X = np.array([np.cos(np.pi * k * x) * rng.normal() + 0.3 * x**2 * rng.normal()
+                  for k in range(1, 5)])
+    X = 0.5 * (X + X[:, ::-1])  # exactly symmetric
+    return laplacian, X.T / np.sqrt(3)

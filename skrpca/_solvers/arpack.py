@@ -1,0 +1,57 @@
+"""Implicitly restarted Lanczos (ARPACK) on the matrix-free operator."""
+
+import numpy as np
+from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
+
+from .._operators import ConvergenceError, one_blas_pool, project_out, regularized_operator
+from .dense import _descending
+
+
+def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None, verbose=0):
+    """Leading eigenpairs by implicitly restarted Lanczos (ARPACK).
+
+    The operator is applied matrix-free: one solve with the pinned
+    factorization and two thin products per iteration. Same parameters and
+    returns as :func:`solve_dense`, plus ARPACK's tolerance ``tol`` (0 means
+    machine precision), start vector ``v0``, and ``verbose`` (2 prints the
+    number of operator applications).
+
+    Raises
+    ------
+    ConvergenceError
+        If ARPACK does not converge.
+    """
+    n_vertices = laplacian.n_vertices
+    n_forced = 0 if forced is None else forced.shape[1]
+    if n_components >= n_vertices - n_forced:
+        raise ValueError(
+            f"solver='arpack' needs n_components < {n_vertices - n_forced} (the dimension of "
+            f"the problem), got {n_components}; use solver='dense'."
+        )
+    if t > 0:
+        laplacian._factor()  # factor before the iteration starts
+    op = regularized_operator(laplacian, G, t, forced)
+    applications = [0]
+    if verbose >= 2:
+        inner = op
+
+        def counted(v):
+            applications[0] += 1 if v.ndim == 1 else v.shape[1]
+            return inner @ v
+
+        op = LinearOperator(inner.shape, matvec=counted, matmat=counted, dtype=np.float64)
+    if v0 is not None:
+        v0 = project_out(forced, v0[:, None])[:, 0]
+    ncv = min(n_vertices - n_forced, max(2 * n_components + 1, 20))
+    try:
+        with one_blas_pool("scipy"):
+            values, vectors = eigsh(op, k=n_components, which="LA", v0=v0, tol=tol, ncv=ncv)
+    except ArpackNoConvergence as exc:
+        raise ConvergenceError(
+            f"ARPACK did not converge for {n_components} eigenpairs "
+            f"({len(exc.eigenvalues)} converged); raise tol or use solver='dense'."
+        ) from exc
+    if verbose >= 2:
+        print(f"[ARPACK] {n_components} pairs, ncv={ncv}: {applications[0]} operator "
+              f"applications", flush=True)
+    return _descending(values, project_out(forced, vectors))

@@ -1,0 +1,51 @@
+"""The ARPACK solver, against dense linear algebra."""
+
+import numpy as np
+import pytest
+from conftest import assert_eigenpairs, dense_operator, leading
+
+from skrpca import ConvergenceError, path_laplacian
+from skrpca._solvers import arpack
+
+
+@pytest.mark.parametrize("use_forced", [True, False])
+@pytest.mark.parametrize("t", [0.0, 1e-3, 1.0])
+def test_arpack_matches_numpy(problem, use_forced, t):
+    laplacian, G = problem
+    forced = laplacian._null_basis() if use_forced else None
+    n = 30 if t else 2  # at t = 0 only the data rank is nonzero
+    M = dense_operator(laplacian, G, t, forced)
+    reference = leading(M, n, forced)
+    rng = np.random.RandomState(0)
+    values, vectors = arpack.solve_arpack(laplacian, G, t, n, forced,
+                                            v0=rng.uniform(-1, 1, laplacian.n_vertices))
+    assert_eigenpairs(M, values, vectors, reference)
+    if forced is not None:
+        assert np.abs(forced.T @ vectors).max() < 1e-10
+
+
+def test_arpack_rejects_too_many_components(problem):
+    laplacian, G = problem
+    with pytest.raises(ValueError, match="solver='arpack' needs n_components <"):
+        arpack.solve_arpack(laplacian, G, 1.0, laplacian.n_vertices, None)
+
+
+def test_arpack_failures_raise_convergence_error(problem, monkeypatch):
+    from scipy.sparse.linalg import ArpackNoConvergence
+
+    from skrpca import _laplacian
+
+    laplacian, G = problem
+
+    def no_convergence(*args, **kwargs):
+        raise ArpackNoConvergence("no convergence", np.zeros(2), np.zeros((3, 2)))
+
+    monkeypatch.setattr(arpack, "eigsh", no_convergence)
+    monkeypatch.setattr(_laplacian, "eigsh", no_convergence)
+    monkeypatch.setattr(_laplacian, "solve_lanczos", lambda *args, **kwargs: None)
+    with pytest.raises(ConvergenceError, match=r"ARPACK did not converge for 5 eigenpairs "
+                                               r"\(2 converged\)"):
+        arpack.solve_arpack(laplacian, G, 1.0, 5, None)
+    big = path_laplacian(1200)
+    with pytest.raises(ConvergenceError, match="1 Laplacian eigenpairs"):
+        big._lambda_1()

@@ -1,0 +1,48 @@
+"""The block linear algebra the Krylov solvers share, against numpy."""
+
+import numpy as np
+import pytest
+from conftest import dense_operator
+
+from skrpca._operators import project_out
+from skrpca._solvers import _blocks
+
+
+@pytest.mark.parametrize("t, data", [(0.7, True), (0.7, False), (0.0, True)])
+@pytest.mark.parametrize("forced", ["constants", "data", None])
+def test_block_operator_applies_the_projected_operator(sphere_problem, forced, t, data):
+    laplacian, G = sphere_problem
+    null = laplacian._null_basis()
+    F = {"constants": null, "data": np.linalg.qr(np.hstack([G, null]))[0], None: None}[forced]
+    G = G if data else None
+    M = dense_operator(laplacian, G, t, F)
+    Q = project_out(F, np.random.default_rng(8).standard_normal((len(M), 4)))
+    operator = _blocks._BlockOperator(laplacian, G, t, F, 4)
+    assert operator.in_range == (forced is not None and t > 0)
+    scale = np.abs(dense_operator(laplacian, G, t, None)).max()  # M is 0 for G in F, t 0
+    for _ in range(2):  # the buffers are reused from call to call
+        np.testing.assert_allclose(operator(Q), M @ Q, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize("kind, near_orthogonal", [
+    ("orthogonal columns of unequal norms", True),
+    ("condition number 1e4", False),
+])
+@pytest.mark.parametrize("in_place", [False, True])
+def test_cholesky_qr_matches_householder_qr(kind, near_orthogonal, in_place):
+    rng = np.random.default_rng(3)
+    U = np.linalg.qr(rng.standard_normal((500, 4)))[0]
+    if near_orthogonal:  # one pass: the scaled Gram matrix is the identity to rounding
+        W = U * np.array([1.0, 10.0, 0.1, 3.0])
+    else:
+        V = np.linalg.qr(rng.standard_normal((4, 4)))[0]
+        W = U @ np.diag(np.geomspace(1.0, 1e-4, 4)) @ V.T
+    W = np.asfortranarray(W)
+    assert _blocks._near_orthogonal(W.T @ W) == near_orthogonal
+    out = W.copy(order="F") if in_place else np.empty_like(W, order="F")
+    R = _blocks._cholesky_qr(out if in_place else W, out, np.empty_like(W, order="F"))
+    np.testing.assert_allclose(out.T @ out, np.eye(4), atol=1e-14)
+    np.testing.assert_allclose(out @ R, W, atol=1e-14 * np.abs(W).max())
+    householder = np.linalg.qr(W)[1]
+    signs = np.sign(np.diag(householder))[:, None]
+    np.testing.assert_allclose(R, signs * householder, rtol=1e-10, atol=1e-14)
