@@ -1,7 +1,8 @@
 """RegularizedPCACV: RegularizedPCA with mu and n_components chosen by cross-validation."""
 
 import time
-from numbers import Integral
+import warnings
+from numbers import Integral, Real
 
 import numpy as np
 from scipy.stats import rankdata
@@ -11,9 +12,11 @@ from sklearn.base import (
     TransformerMixin,
     _fit_context,
 )
+from sklearn.exceptions import NotFittedError
 from sklearn.metrics import check_scoring
 from sklearn.model_selection import check_cv
 from sklearn.utils import check_random_state
+from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from . import _solvers
@@ -62,11 +65,12 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
 
     Parameters
     ----------
-    n_components : sequence of int, default=(10, 20, 50, 100)
+    n_components : int or sequence of int, default=(10, 20, 50, 100)
         The numbers of components to try, each between 1 and
-        ``n_features``.
-    mus : sequence of float, default=(1e-3, 1e-2, 1e-1, 1.0, 10.0)
-        The values of ``mu`` to try, each nonnegative.
+        ``n_features``; an int is a grid of one.
+    mus : float or sequence of float, default=(1e-3, 1e-2, 1e-1, 1.0, 10.0)
+        The values of ``mu`` to try, each nonnegative; a float is a grid of
+        one.
     laplacian : Laplacian or None, default=None
         As in :class:`RegularizedPCA`.
     center : bool, default=True
@@ -175,8 +179,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
 
     # The parameters it shares with RegularizedPCA take that estimator's constraints.
     _parameter_constraints: dict = {
-        "n_components": ["array-like"],
-        "mus": ["array-like"],
+        "n_components": ["array-like", Interval(Integral, 1, None, closed="left")],
+        "mus": ["array-like", Interval(Real, 0, None, closed="left")],
         "cv": ["cv_object"],
         "scoring": [None, str, callable, list, tuple, dict, set],
         "refit": ["boolean", str],
@@ -233,7 +237,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             raise ValueError(
                 f"every n_components must be between 1 and n_features={n_features}, "
                 f"got {ns}.")
-        mus = np.asarray(self.mus, dtype=float).ravel() if len(self.mus) else np.zeros(0)
+        try:
+            mus = np.asarray(self.mus, dtype=float).ravel()
+        except (TypeError, ValueError):
+            mus = np.zeros(0)
         if mus.size == 0 or not np.all(np.isfinite(mus)) or np.any(mus < 0):
             raise ValueError(
                 f"mus must be a non-empty sequence of finite values >= 0, got {self.mus!r}.")
@@ -262,7 +269,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         laplacian = _check_laplacian(self.laplacian, n_features)
         ns, mus = self._check_grid(n_features)
         n_max = max(ns)
-        splits = list(check_cv(self.cv).split(X, None, groups))
+        _check_scoring(self.scoring)
+        splits = _check_splits(list(check_cv(self.cv).split(X, None, groups)), n_samples)
         scorer = None if self.scoring is None else check_scoring(
             self._model(mus[0], ns[0]), scoring=self.scoring)
         log = _Log(type(self).__name__, self.verbose)
@@ -276,6 +284,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         score_times = np.zeros_like(fit_times)
         tic_grid = time.perf_counter()
         for k, (train, test) in enumerate(splits):
+            if not test.size:
+                continue  # its scores stay NaN
             prepared = _prepare(X[train], laplacian, self.center)
             for i, mu in enumerate(mus):
                 tic = time.perf_counter()
@@ -287,7 +297,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
                 tic = time.perf_counter()
                 for name, values in grid.scores(solution, prepared, X, train, test, mu, ns,
                                                 scorer).items():
-                    scores.setdefault(name, np.zeros_like(fit_times))[k, columns] = values
+                    scores.setdefault(name, np.full_like(fit_times, np.nan))[k, columns] = values
                 score_times[k, columns] = (time.perf_counter() - tic) / len(ns)
 
         log(f"{len(splits)} folds x {len(mus)} mu x {len(ns)} n_components: "
@@ -327,6 +337,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
 
     # --- the refit model's interface ---------------------------------------------------
     def _best(self):
+        if "cv_results_" in self.__dict__ and "best_estimator_" not in self.__dict__:
+            raise NotFittedError(_NO_MODEL.format(type(self).__name__))
         check_is_fitted(self, "best_estimator_")
         return self.best_estimator_
 
@@ -421,6 +433,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         # The fitted attributes of the chosen model, as RidgeCV exposes coef_.
         if name in _FORWARDED and "best_estimator_" in self.__dict__:
             return getattr(self.__dict__["best_estimator_"], name)
+        if name in _FORWARDED and "cv_results_" in self.__dict__:
+            raise AttributeError(_NO_MODEL.format(type(self).__name__))
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
 
     @property
@@ -435,6 +449,12 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
 
 _FORWARDED = {"components_", "explained_variance_", "explained_variance_ratio_", "mean_",
               "prior_scale_", "laplacian_", "noise_variance_", "n_constants_"}
+
+_NO_MODEL = (
+    "This {0} was fitted with refit=False, which keeps no model: cv_results_ (and "
+    "best_params_ with one score) but no best_estimator_. It cannot transform, score, "
+    "complete or sample, nor give the chosen model's components_ and other fitted "
+    "attributes. Fit it with refit=True, or fit RegularizedPCA with best_params_.")
 
 
 class _Grid:
@@ -546,5 +566,60 @@ def _results(candidates, scores, fit_times, score_times):
         mean = table.mean(axis=0)
         results[f"mean_test_{name}"] = mean
         results[f"std_test_{name}"] = table.std(axis=0)
-        results[f"rank_test_{name}"] = rankdata(-mean, method="min").astype(np.int32)
+        results[f"rank_test_{name}"] = _rank(mean)
     return results
+
+
+def _rank(mean):
+    """Ranks of the mean scores, NaN tied last (all first if all NaN), as in GridSearchCV."""
+    nan = np.isnan(mean)
+    if nan.all():
+        return np.ones(mean.shape, dtype=np.int32)
+    return rankdata(-np.where(nan, np.nanmin(mean) - 1, mean), method="min").astype(np.int32)
+
+
+def _check_scoring(scoring):
+    """Refuse scikit-learn's named scorers, which compare predictions with targets ``y``."""
+    if isinstance(scoring, dict):
+        names = [value for value in scoring.values() if isinstance(value, str)]
+    elif isinstance(scoring, (str, list, tuple, set)):
+        names = [scoring]
+    else:
+        return
+    if names:
+        raise ValueError(
+            f"scoring={scoring!r}: the scorers scikit-learn names compare predictions with "
+            "targets y, and RegularizedPCACV has no y. Use scoring=None (the log-likelihood of "
+            "RegularizedPCA.score), a scorer of skrpca (generalization_score, "
+            "explained_variance_score, specificity_score), a callable(estimator, X) that "
+            "returns a float or a dict of floats, or a dict of such callables.")
+
+
+def _check_splits(splits, n_samples):
+    """The folds as arrays of row indices; an error for folds that cannot be fitted."""
+    if not splits:
+        raise ValueError("cv gives no folds; expected at least one (train, test) split.")
+    everything = np.arange(n_samples)
+    checked = []
+    for k, (train, test) in enumerate(splits):
+        train, test = np.asarray(train), np.asarray(test)
+        train = everything[train] if train.size else np.zeros(0, dtype=np.intp)
+        test = everything[test] if test.size else np.zeros(0, dtype=np.intp)
+        if not train.size:
+            raise ValueError(
+                f"fold {k} of cv has no training rows, and RegularizedPCA cannot be fitted "
+                "on 0 samples; expected at least one training row in every fold.")
+        checked.append((train, test))
+    empty = [k for k, (_, test) in enumerate(checked) if not test.size]
+    if len(empty) == len(checked):
+        raise ValueError("no fold of cv has test rows, so no candidate can be scored; "
+                         "expected at least one test row in some fold.")
+    if empty:
+        warnings.warn(
+            f"fold{'s' * (len(empty) > 1)} {', '.join(map(str, empty))} of cv "
+            f"{'have' if len(empty) > 1 else 'has'} no test rows: the scores there are NaN, "
+            "and so is the mean test score of every candidate, of which the first is taken "
+            "as the best. Expected at least one test row in every fold.", UserWarning,
+            stacklevel=4)
+    return checked
+

@@ -202,3 +202,134 @@ def test_the_chosen_model_completes_and_samples():
     np.testing.assert_array_equal(search.sample(3, random_state=0),
                                   search.best_estimator_.sample(3, random_state=0))
     assert search.noise_variance_ == search.best_estimator_.noise_variance_
+
+
+# --- grids of one, scorers, folds that cannot be scored, and poses split between folds -----
+
+
+def test_a_scalar_is_a_grid_of_one():
+    X = np.random.default_rng(10).normal(size=(9, 30))
+    fast = RegularizedPCACV(3, 0.1, cv=3, random_state=0).fit(X)
+    assert fast.cv_results_["params"] == [{"mu": 0.1, "n_components": 3}]
+    assert_same_search(fast, grid_search(None, (0.1,), (3,), 3, X))
+    np.testing.assert_array_equal(
+        fast.transform(X), RegularizedPCACV((3,), (0.1,), cv=3, random_state=0).fit(X)
+        .transform(X))
+    # GridSearchCV takes lists only; RegularizedPCACV, like RidgeCV's alphas, takes both.
+    with pytest.raises(TypeError, match="Single values need to be wrapped in a list"):
+        GridSearchCV(RegularizedPCA(), {"mu": 0.1, "n_components": [3]}).fit(X)
+
+
+@pytest.mark.parametrize("params, match", [
+    (dict(n_components=0), "'n_components' parameter of RegularizedPCACV must be an "
+                           r"array-like or an int in the range \[1, inf\)"),
+    (dict(n_components=2.0), "'n_components' parameter of RegularizedPCACV"),
+    (dict(mus=-1.0), r"'mus' parameter of RegularizedPCACV must be an array-like or a "
+                     r"float in the range \[0.0, inf\)"),
+    (dict(mus=np.inf), "'mus' parameter of RegularizedPCACV"),
+    (dict(mus=("a",)), "mus must be a non-empty sequence"),
+])
+def test_bad_scalars_are_refused(params, match):
+    X = np.random.default_rng(6).normal(size=(9, 30))
+    with pytest.raises(ValueError, match=match):
+        RegularizedPCACV(**{"n_components": 2, "mus": 0.1, **params}).fit(X)
+
+
+@pytest.mark.parametrize("scoring", [
+    "neg_mean_squared_error", ["explained_variance"], {"gen": generalization_score,
+                                                       "r2": "r2"}])
+def test_scorers_of_predictions_are_refused(scoring):
+    X = np.random.default_rng(11).normal(size=(9, 30))
+    with pytest.raises(ValueError, match=r"targets y.*generalization_score.*"
+                                         r"callable\(estimator, X\)"):
+        RegularizedPCACV((2,), (0.1,), cv=3, scoring=scoring, refit=False).fit(X)
+    if isinstance(scoring, str):  # GridSearchCV calls it and every score fails (no y)
+        with pytest.warns(UserWarning, match="Scoring failed"):
+            slow = GridSearchCV(RegularizedPCA(), {"mu": [0.1], "n_components": [2]}, cv=3,
+                                scoring=scoring, refit=False).fit(X)
+        assert np.isnan(slow.cv_results_["mean_test_score"]).all()
+
+
+def test_an_empty_training_fold_is_refused():
+    X = np.random.default_rng(12).normal(size=(9, 30))
+    rows = np.arange(9)
+    only = [(rows[:0], rows)]
+    with pytest.raises(ValueError, match="All the 2 fits failed"):
+        grid_search(None, (0.1, 1.0), (2,), only, X)
+    with pytest.raises(ValueError, match="fold 0 of cv has no training rows"):
+        RegularizedPCACV((2,), (0.1, 1.0), cv=only).fit(X)
+    # Among other folds GridSearchCV makes every mean score NaN; nothing to choose from.
+    among = [(rows[3:], rows[:3]), (np.zeros(9, bool), np.ones(9, bool))]
+    with pytest.raises(ValueError, match="fold 1 of cv has no training rows"):
+        RegularizedPCACV((2,), (0.1, 1.0), cv=among).fit(X)
+
+
+def test_an_empty_test_fold_warns_as_in_grid_search():
+    X = np.random.default_rng(13).normal(size=(9, 30))
+    rows = np.arange(9)
+    cv = [(rows[3:], rows[:3]), (rows, rows[:0]), (rows[:6], rows[6:])]
+    with pytest.warns(UserWarning, match="fold 1 of cv has no test rows: the scores there "
+                                         "are NaN"):
+        fast = RegularizedPCACV((2, 3), (0.1, 1.0), cv=cv).fit(X)
+    with pytest.warns(UserWarning, match="Scoring failed"):
+        slow = grid_search(None, (0.1, 1.0), (2, 3), cv, X)
+    assert np.isnan(fast.cv_results_["split1_test_score"]).all()
+    for k in (0, 2):
+        np.testing.assert_allclose(fast.cv_results_[f"split{k}_test_score"],
+                                   slow.cv_results_[f"split{k}_test_score"], rtol=1e-6)
+    np.testing.assert_array_equal(fast.cv_results_["rank_test_score"],
+                                  slow.cv_results_["rank_test_score"])
+    assert np.isnan(fast.best_score_) and np.isnan(slow.best_score_)
+    assert fast.best_params_ == slow.best_params_
+    with pytest.raises(ValueError, match="no fold of cv has test rows"):
+        RegularizedPCACV((2,), (0.1,), cv=[(rows, rows[:0])]).fit(X)
+    with pytest.raises(ValueError, match="cv gives no folds"):
+        RegularizedPCACV((2,), (0.1,), cv=[]).fit(X)
+
+
+def test_nan_scores_rank_last_as_in_grid_search():
+    X = np.random.default_rng(14).normal(size=(12, 30))
+
+    def scorer(estimator, X):  # NaN for one candidate
+        return np.nan if estimator.n_components == 3 else estimator.score(X)
+
+    fast = RegularizedPCACV((2, 3, 4), (0.1, 1.0), cv=3, scoring=scorer).fit(X)
+    slow = grid_search(None, (0.1, 1.0), (2, 3, 4), 3, X, scoring=scorer)
+    assert np.isnan(fast.cv_results_["mean_test_score"]).sum() == 2
+    np.testing.assert_array_equal(fast.cv_results_["rank_test_score"],
+                                  slow.cv_results_["rank_test_score"])
+    assert fast.best_params_ == slow.best_params_
+
+
+def test_without_refit_the_error_says_so():
+    from sklearn.exceptions import NotFittedError
+
+    X = np.random.default_rng(15).normal(size=(9, 30))
+    search = RegularizedPCACV((2, 3), (0.1,), cv=3, refit=False).fit(X)
+    slow = GridSearchCV(RegularizedPCA(), {"mu": [0.1], "n_components": [2, 3]}, cv=3,
+                        refit=False).fit(X)
+    with pytest.raises(AttributeError):  # GridSearchCV's error
+        slow.transform(X)
+    for method in [search.transform, search.score, search.complete, search.score_samples]:
+        with pytest.raises(NotFittedError, match="fitted with refit=False, which keeps no "
+                                                  "model"):
+            method(X)
+    with pytest.raises(AttributeError, match="refit=False, which keeps no model"):
+        search.components_
+    assert not hasattr(search, "noise_variance_")
+    with pytest.raises(NotFittedError, match="is not fitted yet"):  # before any fit
+        RegularizedPCACV().transform(X)
+
+
+@pytest.mark.xfail(strict=True, reason="RegularizedPCA's score of a one-row fit at mu = 0 "
+                   "(zero variance, no remainder) is -inf: the variance floor of the "
+                   "estimator does not hold there yet")
+def test_one_row_training_folds_give_finite_scores():
+    X = np.random.default_rng(16).normal(size=(4, 30))
+    cv = [(np.array([k]), np.delete(np.arange(4), k)) for k in range(4)]
+    fast = RegularizedPCACV((2,), (0.0, 0.1), cv=cv).fit(X)
+    slow = grid_search(None, (0.0, 0.1), (2,), cv, X)
+    np.testing.assert_allclose(fast.cv_results_["mean_test_score"],
+                               slow.cv_results_["mean_test_score"], rtol=1e-6)
+    assert np.isfinite(fast.cv_results_["mean_test_score"]).all()
+
