@@ -83,7 +83,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         As in :class:`~sklearn.model_selection.GridSearchCV`: ``None`` is
         5-fold :class:`~sklearn.model_selection.KFold`. For the rows x, y, z
         of poses, pass :class:`~sklearn.model_selection.GroupKFold` and
-        ``groups=pose_groups(n_poses)`` to ``fit``.
+        ``groups=pose_groups(n_poses)`` to ``fit``: other folds split a pose's
+        rows between training and test, where they are not independent
+        (``fit`` warns when the rows look like poses of the ``laplacian``'s
+        surface).
     scoring : str, callable, list, tuple, dict or None, default=None
         As in :class:`~sklearn.model_selection.GridSearchCV`; ``None`` is
         :meth:`RegularizedPCA.score`. Other scorers are called on a fitted
@@ -271,6 +274,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         n_max = max(ns)
         _check_scoring(self.scoring)
         splits = _check_splits(list(check_cv(self.cv).split(X, None, groups)), n_samples)
+        if self.laplacian is not None:
+            _warn_if_poses_are_split(X, laplacian, splits)
         scorer = None if self.scoring is None else check_scoring(
             self._model(mus[0], ns[0]), scoring=self.scoring)
         log = _Log(type(self).__name__, self.verbose)
@@ -623,3 +628,46 @@ def _check_splits(splits, n_samples):
             stacklevel=4)
     return checked
 
+
+def _warn_if_poses_are_split(X, laplacian, splits):
+    """Warn when folds split the rows of a pose that ``X`` looks like it holds.
+
+    The rows ``3p, 3p + 1, 3p + 2`` look like the coordinates ``x, y, z`` of pose ``p`` of
+    the laplacian's surface when, for every ``p``: the Dirichlet energy of the three rows is
+    about twice the surface's area, no direction holding more than about the area (the
+    energy of a surface's coordinate functions is twice its area, at most the area in any
+    direction), and the lengths of the edges of the laplacian's graph are those of pose 0
+    (poses are near-isometric). There must be two poses at least.
+    """
+    n_samples = X.shape[0]
+    if n_samples % 3 or n_samples < 6:
+        return
+    where = np.zeros((len(splits), n_samples), dtype=np.int8)
+    for k, (train, test) in enumerate(splits):
+        where[k, train], where[k, test] = 1, 2
+    triples = where.reshape(len(splits), -1, 3)
+    if np.all(triples == triples[:, :, :1]):
+        return
+    area = float(laplacian.mass.sum())
+    upper = laplacian.stiffness.tocoo()
+    edges = upper.row < upper.col
+    heads, tails = upper.row[edges], upper.col[edges]
+    reference = None
+    for pose in X.reshape(-1, 3, X.shape[1]):
+        pose = pose.astype(np.float64)
+        energy = np.linalg.eigvalsh(pose @ (laplacian.stiffness @ pose.T))
+        if not (3 / 4 <= energy.sum() / (2 * area) <= 4 / 3 and energy[-1] <= 4 / 3 * area):
+            return
+        lengths = np.linalg.norm(pose[:, heads] - pose[:, tails], axis=0)
+        if reference is None:
+            reference = lengths
+        elif np.median(np.abs(lengths - reference) /
+                       np.maximum(lengths + reference, np.finfo(float).tiny)) > 0.05:
+            return
+    n_poses = n_samples // 3
+    warnings.warn(
+        f"the rows of X look like the x, y, z coordinates of {n_poses} poses of the "
+        "laplacian's surface (rows 3p, 3p + 1, 3p + 2 of pose p), and the folds of cv split "
+        "the rows of a pose between training and test, where they are not independent. "
+        f"Pass groups=pose_groups({n_poses}) to fit with cv=GroupKFold(n_splits).",
+        UserWarning, stacklevel=4)

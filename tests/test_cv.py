@@ -1,5 +1,7 @@
 """RegularizedPCACV against GridSearchCV over RegularizedPCA."""
 
+import warnings
+
 import numpy as np
 import pytest
 from sklearn.base import clone
@@ -235,6 +237,7 @@ def test_bad_scalars_are_refused(params, match):
         RegularizedPCACV(**{"n_components": 2, "mus": 0.1, **params}).fit(X)
 
 
+@pytest.mark.filterwarnings("ignore:One or more of the test scores are non-finite")
 @pytest.mark.parametrize("scoring", [
     "neg_mean_squared_error", ["explained_variance"], {"gen": generalization_score,
                                                        "r2": "r2"}])
@@ -264,6 +267,7 @@ def test_an_empty_training_fold_is_refused():
         RegularizedPCACV((2,), (0.1, 1.0), cv=among).fit(X)
 
 
+@pytest.mark.filterwarnings("ignore:One or more of the test scores are non-finite")
 def test_an_empty_test_fold_warns_as_in_grid_search():
     X = np.random.default_rng(13).normal(size=(9, 30))
     rows = np.arange(9)
@@ -287,6 +291,7 @@ def test_an_empty_test_fold_warns_as_in_grid_search():
         RegularizedPCACV((2,), (0.1,), cv=[]).fit(X)
 
 
+@pytest.mark.filterwarnings("ignore:One or more of the test scores are non-finite")
 def test_nan_scores_rank_last_as_in_grid_search():
     X = np.random.default_rng(14).normal(size=(12, 30))
 
@@ -333,3 +338,74 @@ def test_one_row_training_folds_give_finite_scores():
                                slow.cv_results_["mean_test_score"], rtol=1e-6)
     assert np.isfinite(fast.cv_results_["mean_test_score"]).all()
 
+
+def bent_sheets(n_poses, nx=13, ny=7, seed=0):
+    """A flat grid mesh and isometric poses of it: rolled around cylinders, moved rigidly."""
+    x, y = np.meshgrid(np.linspace(0, 2, nx), np.linspace(0, 1, ny))
+    x, y = x.ravel(), y.ravel()
+    index = np.arange(nx * ny).reshape(ny, nx)
+    a, b, c, d = (index[:-1, :-1].ravel(), index[:-1, 1:].ravel(), index[1:, :-1].ravel(),
+                  index[1:, 1:].ravel())
+    F = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    rng = np.random.default_rng(seed)
+    poses = [np.column_stack([x, y, np.zeros_like(x)])]
+    for radius in rng.uniform(0.8, 3.0, size=n_poses - 1):
+        V = np.column_stack([radius * np.sin(x / radius), y, radius * (1 - np.cos(x / radius))])
+        rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        poses.append(V @ rotation + rng.normal(size=3))
+    return np.array(poses), F
+
+
+def fit_stops_at_a_warning(search, X, match, **fit_params):
+    """Fit, stopped by the first warning, which must match."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        with pytest.raises(UserWarning, match=match):
+            search.fit(X, **fit_params)
+
+
+def test_split_poses_warn():
+    poses, F = bent_sheets(8)
+    laplacian = cotangent_laplacian((poses[0], F))
+    X = poses_to_samples(poses)
+    search = RegularizedPCACV((2,), (1.0,), laplacian=laplacian, center=False)
+    with pytest.warns(UserWarning, match=r"look like the x, y, z coordinates of 8 poses.*"
+                                         r"groups=pose_groups\(8\)"):
+        search.fit(X)  # 5 folds of 24 rows split poses
+    # Groups of rows, not of poses.
+    fit_stops_at_a_warning(clone(search).set_params(cv=GroupKFold(4)), X,
+                           "coordinates of 8 poses", groups=np.arange(24) // 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        # Folds that keep every pose whole, with groups or by the fold sizes.
+        clone(search).set_params(cv=GroupKFold(4)).fit(X, groups=pose_groups(8))
+        clone(search).set_params(cv=KFold(4)).fit(X)
+        # No laplacian of the surface: the chain over the vertices.
+        clone(search).set_params(laplacian=None).fit(X)
+
+
+def test_functions_that_are_not_poses_do_not_warn():
+    poses, F = bent_sheets(2)
+    laplacian = cotangent_laplacian((poses[0], F))
+    V = poses[0]
+    rng = np.random.default_rng(17)
+    sources = V[rng.choice(len(V), 12, replace=False)]
+    distances = np.linalg.norm(V[None] - sources[:, None], axis=2)  # energy 3 x the area
+    near = sources[:1] + 0.02 * rng.normal(size=(12, 3))
+    close = np.linalg.norm(V[None] - near[:, None], axis=2) * np.sqrt(2 / 3)  # energy 2 x
+    smooth = np.array([np.cos(k * V[:, 0] + rng.uniform(0, 6)) * np.cos(m * V[:, 1])
+                       for k, m in rng.integers(1, 4, size=(12, 2))])
+    smooth *= np.sqrt(2 * laplacian.mass.sum() / 3 / np.einsum(
+        "ij,ij->i", smooth, (laplacian.stiffness @ smooth.T).T))[:, None]
+    for X in [distances, close, smooth]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            RegularizedPCACV((2,), (1.0,), laplacian=laplacian, center=False).fit(X)
+
+
+def test_the_horse_poses_split_between_folds_warn():
+    horse = load_tosca_horse()
+    X = poses_to_samples(horse.vertices)
+    laplacian = cotangent_laplacian((horse.vertices[0], horse.faces))
+    fit_stops_at_a_warning(RegularizedPCACV((2,), (1.0,), laplacian=laplacian), X,
+                           "coordinates of 8 poses")
