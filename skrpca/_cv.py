@@ -87,11 +87,15 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         rows between training and test, where they are not independent
         (``fit`` warns when the rows look like poses of the ``laplacian``'s
         surface).
-    scoring : str, callable, list, tuple, dict or None, default=None
-        As in :class:`~sklearn.model_selection.GridSearchCV`; ``None`` is
-        :meth:`RegularizedPCA.score`. Other scorers are called on a fitted
-        :class:`RegularizedPCA` per candidate and fold, which forms its
-        components: slower than the default.
+    scoring : callable, dict or None, default=None
+        ``None`` is :meth:`RegularizedPCA.score`; otherwise a
+        ``callable(estimator, X)`` such as
+        :func:`~skrpca.generalization_score`, or a dict of them, as in
+        :class:`~sklearn.model_selection.GridSearchCV`.
+        The scorers scikit-learn names by strings need targets ``y`` and are
+        refused. Scorers are called on a fitted :class:`RegularizedPCA` per
+        candidate and fold, which forms its components: slower than the
+        default.
     refit : bool or str, default=True
         Refit the best candidate on all of ``X``. With several metrics, the
         name of the one that chooses.
