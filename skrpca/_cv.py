@@ -650,7 +650,7 @@ def _warn_if_poses_are_split(X, laplacian, splits):
     for k, (train, test) in enumerate(splits):
         where[k, train], where[k, test] = 1, 2
     triples = where.reshape(len(splits), -1, 3)
-    if np.all(triples == triples[:, :, :1]):
+    if not np.any((triples == 1).any(axis=2) & (triples == 2).any(axis=2)):
         return
     area = float(laplacian.mass.sum())
     upper = laplacian.stiffness.tocoo()
@@ -659,7 +659,11 @@ def _warn_if_poses_are_split(X, laplacian, splits):
     reference = None
     for pose in X.reshape(-1, 3, X.shape[1]):
         pose = pose.astype(np.float64)
-        energy = np.linalg.eigvalsh(pose @ (laplacian.stiffness @ pose.T))
+        with np.errstate(all="ignore"):  # data far from the surface's units overflow
+            gram = pose @ (laplacian.stiffness @ pose.T)
+        if not np.all(np.isfinite(gram)):
+            return
+        energy = np.linalg.eigvalsh(gram)
         if not (3 / 4 <= energy.sum() / (2 * area) <= 4 / 3 and energy[-1] <= 4 / 3 * area):
             return
         lengths = np.linalg.norm(pose[:, heads] - pose[:, tails], axis=0)
