@@ -80,6 +80,19 @@ _REACH = 8
 # points of a ring), and the plane of all is taken.
 _FRAME_NEIGHBORS = 10
 
+# A cell's area is that of its projection to the tangent plane times the
+# ratio of its local Delaunay triangles' areas in space and in the plane (see
+# _lift), at most this: beyond it the triangles are steep because they span a
+# fold or a gap, not because the surface curves away.
+_MAX_LIFT = 1.2
+
+# A neighbour is on the other side of a thin part (see _other_sheet) if a gap
+# in height above or below the tangent plane wider than this fraction of the
+# distance of the point's _GAP_NEIGHBOR-th neighbour separates it from the
+# point.
+_GAP = 0.5
+_GAP_NEIGHBOR = 6
+
 # Of several poses, a neighbour whose distance in one pose exceeds this many
 # times its distance in another is not a neighbour on the surface.
 _STRETCH = 2.0
@@ -158,6 +171,33 @@ def _tangent_frames(Q, neighbors):
     return near
 
 
+def _other_sheet(x, y, z):
+    """Neighbours beyond a gap in height above or below the point's tangent plane.
+
+    Going away from the plane on either side, the heights ``z`` of the
+    neighbours of a point on a smooth sheet follow each other closely; on a
+    thin part the other side begins after a gap of about its thickness. The
+    neighbours past the first gap wider than ``_GAP`` times the distance of
+    the point's ``_GAP_NEIGHBOR``-th neighbour are marked.
+    """
+    distance = np.sqrt(x * x + y * y + z * z)
+    j = min(_GAP_NEIGHBOR, x.shape[1]) - 1
+    threshold = _GAP * np.partition(distance, j, axis=1)[:, j : j + 1]
+    other = np.zeros(z.shape, dtype=bool)
+    for side in (1.0, -1.0):
+        height = side * z
+        beyond = height > 0
+        ordered = np.sort(np.where(beyond, height, np.inf), axis=1)
+        with np.errstate(invalid="ignore"):
+            steps = np.diff(np.concatenate([np.zeros((z.shape[0], 1)), ordered], axis=1), axis=1)
+        wide = np.isfinite(steps) & (steps > threshold)
+        first = np.where(wide.any(axis=1), wide.argmax(axis=1), z.shape[1])
+        cut = np.take_along_axis(np.concatenate([ordered, np.full((z.shape[0], 1), np.inf)],
+                                                axis=1), first[:, None], axis=1)
+        other |= beyond & (height >= cut)
+    return other
+
+
 def _off_surface(x, y, z, offsets, normals, stretched):
     """Neighbours that are not on the point's sheet of the surface.
 
@@ -169,7 +209,7 @@ def _off_surface(x, y, z, offsets, normals, stretched):
     plane above the point's plane, or the point above its plane (a point
     across a thin gap or around a thin part), or if it is stretched.
     """
-    steep = np.abs(z) > _STEEP * np.hypot(x, y)
+    steep = (np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z)
     across = np.abs(np.sum(offsets * normals, axis=2))
     along2 = np.maximum(np.sum(offsets * offsets, axis=2) - across * across, 0.0)
     off = steep | stretched | (across * across > _STEEP**2 * along2)
@@ -917,12 +957,46 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
             keep = ~clipped[r]
             r, c, w = (np.concatenate([a[keep], b]) for a, b in
                        ((r, redo_r), (c, redo_c), (w, redo_w)))
+        area = area * _lift(Q[p], frames[p], r, c)
         with np.errstate(over="ignore"):
             mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
         rows.append(r)
         cols.append(c)
         weights.append(w / n_poses)
     return mass, *(np.concatenate(a) for a in (rows, cols, weights))
+
+
+def _lift(Q, frames, rows, cols):
+    """How much more area each cell's fan of triangles has in space than in the tangent plane.
+
+    ``rows`` and ``cols`` are the weight triplets' sites and neighbours: the
+    neighbours that bound each cell. Taken in order of angle around the site,
+    consecutive ones (less than pi apart) form with it the triangles of its
+    local Delaunay triangulation. Projected to the tangent plane they shrink
+    where the surface curves away from the plane or the plane is tilted
+    against the surface; the ratio of their areas in space and in the plane,
+    at most ``_MAX_LIFT``, is returned for each site (1 without a triangle).
+    """
+    offsets = Q[cols] - Q[rows]
+    x = np.sum(offsets * frames[rows, :, 2], axis=1)
+    y = np.sum(offsets * frames[rows, :, 1], axis=1)
+    angle = np.arctan2(y, x)
+    order = np.lexsort((angle, rows))
+    rows, offsets, x, y, angle = rows[order], offsets[order], x[order], y[order], angle[order]
+    # The next neighbour around the same site, the last one followed by the first.
+    following = np.arange(1, rows.size + 1)
+    end = np.searchsorted(rows, rows, side="right")
+    following = np.where(following == end, np.searchsorted(rows, rows, side="left"), following)
+    gap = np.mod(angle[following] - angle, 2 * np.pi)
+    fan = (gap > 0) & (gap < np.pi)
+    planar = np.where(fan, np.abs(x * y[following] - y * x[following]), 0.0)
+    spatial = np.where(fan, np.linalg.norm(np.cross(offsets, offsets[following]), axis=1), 0.0)
+    n_sites = Q.shape[0]
+    planar = np.bincount(rows, weights=planar, minlength=n_sites)
+    spatial = np.bincount(rows, weights=spatial, minlength=n_sites)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = spatial / planar
+    return np.where((planar > 0) & np.isfinite(ratio), np.clip(ratio, 1.0, _MAX_LIFT), 1.0)
 
 
 def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):

@@ -190,7 +190,11 @@ def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
     # neighbours are all in its ring, whose plane is across the tube; its 30
     # nearest reach the rings beside it. The tangent plane is that of all 30,
     # along the tube, and each cell the rectangle between the bisectors:
-    # sin(10 degrees) wide (the projected ring neighbours) and 1 high.
+    # sin(10 degrees) wide (the projected ring neighbours) and 1 high. Its
+    # four fan triangles (the point, a ring neighbour, a point of the next
+    # ring) have legs 2 sin(5 degrees) and 1 in space and sin(10 degrees) and
+    # 1 in the plane, so the mass is the rectangle times 1 / cos(5 degrees):
+    # the chord 2 sin(5 degrees) times 1.
     n_around, n_rings = 36, 12
     angle = 2 * np.pi * np.arange(n_around) / n_around
     P = np.array([[np.cos(t), np.sin(t), float(r)] for r in range(n_rings) for t in angle])
@@ -199,7 +203,7 @@ def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
     lap = knn_laplacian(P)
     assert lap.n_connected_components == 1
     inner = lap.mass.reshape(n_rings, n_around)[3:-3]
-    np.testing.assert_allclose(inner, np.sin(2 * np.pi / n_around), rtol=1e-3)
+    np.testing.assert_allclose(inner, 2 * np.sin(np.pi / n_around), rtol=1e-3)
 
 
 @pytest.mark.parametrize("n_neighbors", [8, 30, 60])
@@ -306,7 +310,66 @@ def test_thin_double_sheet_ignores_the_point_across():
     lap = knn_laplacian(P, n_neighbors=16)
     assert np.all(np.isfinite(lap.stiffness.data)) and np.all(lap.mass > 0)
     center = 3 * 8 + 3
-    np.testing.assert_allclose(lap.mass[center], 1.0, rtol=1e-9)
+    # The cell's fan of triangles may reach a point of the other sheet, 1e-4
+    # above, which lifts its area by about 1e-8 (see the lift test below).
+    np.testing.assert_allclose(lap.mass[center], 1.0, rtol=1e-7)
+
+
+def test_cell_area_is_lifted_by_its_fan_of_triangles():
+    # A point of a square grid of spacing 1 raised into a pyramid: the point
+    # at height h, its four axis neighbours at 0. The projected cell is the
+    # unit square; its four fan triangles have area sqrt(1 + 2 h**2) / 2 in
+    # space against 1 / 2 in the plane, so the mass is sqrt(1 + 2 h**2).
+    g = np.arange(-3.0, 4.0)
+    P = np.array([[x, y, 0.0] for x in g for y in g])
+    center = int(np.flatnonzero((P[:, 0] == 0) & (P[:, 1] == 0))[0])
+    h = 0.3
+    P[center, 2] = h
+    lap = knn_laplacian(P, n_neighbors=8)
+    # The tangent plane of the raised point is still z = 0 by symmetry.
+    np.testing.assert_allclose(lap.mass[center], np.sqrt(1 + 2 * h * h), rtol=1e-9)
+
+
+def random_torus(n_points, tube, ring=2.0, seed=0):
+    """Uniform random points of a torus (by rejection on the area element)."""
+    rng = np.random.default_rng(seed)
+    u, v = rng.uniform(0, 2 * np.pi, (2, 4 * n_points))
+    keep = rng.uniform(0, 1, 4 * n_points) < (ring + tube * np.cos(v)) / (ring + tube)
+    u, v = u[keep][:n_points], v[keep][:n_points]
+    return np.c_[(ring + tube * np.cos(v)) * np.cos(u), (ring + tube * np.cos(v)) * np.sin(u),
+                 tube * np.sin(v)]
+
+
+@pytest.mark.parametrize("n_points", [3000, 6000])
+def test_thin_torus_keeps_its_area(n_points):
+    # Tube radius 0.1, ring radius 2: about 12 (3000 points) and 17 (6000)
+    # points around the tube, whose curvature turns the cells away from their
+    # tangent planes by up to about 30 degrees.
+    P = random_torus(n_points, tube=0.1)
+    lap = knn_laplacian(P)
+    area = 4 * np.pi**2 * 2.0 * 0.1
+    assert abs(lap.mass.sum() / area - 1) < 0.02
+
+
+def test_square_sampled_at_two_densities_keeps_its_area():
+    # The unit square, jittered grids of spacing 1/60 on its left half and
+    # 1/20 on its right half, the border points on the square's sides: the
+    # change of density down the middle is no border, and the masses sum to
+    # the square's area.
+    rng = np.random.default_rng(1)
+    parts = []
+    for lo, hi, n in ((0.0, 0.5, 31), (0.5, 1.0, 11)):
+        gx, gy = np.meshgrid(np.linspace(lo, hi, n), np.linspace(0, 1, 2 * n - 1), indexing="ij")
+        xy = np.c_[gx.ravel(), gy.ravel()]
+        step = (hi - lo) / (n - 1)
+        inside = (xy > 1e-9).all(axis=1) & (xy < 1 - 1e-9).all(axis=1)
+        inside &= np.abs(xy[:, 0] - 0.5) > 1e-9
+        xy[inside] += rng.uniform(-0.2, 0.2, (inside.sum(), 2)) * step
+        parts.append(xy)
+    xy = np.unique(np.concatenate(parts).round(12), axis=0)
+    P = np.c_[xy, np.zeros(len(xy))]
+    lap = knn_laplacian(P)
+    assert abs(lap.mass.sum() - 1.0) < 0.02
 
 
 # --- invalid input ------------------------------------------------------------
