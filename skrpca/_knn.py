@@ -81,10 +81,16 @@ _REACH = 8
 _FRAME_NEIGHBORS = 10
 
 # A cell's area is that of its projection to the tangent plane times the
-# ratio of its local Delaunay triangles' areas in space and in the plane (see
-# _lift), at most this: beyond it the triangles are steep because they span a
-# fold or a gap, not because the surface curves away.
+# ratio of its local Delaunay triangles' areas on the fitted surface and in
+# the plane (see _lift), less _DEAD_LIFT (a ratio within it is left at 1: on
+# a smooth, finely sampled surface the projected masses match the projected
+# weights, and noise in the heights would only inflate them), and at most
+# _MAX_LIFT: beyond it the triangles span a fold or a gap.
 _MAX_LIFT = 1.2
+_DEAD_LIFT = 0.03
+
+# The height function of a tangent plane is fitted to this many neighbours.
+_FIT_NEIGHBORS = 20
 
 # A neighbour is on the other side of a thin part (see _other_sheet) if a gap
 # in height above or below the tangent plane wider than this fraction of the
@@ -957,7 +963,7 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
             keep = ~clipped[r]
             r, c, w = (np.concatenate([a[keep], b]) for a, b in
                        ((r, redo_r), (c, redo_c), (w, redo_w)))
-        area = area * _lift(Q[p], frames[p], r, c)
+        area = area * _lift(Q[p], frames[p], r, c, _height_fits(Q[p], neighbors, frames[p]))
         with np.errstate(over="ignore"):
             mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
         rows.append(r)
@@ -966,16 +972,62 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     return mass, *(np.concatenate(a) for a in (rows, cols, weights))
 
 
-def _lift(Q, frames, rows, cols):
-    """How much more area each cell's fan of triangles has in space than in the tangent plane.
+def _height_fits(Q, neighbors, frames):
+    """Quadratic height functions over the sites' tangent planes.
+
+    ``z = c0 + u x + v y + a x**2 + b x y + c y**2`` fitted (least squares)
+    to the site and its nearest ``_FIT_NEIGHBORS`` neighbours on its sheet (see
+    :func:`_off_surface`: not steep, not past a gap in height), in the units
+    of ``Q``. Returns the coefficients (n_sites, 6), NaN where fewer than 8
+    neighbours are left for the fit.
+    """
+    n_sites = Q.shape[0]
+    fits = np.full((n_sites, 6), np.nan)
+    for start in range(0, n_sites, _BLOCK):
+        block = slice(start, start + _BLOCK)
+        nb = neighbors[block]
+        offsets = Q[nb] - Q[block, None, :]
+        f = frames[block]
+        x = np.sum(offsets * f[:, None, :, 2], axis=2)
+        y = np.sum(offsets * f[:, None, :, 1], axis=2)
+        z = np.sum(offsets * f[:, None, :, 0], axis=2)
+        use = ~((np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z))
+        use &= np.cumsum(use, axis=1) <= _FIT_NEIGHBORS
+        ones = np.ones_like(x)
+        design = np.stack([ones, x, y, x * x, x * y, y * y], axis=2) * use[:, :, None]
+        # The site itself, at height 0.
+        site = np.zeros((x.shape[0], 1, 6))
+        site[:, 0, 0] = 1.0
+        design = np.concatenate([site, design], axis=1)
+        target = np.concatenate([np.zeros((x.shape[0], 1)), z * use], axis=1)
+        # Scale the columns so that the normal equations are well conditioned.
+        r = np.sqrt(np.max(np.where(use, x * x + y * y, 0.0), axis=1))
+        r = np.where(r > 0, r, 1.0)
+        unit = np.stack([np.ones_like(r), r, r, r * r, r * r, r * r], axis=1)
+        scaled = design / unit[:, None, :]
+        normal = np.matmul(scaled.transpose(0, 2, 1), scaled)
+        rhs = np.matmul(scaled.transpose(0, 2, 1), target[:, :, None])[:, :, 0]
+        enough = use.sum(axis=1) >= 8
+        normal[~enough] = np.eye(6)
+        coef = np.linalg.solve(normal + 1e-9 * np.eye(6), rhs[:, :, None])[:, :, 0] / unit
+        coef[~enough] = np.nan
+        fits[block] = coef
+    return fits
+
+
+def _lift(Q, frames, rows, cols, fits):
+    """How much more area each cell's fan of triangles has on the surface than in its plane.
 
     ``rows`` and ``cols`` are the weight triplets' sites and neighbours: the
     neighbours that bound each cell. Taken in order of angle around the site,
     consecutive ones (less than pi apart) form with it the triangles of its
     local Delaunay triangulation. Projected to the tangent plane they shrink
     where the surface curves away from the plane or the plane is tilted
-    against the surface; the ratio of their areas in space and in the plane,
-    at most ``_MAX_LIFT``, is returned for each site (1 without a triangle).
+    against the surface. The triangles are lifted to the site's height
+    function ``fits`` (from :func:`_height_fits`; where it is undetermined, to
+    the points themselves), and the ratio of their areas there and in the
+    plane, less ``_DEAD_LIFT`` and within ``[1, _MAX_LIFT]``, is returned for
+    each site (1 without a triangle).
     """
     offsets = Q[cols] - Q[rows]
     x = np.sum(offsets * frames[rows, :, 2], axis=1)
@@ -983,6 +1035,12 @@ def _lift(Q, frames, rows, cols):
     angle = np.arctan2(y, x)
     order = np.lexsort((angle, rows))
     rows, offsets, x, y, angle = rows[order], offsets[order], x[order], y[order], angle[order]
+    # The neighbours on the fitted surface, relative to the site on it.
+    _, u, v, a, b, c = fits[rows].T
+    z = u * x + v * y + a * x * x + b * x * y + c * y * y
+    fitted = np.isfinite(z)
+    offsets = np.where(fitted[:, None], np.stack([x, y, np.where(fitted, z, 0.0)], axis=1),
+                       offsets)
     # The next neighbour around the same site, the last one followed by the first.
     following = np.arange(1, rows.size + 1)
     end = np.searchsorted(rows, rows, side="right")
@@ -996,6 +1054,7 @@ def _lift(Q, frames, rows, cols):
     spatial = np.bincount(rows, weights=spatial, minlength=n_sites)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = spatial / planar
+    ratio = np.maximum(ratio - _DEAD_LIFT, 1.0)
     return np.where((planar > 0) & np.isfinite(ratio), np.clip(ratio, 1.0, _MAX_LIFT), 1.0)
 
 

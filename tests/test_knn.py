@@ -190,11 +190,9 @@ def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
     # neighbours are all in its ring, whose plane is across the tube; its 30
     # nearest reach the rings beside it. The tangent plane is that of all 30,
     # along the tube, and each cell the rectangle between the bisectors:
-    # sin(10 degrees) wide (the projected ring neighbours) and 1 high. Its
-    # four fan triangles (the point, a ring neighbour, a point of the next
-    # ring) have legs 2 sin(5 degrees) and 1 in space and sin(10 degrees) and
-    # 1 in the plane, so the mass is the rectangle times 1 / cos(5 degrees):
-    # the chord 2 sin(5 degrees) times 1.
+    # sin(10 degrees) wide (the projected ring neighbours) and 1 high. (Its
+    # fan of triangles is 1 / cos(5 degrees) = 1.004 times as large on the
+    # cylinder as in the plane, within the margin that leaves a cell as it is.)
     n_around, n_rings = 36, 12
     angle = 2 * np.pi * np.arange(n_around) / n_around
     P = np.array([[np.cos(t), np.sin(t), float(r)] for r in range(n_rings) for t in angle])
@@ -203,7 +201,7 @@ def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
     lap = knn_laplacian(P)
     assert lap.n_connected_components == 1
     inner = lap.mass.reshape(n_rings, n_around)[3:-3]
-    np.testing.assert_allclose(inner, 2 * np.sin(np.pi / n_around), rtol=1e-3)
+    np.testing.assert_allclose(inner, np.sin(2 * np.pi / n_around), rtol=1e-3)
 
 
 @pytest.mark.parametrize("n_neighbors", [8, 30, 60])
@@ -310,24 +308,22 @@ def test_thin_double_sheet_ignores_the_point_across():
     lap = knn_laplacian(P, n_neighbors=16)
     assert np.all(np.isfinite(lap.stiffness.data)) and np.all(lap.mass > 0)
     center = 3 * 8 + 3
-    # The cell's fan of triangles may reach a point of the other sheet, 1e-4
-    # above, which lifts its area by about 1e-8 (see the lift test below).
-    np.testing.assert_allclose(lap.mass[center], 1.0, rtol=1e-7)
+    np.testing.assert_allclose(lap.mass[center], 1.0, rtol=1e-9)
 
 
 def test_cell_area_is_lifted_by_its_fan_of_triangles():
-    # A point of a square grid of spacing 1 raised into a pyramid: the point
-    # at height h, its four axis neighbours at 0. The projected cell is the
-    # unit square; its four fan triangles have area sqrt(1 + 2 h**2) / 2 in
-    # space against 1 / 2 in the plane, so the mass is sqrt(1 + 2 h**2).
+    # A unit grid on the parabolic cylinder z = 0.4 x**2. At the apex the
+    # tangent plane is z = 0 (by symmetry), the projected cell is the unit
+    # square and the fitted height function is the surface itself. Its four
+    # fan triangles, from the apex to (+-1, 0, 0.4) and (0, +-1, 0), have area
+    # sqrt(1 + 0.4**2) / 2 each against 1 / 2 in the plane: the mass is the
+    # square times sqrt(1.16), less the margin of 0.03 within which a cell is
+    # left as it is.
     g = np.arange(-3.0, 4.0)
-    P = np.array([[x, y, 0.0] for x in g for y in g])
-    center = int(np.flatnonzero((P[:, 0] == 0) & (P[:, 1] == 0))[0])
-    h = 0.3
-    P[center, 2] = h
+    P = np.array([[x, y, 0.4 * x * x] for x in g for y in g])
+    apex = int(np.flatnonzero((P[:, 0] == 0) & (P[:, 1] == 0))[0])
     lap = knn_laplacian(P, n_neighbors=8)
-    # The tangent plane of the raised point is still z = 0 by symmetry.
-    np.testing.assert_allclose(lap.mass[center], np.sqrt(1 + 2 * h * h), rtol=1e-9)
+    np.testing.assert_allclose(lap.mass[apex], np.sqrt(1.16) - 0.03, rtol=1e-6)
 
 
 def random_torus(n_points, tube, ring=2.0, seed=0):
