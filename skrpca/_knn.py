@@ -80,14 +80,18 @@ _REACH = 8
 # points of a ring), and the plane of all is taken.
 _FRAME_NEIGHBORS = 10
 
-# A cell's area is that of its projection to the tangent plane times the
-# ratio of its local Delaunay triangles' areas on the fitted surface and in
-# the plane (see _lift), less _DEAD_LIFT (a ratio within it is left at 1: on
-# a smooth, finely sampled surface the projected masses match the projected
-# weights, and noise in the heights would only inflate them), and at most
-# _MAX_LIFT: beyond it the triangles span a fold or a gap.
+# A cell's area and its weights are those of its projection to the tangent
+# plane times the ratio of its local Delaunay triangles' areas on the fitted
+# surface and in the plane (see _lift), at most this: beyond it the
+# triangles span a fold or a gap.
 _MAX_LIFT = 1.2
-_DEAD_LIFT = 0.03
+
+# The fan triangles of _lift reach this fraction of the way to the
+# neighbours. A triangle to points at s times the distance d of the
+# neighbours tilts by about k s d / 2 on a surface of curvature k; the mean
+# squared tilt over a disk of the area of a regular hexagonal cell,
+# (sqrt(3) / 2) d**2, is k**2 d**2 sqrt(3) / (4 pi); they match at s = 0.74.
+_REACH_OF_FAN = 0.74
 
 # The height function of a tangent plane is fitted to this many neighbours.
 _FIT_NEIGHBORS = 20
@@ -963,7 +967,9 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
             keep = ~clipped[r]
             r, c, w = (np.concatenate([a[keep], b]) for a, b in
                        ((r, redo_r), (c, redo_c), (w, redo_w)))
-        area = area * _lift(Q[p], frames[p], r, c, _height_fits(Q[p], neighbors, frames[p]))
+        lift = _lift(Q[p], frames[p], r, c, _height_fits(Q[p], neighbors, frames[p]))
+        area = area * lift
+        w = w * lift[r]
         with np.errstate(over="ignore"):
             mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
         rows.append(r)
@@ -1026,8 +1032,11 @@ def _lift(Q, frames, rows, cols, fits):
     against the surface. The triangles are lifted to the site's height
     function ``fits`` (from :func:`_height_fits`; where it is undetermined, to
     the points themselves), and the ratio of their areas there and in the
-    plane, less ``_DEAD_LIFT`` and within ``[1, _MAX_LIFT]``, is returned for
-    each site (1 without a triangle).
+    plane, within ``[1, _MAX_LIFT]``, is returned for each site (1 without a
+    triangle). The cell's mass and its weights are both multiplied by it: a
+    function that varies only along a thin tube has the same energy and mass
+    in the projected cells up to one factor, the shrinking across the tube,
+    and lifting the mass alone would change its eigenvalue by that factor.
     """
     offsets = Q[cols] - Q[rows]
     x = np.sum(offsets * frames[rows, :, 2], axis=1)
@@ -1035,12 +1044,16 @@ def _lift(Q, frames, rows, cols, fits):
     angle = np.arctan2(y, x)
     order = np.lexsort((angle, rows))
     rows, offsets, x, y, angle = rows[order], offsets[order], x[order], y[order], angle[order]
-    # The neighbours on the fitted surface, relative to the site on it.
+    # The points at _REACH_OF_FAN of the way to the neighbours on the fitted
+    # surface, relative to the site on it: the triangles' planes then turn
+    # away from the tangent plane as much as the surface does on average over
+    # the cell.
     _, u, v, a, b, c = fits[rows].T
+    x, y = _REACH_OF_FAN * x, _REACH_OF_FAN * y
     z = u * x + v * y + a * x * x + b * x * y + c * y * y
     fitted = np.isfinite(z)
     offsets = np.where(fitted[:, None], np.stack([x, y, np.where(fitted, z, 0.0)], axis=1),
-                       offsets)
+                       _REACH_OF_FAN * offsets)
     # The next neighbour around the same site, the last one followed by the first.
     following = np.arange(1, rows.size + 1)
     end = np.searchsorted(rows, rows, side="right")
@@ -1054,7 +1067,6 @@ def _lift(Q, frames, rows, cols, fits):
     spatial = np.bincount(rows, weights=spatial, minlength=n_sites)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = spatial / planar
-    ratio = np.maximum(ratio - _DEAD_LIFT, 1.0)
     return np.where((planar > 0) & np.isfinite(ratio), np.clip(ratio, 1.0, _MAX_LIFT), 1.0)
 
 

@@ -190,9 +190,10 @@ def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
     # neighbours are all in its ring, whose plane is across the tube; its 30
     # nearest reach the rings beside it. The tangent plane is that of all 30,
     # along the tube, and each cell the rectangle between the bisectors:
-    # sin(10 degrees) wide (the projected ring neighbours) and 1 high. (Its
-    # fan of triangles is 1 / cos(5 degrees) = 1.004 times as large on the
-    # cylinder as in the plane, within the margin that leaves a cell as it is.)
+    # sin(10 degrees) wide (the projected ring neighbours) and 1 high, and
+    # lifted to the cylinder its area is that of the strip between the
+    # bisectors there: 2 pi / 36 wide and 1 high (up to the quadratic fitted
+    # to the ring).
     n_around, n_rings = 36, 12
     angle = 2 * np.pi * np.arange(n_around) / n_around
     P = np.array([[np.cos(t), np.sin(t), float(r)] for r in range(n_rings) for t in angle])
@@ -201,7 +202,7 @@ def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
     lap = knn_laplacian(P)
     assert lap.n_connected_components == 1
     inner = lap.mass.reshape(n_rings, n_around)[3:-3]
-    np.testing.assert_allclose(inner, np.sin(2 * np.pi / n_around), rtol=1e-3)
+    np.testing.assert_allclose(inner, 2 * np.pi / n_around, rtol=2e-3)
 
 
 @pytest.mark.parametrize("n_neighbors", [8, 30, 60])
@@ -315,15 +316,16 @@ def test_cell_area_is_lifted_by_its_fan_of_triangles():
     # A unit grid on the parabolic cylinder z = 0.4 x**2. At the apex the
     # tangent plane is z = 0 (by symmetry), the projected cell is the unit
     # square and the fitted height function is the surface itself. Its four
-    # fan triangles, from the apex to (+-1, 0, 0.4) and (0, +-1, 0), have area
-    # sqrt(1 + 0.4**2) / 2 each against 1 / 2 in the plane: the mass is the
-    # square times sqrt(1.16), less the margin of 0.03 within which a cell is
-    # left as it is.
+    # fan triangles, from the apex to the points of the surface over
+    # s (+-1, 0) and s (0, +-1) with s = 0.74, have area s**2 sqrt(1 + (0.4
+    # s)**2) / 2 each against s**2 / 2 in the plane: the mass is the square
+    # times sqrt(1 + (0.4 s)**2).
     g = np.arange(-3.0, 4.0)
     P = np.array([[x, y, 0.4 * x * x] for x in g for y in g])
     apex = int(np.flatnonzero((P[:, 0] == 0) & (P[:, 1] == 0))[0])
     lap = knn_laplacian(P, n_neighbors=8)
-    np.testing.assert_allclose(lap.mass[apex], np.sqrt(1.16) - 0.03, rtol=1e-6)
+    lift = np.sqrt(1 + (0.4 * 0.74) ** 2)
+    np.testing.assert_allclose(lap.mass[apex], lift, rtol=1e-6)
 
 
 def random_torus(n_points, tube, ring=2.0, seed=0):
