@@ -1,5 +1,25 @@
-"""Point clouds of real shapes: the hybrid basis from a point cloud against a mesh's.
+"""Point clouds of real shapes: their spectra, and the hybrid basis from a cloud against a mesh's.
 
+Two tables. The first (``--table spectrum``) is the mean relative error of
+the first 30 nonzero eigenvalues of ``W v = lambda A v`` on a point cloud
+against the same eigenvalues of a cotangent mesh of the same surface
+(shift-invert ``eigsh`` near 0), for :func:`knn_laplacian` and for
+robust_laplacian's ``point_cloud_laplacian`` (defaults), with the mass sum
+over the mesh's area and the build times. Its clouds:
+
+- pose 0 of each shipped horse: all its vertices, random 25% and 10% of them
+  (seed 0), and a non-uniform sampling: every vertex of the front half (along
+  the longest principal axis) and 10% of the back half; the reference is the
+  horse's full mesh;
+- ``thin torus``: 3,000 points of a torus of ring radius 2 and tube radius
+  0.05, about the spacing of the points (0.036), drawn from the vertices of a
+  fine grid mesh (800 x 32) with probability proportional to their areas; the
+  reference is that mesh;
+- ``closed slab``: 4,000 points of the flattened ellipsoid of semi-axes 1, 1
+  and 0.015, a closed sheet about one spacing (0.028) thick, drawn in the same
+  way from a fine latitude-longitude mesh (400 x 200).
+
+The second table (``--table hybrid``) is the hybrid basis on held-out poses.
 Each case is a pose set with one connectivity, built from what skrpca ships:
 
 - ``tosca-5k`` and ``sumner-5k``: the horses with their vertices subsampled to
@@ -33,7 +53,8 @@ training pose; ratios are to the mesh's error.
 Usage::
 
     python benchmarks/point_clouds.py
-    python benchmarks/point_clouds.py --case tosca-holes
+    python benchmarks/point_clouds.py --table spectrum
+    python benchmarks/point_clouds.py --table hybrid --case tosca-holes
 """
 
 import argparse
@@ -42,6 +63,7 @@ import time
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.linalg import eigsh
 
 from skrpca import (
     Laplacian,
@@ -58,6 +80,7 @@ from skrpca.datasets import load_sumner_horse, load_tosca_horse, make_articulate
 N_POINTS = 5000
 N_COMPONENTS = 100
 MU = 0.01
+N_EIGENVALUES = 30
 
 
 def edge_graph(vertices, faces):
@@ -176,13 +199,128 @@ def measure(poses, faces, train_idx):
     return {name: hybrid_error(lap, train, test, mesh.mass) for name, lap in operators.items()}
 
 
-def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--case", action="append", help="run only this case (repeatable)")
-    args = parser.parse_args()
-    started = time.perf_counter()
+def spectrum(stiffness, mass, count=N_EIGENVALUES):
+    """The first ``count`` nonzero eigenvalues of ``W v = lambda diag(mass) v``."""
+    mass = sp.diags(np.asarray(mass.diagonal() if sp.issparse(mass) else mass))
+    values = eigsh(sp.csc_matrix(stiffness), count + 1, M=sp.csc_matrix(mass), sigma=-1e-8,
+                   which="LM")[0]
+    return np.sort(values)[1:]
+
+
+def grid_mesh(point, n_u, n_v, periodic_v):
+    """A triangle mesh of ``point(u, v)`` over an ``n_u x n_v`` grid, periodic in ``u``.
+
+    Without ``periodic_v`` the rows ``v = 0`` and ``v = n_v - 1`` are closed
+    by a single pole vertex each (``point`` is asked for the poles at the
+    ends of ``v``).
+    """
+    u = 2 * np.pi * np.arange(n_u) / n_u
+    if periodic_v:
+        v = 2 * np.pi * np.arange(n_v) / n_v
+    else:
+        v = np.pi * np.arange(1, n_v + 1) / (n_v + 1)
+    U, V = np.meshgrid(u, v, indexing="ij")
+    vertices = point(U.ravel(), V.ravel())
+    index = np.arange(n_u * n_v).reshape(n_u, n_v)
+    i0, i1 = index, np.roll(index, -1, axis=0)
+    rows = n_v if periodic_v else n_v - 1
+    j1 = np.roll(np.arange(n_v), -1)[:rows]
+    a, b = i0[:, :rows], i1[:, :rows]
+    c, d = i1[:, j1], i0[:, j1]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
+                            np.stack([a, c, d], -1).reshape(-1, 3)])
+    if not periodic_v:
+        poles = point(np.zeros(2), np.array([0.0, np.pi]))
+        south, north = len(vertices), len(vertices) + 1
+        vertices = np.concatenate([vertices, poles])
+        first, last = index[:, 0], index[:, -1]
+        faces = np.concatenate([
+            faces,
+            np.stack([np.full(n_u, south), np.roll(first, -1), first], -1),
+            np.stack([np.full(n_u, north), last, np.roll(last, -1)], -1),
+        ])
+    return vertices, faces
+
+
+def thin_shapes():
+    """The proxies for thin parts: name -> (fine mesh, number of cloud points)."""
+    ring, tube = 2.0, 0.05
+    torus = grid_mesh(lambda u, v: np.stack([(ring + tube * np.cos(v)) * np.cos(u),
+                                             (ring + tube * np.cos(v)) * np.sin(u),
+                                             tube * np.sin(v)], axis=-1), 800, 32, True)
+    half = 0.015
+    slab = grid_mesh(lambda u, v: np.stack([np.sin(v) * np.cos(u), np.sin(v) * np.sin(u),
+                                            half * np.cos(v)], axis=-1), 400, 200, False)
+    return {"thin torus": (torus, 3000), "closed slab": (slab, 4000)}
+
+
+def spectrum_clouds():
+    """The spectrum table's clouds: (name, points, reference mesh Laplacian)."""
+    rng = np.random.default_rng(0)
+    clouds = []
+    for name, data in (("TOSCA horse", load_tosca_horse()), ("Sumner horse", load_sumner_horse())):
+        V = data.vertices[0]
+        mesh = cotangent_laplacian((V, data.faces))
+        n = len(V)
+        centered = V - V.mean(axis=0)
+        along = centered @ np.linalg.svd(centered, full_matrices=False)[2][0]
+        front = along >= np.median(along)
+        back = np.flatnonzero(~front)
+        subsets = {
+            "all vertices": np.arange(n),
+            "random 25%": np.sort(rng.choice(n, n // 4, replace=False)),
+            "random 10%": np.sort(rng.choice(n, n // 10, replace=False)),
+            "front half + 10% of the back": np.sort(np.concatenate(
+                [np.flatnonzero(front), rng.choice(back, back.size // 10, replace=False)])),
+        }
+        clouds += [(f"{name}, {label}", V[idx], mesh) for label, idx in subsets.items()]
+    for name, ((V, F), count) in thin_shapes().items():
+        mesh = cotangent_laplacian((V, F))
+        idx = rng.choice(len(V), count, replace=False, p=mesh.mass / mesh.mass.sum())
+        clouds.append((name, V[np.sort(idx)], mesh))
+    return clouds
+
+
+def spectrum_table():
+    """Print the spectrum table (markdown)."""
+    try:
+        import robust_laplacian
+    except ImportError:
+        robust_laplacian = None
+    header = ["cloud", "points", "knn_laplacian %", "mass / area", "robust_laplacian %",
+              "mass / area", "ratio", "goal (<= 0.5x)", "knn s", "robust s"]
+    rows = []
+    for name, P, mesh in spectrum_clouds():
+        reference = spectrum(mesh.stiffness, mesh.mass)
+        area = mesh.mass.sum()
+        started = time.perf_counter()
+        lap = knn_laplacian(P)
+        ours_time = time.perf_counter() - started
+        ours = np.mean(np.abs(spectrum(lap.stiffness, lap.mass) - reference) / reference)
+        row = [name, f"{len(P):,}", f"{100 * ours:.1f}", f"{lap.mass.sum() / area:.3f}"]
+        if robust_laplacian is not None:
+            started = time.perf_counter()
+            W, M = robust_laplacian.point_cloud_laplacian(P)
+            theirs_time = time.perf_counter() - started
+            theirs = np.mean(np.abs(spectrum(W, M) - reference) / reference)
+            row += [f"{100 * theirs:.1f}", f"{M.diagonal().sum() / area:.3f}",
+                    f"{ours / theirs:.2f}x", "yes" if ours <= 0.5 * theirs else "no",
+                    f"{ours_time:.2f}", f"{theirs_time:.2f}"]
+        else:
+            row += ["", "", "", "", f"{ours_time:.2f}", ""]
+        rows.append(row)
+        print(" | ".join(row), flush=True)
+    print()
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+
+
+def hybrid_table(chosen):
+    """Print the hybrid table (markdown) for the cases ``chosen`` (all if None)."""
     all_cases = cases()
-    chosen = args.case or list(all_cases)
+    chosen = chosen or list(all_cases)
     header = ["case", "points", "mesh %", "knn 1 pose %", "ratio", "knn 2 poses %", "ratio",
               "robust_laplacian %", "ratio"]
     rows = []
@@ -200,6 +338,21 @@ def main():
     print("|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|")
     for row in rows:
         print("| " + " | ".join(row) + " |")
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--table", choices=["spectrum", "hybrid", "both"], default="both",
+                        help="which table to print (default: both)")
+    parser.add_argument("--case", action="append",
+                        help="hybrid table: run only this case (repeatable)")
+    args = parser.parse_args()
+    started = time.perf_counter()
+    if args.table in ("spectrum", "both"):
+        spectrum_table()
+        print()
+    if args.table in ("hybrid", "both"):
+        hybrid_table(args.case)
     print(f"\n{time.perf_counter() - started:.0f} s")
 
 

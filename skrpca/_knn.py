@@ -684,9 +684,12 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        by more than its distance in the plane (45 degrees), or above whose
        own plane ``p_i`` rises so, is ignored: it lies across a thin gap
        (the other leg, the other lip) or around a thin part (the far side of
-       a tail), not on the sheet of the surface through ``p_i``. Where this
-       would leave fewer than 6 neighbours (the tip of a thin part), only
-       the test in the plane of ``p_i`` applies, or none.
+       a tail), not on the sheet of the surface through ``p_i``; so is a
+       neighbour past the first gap in height above or below the plane
+       wider than half the distance of the 6th neighbour (the other side
+       of a thin part). Where this would leave fewer than 6 neighbours (the
+       tip of a thin part), only the tests in the plane of ``p_i`` apply,
+       or none.
     2. The cell of ``p_i`` is its Voronoi cell among the ``q_j``, the
        intersection of the half-planes ``2 q_j . z <= |q_j|^2``. It is found
        for all points at once: the polar-dual points ``2 q_j / |q_j|^2`` are
@@ -702,6 +705,14 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
        the neighbourhood.
+    4. Both are lifted from the plane to the surface: a quadratic height
+       function over the plane is fitted to ``p_i`` and its nearest 20
+       neighbours on its sheet, and the mass and weights of ``p_i`` are
+       multiplied by the ratio (at most 1.2) of the areas on that surface
+       and in the plane of the fan of triangles from ``p_i`` towards the
+       neighbours that bound its cell (to 0.74 of the way). Lifting both
+       keeps the eigenvalues of functions along a thin part, whose energy
+       and mass the projection shrinks alike.
 
     The stiffness is ``W[i, j] = -(w_ij + w_ji) / 2`` off the diagonal and
     the negated row sum on it (``w_ij`` is zero where ``q_j`` does not bound
@@ -719,10 +730,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     masses sum to 0.989 (2000 points) and 0.993 (8000 points), and the first
     15 nonzero Neumann eigenvalues ``pi**2 (i**2 + j**2)`` are within 1.0%
     and 0.8%, mean relative error. A part of a closed surface thinner than
-    the neighbourhood is flattened by the projection to the tangent plane
-    and its cells lose some area: on a torus of tube radius 0.1 (ring radius
+    the neighbourhood is flattened by the projection to the tangent plane;
+    step 4 gives its area back: on a torus of tube radius 0.1 (ring radius
     2) sampled by 6000 random points, about 17 around the tube, the masses
-    sum to 0.963 of the area.
+    sum to 0.991 of the area (0.960 in the tangent planes).
 
     Several poses, ``(n_poses, n_points, 3)``, are taken to be near-isometric
     (the surface bends but does not stretch much, as an animal's skin from
