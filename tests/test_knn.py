@@ -349,6 +349,23 @@ def test_thin_torus_keeps_its_area(n_points):
     assert abs(lap.mass.sum() / area - 1) < 0.02
 
 
+def test_thin_torus_keeps_the_eigenvalues_along_its_ring():
+    # On a torus of ring radius R and tube radius r, cos(n u) along the ring
+    # has the Rayleigh quotient n**2 / (R sqrt(R**2 - r**2)) (the integral of
+    # n**2 / (R + r cos v)**2 over the area element (R + r cos v) r du dv,
+    # over the area), within r**2 / R**2 of the eigenvalue. The projection to
+    # the tangent planes shrinks the energy and the mass of such a function
+    # alike, and the lift restores both: lifting the mass alone would lower
+    # these eigenvalues by the shrinking across the tube (about 7% here).
+    ring, tube = 2.0, 0.1
+    P = random_torus(3000, tube=tube, ring=ring)
+    lap = knn_laplacian(P)
+    values = np.sort(eigsh(lap.stiffness.tocsc(), 5, M=sp.diags(lap.mass).tocsc(),
+                           sigma=-1e-8)[0])[1:]
+    bound = np.array([1, 1, 4, 4]) / (ring * np.sqrt(ring**2 - tube**2))
+    np.testing.assert_allclose(values, bound, rtol=0.03)
+
+
 def test_square_sampled_at_two_densities_keeps_its_area():
     # The unit square, jittered grids of spacing 1/60 on its left half and
     # 1/20 on its right half, the border points on the square's sides: the
