@@ -16,8 +16,9 @@ over the mesh's area and the build times. Its clouds:
   fine grid mesh (800 x 32) with probability proportional to their areas; the
   reference is that mesh;
 - ``closed slab``: 4,000 points of the flattened ellipsoid of semi-axes 1, 1
-  and 0.015, a closed sheet about one spacing (0.028) thick, drawn in the same
-  way from a fine latitude-longitude mesh (400 x 200).
+  and 0.015, a closed sheet 0.03 thick, about the spacing of the points
+  (0.04), drawn in the same way from a fine latitude-longitude mesh
+  (400 x 200).
 
 The second table (``--table hybrid``) is the hybrid basis on held-out poses.
 Each case is a pose set with one connectivity, built from what skrpca ships:
