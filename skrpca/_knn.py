@@ -80,6 +80,29 @@ _REACH = 8
 # points of a ring), and the plane of all is taken.
 _FRAME_NEIGHBORS = 10
 
+# A cell's area and its weights are those of its projection to the tangent
+# plane times the ratio of its local Delaunay triangles' areas on the fitted
+# surface and in the plane (see _lift), at most this: beyond it the
+# triangles span a fold or a gap.
+_MAX_LIFT = 1.2
+
+# The fan triangles of _lift reach this fraction of the way to the
+# neighbours. A triangle to points at s times the distance d of the
+# neighbours tilts by about k s d / 2 on a surface of curvature k; the mean
+# squared tilt over a disk of the area of a regular hexagonal cell,
+# (sqrt(3) / 2) d**2, is k**2 d**2 sqrt(3) / (4 pi); they match at s = 0.74.
+_REACH_OF_FAN = 0.74
+
+# The height function of a tangent plane is fitted to this many neighbours.
+_FIT_NEIGHBORS = 20
+
+# A neighbour is on the other side of a thin part (see _other_sheet) if a gap
+# in height above or below the tangent plane wider than this fraction of the
+# distance of the point's _GAP_NEIGHBOR-th neighbour separates it from the
+# point.
+_GAP = 0.5
+_GAP_NEIGHBOR = 6
+
 # Of several poses, a neighbour whose distance in one pose exceeds this many
 # times its distance in another is not a neighbour on the surface.
 _STRETCH = 2.0
@@ -158,6 +181,33 @@ def _tangent_frames(Q, neighbors):
     return near
 
 
+def _other_sheet(x, y, z):
+    """Neighbours beyond a gap in height above or below the point's tangent plane.
+
+    Going away from the plane on either side, the heights ``z`` of the
+    neighbours of a point on a smooth sheet follow each other closely; on a
+    thin part the other side begins after a gap of about its thickness. The
+    neighbours past the first gap wider than ``_GAP`` times the distance of
+    the point's ``_GAP_NEIGHBOR``-th neighbour are marked.
+    """
+    distance = np.sqrt(x * x + y * y + z * z)
+    j = min(_GAP_NEIGHBOR, x.shape[1]) - 1
+    threshold = _GAP * np.partition(distance, j, axis=1)[:, j : j + 1]
+    other = np.zeros(z.shape, dtype=bool)
+    for side in (1.0, -1.0):
+        height = side * z
+        beyond = height > 0
+        ordered = np.sort(np.where(beyond, height, np.inf), axis=1)
+        with np.errstate(invalid="ignore"):
+            steps = np.diff(np.concatenate([np.zeros((z.shape[0], 1)), ordered], axis=1), axis=1)
+        wide = np.isfinite(steps) & (steps > threshold)
+        first = np.where(wide.any(axis=1), wide.argmax(axis=1), z.shape[1])
+        cut = np.take_along_axis(np.concatenate([ordered, np.full((z.shape[0], 1), np.inf)],
+                                                axis=1), first[:, None], axis=1)
+        other |= beyond & (height >= cut)
+    return other
+
+
 def _off_surface(x, y, z, offsets, normals, stretched):
     """Neighbours that are not on the point's sheet of the surface.
 
@@ -169,7 +219,7 @@ def _off_surface(x, y, z, offsets, normals, stretched):
     plane above the point's plane, or the point above its plane (a point
     across a thin gap or around a thin part), or if it is stretched.
     """
-    steep = np.abs(z) > _STEEP * np.hypot(x, y)
+    steep = (np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z)
     across = np.abs(np.sum(offsets * normals, axis=2))
     along2 = np.maximum(np.sum(offsets * offsets, axis=2) - across * across, 0.0)
     off = steep | stretched | (across * across > _STEEP**2 * along2)
@@ -634,9 +684,12 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        by more than its distance in the plane (45 degrees), or above whose
        own plane ``p_i`` rises so, is ignored: it lies across a thin gap
        (the other leg, the other lip) or around a thin part (the far side of
-       a tail), not on the sheet of the surface through ``p_i``. Where this
-       would leave fewer than 6 neighbours (the tip of a thin part), only
-       the test in the plane of ``p_i`` applies, or none.
+       a tail), not on the sheet of the surface through ``p_i``; so is a
+       neighbour past the first gap in height above or below the plane
+       wider than half the distance of the 6th neighbour (the other side
+       of a thin part). Where this would leave fewer than 6 neighbours (the
+       tip of a thin part), only the tests in the plane of ``p_i`` apply,
+       or none.
     2. The cell of ``p_i`` is its Voronoi cell among the ``q_j``, the
        intersection of the half-planes ``2 q_j . z <= |q_j|^2``. It is found
        for all points at once: the polar-dual points ``2 q_j / |q_j|^2`` are
@@ -652,6 +705,14 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
        the neighbourhood.
+    4. Both are lifted from the plane to the surface: a quadratic height
+       function over the plane is fitted to ``p_i`` and its nearest 20
+       neighbours on its sheet, and the mass and weights of ``p_i`` are
+       multiplied by the ratio (at most 1.2) of the areas on that surface
+       and in the plane of the fan of triangles from ``p_i`` towards the
+       neighbours that bound its cell (to 0.74 of the way). Lifting both
+       keeps the eigenvalues of functions along a thin part, whose energy
+       and mass the projection shrinks alike.
 
     The stiffness is ``W[i, j] = -(w_ij + w_ji) / 2`` off the diagonal and
     the negated row sum on it (``w_ij`` is zero where ``q_j`` does not bound
@@ -669,10 +730,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     masses sum to 0.989 (2000 points) and 0.993 (8000 points), and the first
     15 nonzero Neumann eigenvalues ``pi**2 (i**2 + j**2)`` are within 1.0%
     and 0.8%, mean relative error. A part of a closed surface thinner than
-    the neighbourhood is flattened by the projection to the tangent plane
-    and its cells lose some area: on a torus of tube radius 0.1 (ring radius
+    the neighbourhood is flattened by the projection to the tangent plane;
+    step 4 gives its area back: on a torus of tube radius 0.1 (ring radius
     2) sampled by 6000 random points, about 17 around the tube, the masses
-    sum to 0.963 of the area.
+    sum to 0.991 of the area (0.960 in the tangent planes).
 
     Several poses, ``(n_poses, n_points, 3)``, are taken to be near-isometric
     (the surface bends but does not stretch much, as an animal's skin from
@@ -917,12 +978,107 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
             keep = ~clipped[r]
             r, c, w = (np.concatenate([a[keep], b]) for a, b in
                        ((r, redo_r), (c, redo_c), (w, redo_w)))
+        lift = _lift(Q[p], frames[p], r, c, _height_fits(Q[p], neighbors, frames[p]))
+        area = area * lift
+        w = w * lift[r]
         with np.errstate(over="ignore"):
             mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
         rows.append(r)
         cols.append(c)
         weights.append(w / n_poses)
     return mass, *(np.concatenate(a) for a in (rows, cols, weights))
+
+
+def _height_fits(Q, neighbors, frames):
+    """Quadratic height functions over the sites' tangent planes.
+
+    ``z = c0 + u x + v y + a x**2 + b x y + c y**2`` fitted (least squares)
+    to the site and its nearest ``_FIT_NEIGHBORS`` neighbours on its sheet (see
+    :func:`_off_surface`: not steep, not past a gap in height), in the units
+    of ``Q``. Returns the coefficients (n_sites, 6), NaN where fewer than 8
+    neighbours are left for the fit.
+    """
+    n_sites = Q.shape[0]
+    fits = np.full((n_sites, 6), np.nan)
+    for start in range(0, n_sites, _BLOCK):
+        block = slice(start, start + _BLOCK)
+        nb = neighbors[block]
+        offsets = Q[nb] - Q[block, None, :]
+        f = frames[block]
+        x = np.sum(offsets * f[:, None, :, 2], axis=2)
+        y = np.sum(offsets * f[:, None, :, 1], axis=2)
+        z = np.sum(offsets * f[:, None, :, 0], axis=2)
+        use = ~((np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z))
+        use &= np.cumsum(use, axis=1) <= _FIT_NEIGHBORS
+        ones = np.ones_like(x)
+        design = np.stack([ones, x, y, x * x, x * y, y * y], axis=2) * use[:, :, None]
+        # The site itself, at height 0.
+        site = np.zeros((x.shape[0], 1, 6))
+        site[:, 0, 0] = 1.0
+        design = np.concatenate([site, design], axis=1)
+        target = np.concatenate([np.zeros((x.shape[0], 1)), z * use], axis=1)
+        # Scale the columns so that the normal equations are well conditioned.
+        r = np.sqrt(np.max(np.where(use, x * x + y * y, 0.0), axis=1))
+        r = np.where(r > 0, r, 1.0)
+        unit = np.stack([np.ones_like(r), r, r, r * r, r * r, r * r], axis=1)
+        scaled = design / unit[:, None, :]
+        normal = np.matmul(scaled.transpose(0, 2, 1), scaled)
+        rhs = np.matmul(scaled.transpose(0, 2, 1), target[:, :, None])[:, :, 0]
+        enough = use.sum(axis=1) >= 8
+        normal[~enough] = np.eye(6)
+        coef = np.linalg.solve(normal + 1e-9 * np.eye(6), rhs[:, :, None])[:, :, 0] / unit
+        coef[~enough] = np.nan
+        fits[block] = coef
+    return fits
+
+
+def _lift(Q, frames, rows, cols, fits):
+    """How much more area each cell's fan of triangles has on the surface than in its plane.
+
+    ``rows`` and ``cols`` are the weight triplets' sites and neighbours: the
+    neighbours that bound each cell. Taken in order of angle around the site,
+    consecutive ones (less than pi apart) form with it the triangles of its
+    local Delaunay triangulation. Projected to the tangent plane they shrink
+    where the surface curves away from the plane or the plane is tilted
+    against the surface. The triangles are lifted to the site's height
+    function ``fits`` (from :func:`_height_fits`; where it is undetermined, to
+    the points themselves), and the ratio of their areas there and in the
+    plane, within ``[1, _MAX_LIFT]``, is returned for each site (1 without a
+    triangle). The cell's mass and its weights are both multiplied by it: a
+    function that varies only along a thin tube has the same energy and mass
+    in the projected cells up to one factor, the shrinking across the tube,
+    and lifting the mass alone would change its eigenvalue by that factor.
+    """
+    offsets = Q[cols] - Q[rows]
+    x = np.sum(offsets * frames[rows, :, 2], axis=1)
+    y = np.sum(offsets * frames[rows, :, 1], axis=1)
+    angle = np.arctan2(y, x)
+    order = np.lexsort((angle, rows))
+    rows, offsets, x, y, angle = rows[order], offsets[order], x[order], y[order], angle[order]
+    # The points at _REACH_OF_FAN of the way to the neighbours on the fitted
+    # surface, relative to the site on it: the triangles' planes then turn
+    # away from the tangent plane as much as the surface does on average over
+    # the cell.
+    _, u, v, a, b, c = fits[rows].T
+    x, y = _REACH_OF_FAN * x, _REACH_OF_FAN * y
+    z = u * x + v * y + a * x * x + b * x * y + c * y * y
+    fitted = np.isfinite(z)
+    offsets = np.where(fitted[:, None], np.stack([x, y, np.where(fitted, z, 0.0)], axis=1),
+                       _REACH_OF_FAN * offsets)
+    # The next neighbour around the same site, the last one followed by the first.
+    following = np.arange(1, rows.size + 1)
+    end = np.searchsorted(rows, rows, side="right")
+    following = np.where(following == end, np.searchsorted(rows, rows, side="left"), following)
+    gap = np.mod(angle[following] - angle, 2 * np.pi)
+    fan = (gap > 0) & (gap < np.pi)
+    planar = np.where(fan, np.abs(x * y[following] - y * x[following]), 0.0)
+    spatial = np.where(fan, np.linalg.norm(np.cross(offsets, offsets[following]), axis=1), 0.0)
+    n_sites = Q.shape[0]
+    planar = np.bincount(rows, weights=planar, minlength=n_sites)
+    spatial = np.bincount(rows, weights=spatial, minlength=n_sites)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = spatial / planar
+    return np.where((planar > 0) & np.isfinite(ratio), np.clip(ratio, 1.0, _MAX_LIFT), 1.0)
 
 
 def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):
