@@ -2,6 +2,7 @@
 
 import contextlib
 import time
+import warnings
 from numbers import Integral, Real
 
 import numpy as np
@@ -17,7 +18,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, RealNotInt, StrOptions
 from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 
-from . import _operators, _solvers, _validation
+from . import _gaussian, _operators, _solvers, _validation
 from ._laplacian import Laplacian, path_laplacian
 
 __all__ = ["RegularizedPCA"]
@@ -406,7 +407,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             n_keep = min(n_keep, len(values))
             values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]
         _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used,
-                    total_variance)
+                    total_variance, data=G)
         return X
 
     def _check_n_components(self, n_samples, n_features):
@@ -640,16 +641,34 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         rest = E / sqrt_mass - ((E * sqrt_mass) @ P) @ P.T
         return self.mean_ + Z @ P.T + np.sqrt(noise) * rest
 
-    def complete(self, X, *, return_std=False):
+    def complete(self, X, *, return_std=False, covariance="exact", noise_variance=0.0):
         """Posterior mean of every entry of ``X`` given its observed entries.
 
-        ``NaN`` marks an entry that is not observed. Under the model each row
-        is ``mean_ + P w + e`` with ``w ~ N(0, diag(v - noise))`` and ``e ~
-        N(0, noise A^-1)``; the missing entries get the mean of the Gaussian
-        conditional given the observed ones, the observed entries keep their
-        values. A row with nothing observed gets ``mean_``. For the x, y, z
+        ``NaN`` marks an entry that is not observed; each row is conditioned
+        on its own observed entries, and rows sharing a pattern of missing
+        entries (the x, y, z rows of a pose) share one factorization. For the
         rows of partial poses use :func:`~skrpca.poses_to_samples` with
         ``allow_missing=True``.
+
+        With ``covariance="exact"`` (default) a row is ``x ~ N(mean_, C + t
+        W^+)``, the covariance whose eigenfunctions are the components
+        (``C`` the sample covariance, ``t = mu * prior_scale_``, ``W^+`` in
+        the ``A`` inner product), with a flat prior on the locally constant
+        functions. Its precision is the sparse ``W / t`` less a term of rank
+        ``n_samples_``, so the conditional takes one sparse Cholesky
+        factorization of the missing block of ``W`` and ``n_samples_`` solves
+        per pattern; no ``n_features x n_features`` array is formed.
+        ``mu = 0`` is the limit ``mu -> 0+``: the fit of the data span to the
+        observed part (in the energy of ``W``) plus the harmonic completion
+        of what it leaves; as ``mu`` grows the completion tends to the
+        harmonic fill ``-W_mm^-1 W_mo (x_o - mean_o)`` about the mean. A
+        connected piece of the surface with no observed entry gets ``mean_``
+        (its constant is not determined), with a warning.
+
+        ``covariance="truncated"`` conditions the model of :meth:`score`
+        instead, ``P diag(v) P^T + noise (A^-1 - P P^T)``: outside the
+        ``n_components_`` components a function is white noise, so nothing
+        ties a missing value to its neighbours.
 
         Parameters
         ----------
@@ -657,17 +676,176 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             Functions with ``NaN`` where a value is not observed.
         return_std : bool, default=False
             Also return the posterior standard deviation of each entry (0 on
-            observed entries).
+            observed entries without ``noise_variance``). Exact up to
+            20,000 unknowns of a pattern (blocked sparse solves); past that
+            the sparse part of each variance is the mean square of 200 exact
+            posterior draws (a relative standard deviation of 10% on it).
+        covariance : {"exact", "truncated"}, default="exact"
+            The Gaussian to condition, see above.
+        noise_variance : float, default=0.0
+            Variance of independent noise on each observed entry, in the
+            squared units of ``X`` (``"exact"`` with ``mu > 0`` only). The
+            observed entries are then estimated too (denoised); as it goes
+            to 0 the result tends to exact interpolation.
 
         Returns
         -------
         X_completed : ndarray of shape (n_samples, n_features)
+            Of the dtype of ``X`` (float32 or float64).
         X_std : ndarray of shape (n_samples, n_features)
             Only with ``return_std=True``.
+
+        See Also
+        --------
+        sample_completions : Draws from the same posterior.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from skrpca import RegularizedPCA
+        >>> t = np.linspace(0, 1, 40)
+        >>> X = np.array([np.sin(2 * np.pi * (t - s)) for s in (0.0, 0.3, 0.6)])
+        >>> model = RegularizedPCA(3, mu=0.01, center=False).fit(X)
+        >>> x = np.sin(2 * np.pi * (t - 0.45))
+        >>> partial = x.copy()
+        >>> partial[10:20] = np.nan
+        >>> filled, std = model.complete(partial[None], return_std=True)
+        >>> bool(np.abs(filled[0, 10:20] - x[10:20]).max() < 0.05)
+        True
+        >>> bool(np.all(std[0, 10:20] > 0) and np.all(std[0, :10] == 0))
+        True
         """
+        X, covariance, noise = self._check_completion(X, covariance, noise_variance)
+        if covariance == "truncated":
+            completed, std = self._complete_truncated(X, return_std)
+        else:
+            completed, std, _ = self._complete_exact(X, return_std, 0, None, noise)
+        completed = completed.astype(X.dtype, copy=False)
+        return (completed, std.astype(X.dtype, copy=False)) if return_std else completed
+
+    def sample_completions(self, X, n_draws=1, *, noise_variance=0.0, random_state=None):
+        """Draws of every row of ``X`` from its posterior given its observed entries.
+
+        The exact Gaussian of :meth:`complete` (``covariance="exact"``): the
+        missing entries (and, with ``noise_variance``, the observed ones)
+        are drawn from their joint conditional distribution, from one sparse
+        Cholesky factorization of the missing block of ``W`` per pattern and
+        the low-rank correction; the mean of many draws is
+        ``complete(X)``. A connected piece with no observed entry gets
+        ``mean_``, with a warning.
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Functions with ``NaN`` where a value is not observed.
+        n_draws : int, default=1
+            Number of draws of each row.
+        noise_variance : float, default=0.0
+            Variance of independent noise on each observed entry, as in
+            :meth:`complete`.
+        random_state : int, RandomState instance or None, default=None
+            Seeds the draws.
+
+        Returns
+        -------
+        draws : ndarray of shape (n_draws, n_samples, n_features)
+            Of the dtype of ``X``; observed entries keep their values
+            without ``noise_variance``.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from skrpca import RegularizedPCA
+        >>> t = np.linspace(0, 1, 40)
+        >>> X = np.array([np.sin(2 * np.pi * (t - s)) for s in (0.0, 0.3, 0.6)])
+        >>> model = RegularizedPCA(3, mu=0.01, center=False).fit(X)
+        >>> partial = np.sin(2 * np.pi * (t - 0.45))[None]
+        >>> partial[0, 10:20] = np.nan
+        >>> model.sample_completions(partial, 5, random_state=0).shape
+        (5, 1, 40)
+        """
+        X, _, noise = self._check_completion(X, "exact", noise_variance)
+        n_draws = _validation.check_int(n_draws, "n_draws", minimum=1)
+        rng = check_random_state(random_state)
+        _, _, draws = self._complete_exact(X, False, n_draws, rng, noise)
+        return draws.astype(X.dtype, copy=False)
+
+    def _check_completion(self, X, covariance, noise_variance):
+        """Validated ``X``, ``covariance`` and noise variance of a completion."""
         check_is_fitted(self)
-        X = validate_data(self, X, dtype=[np.float64], reset=False,
+        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False,
                           ensure_all_finite="allow-nan")
+        if covariance not in ("exact", "truncated"):
+            raise ValueError(
+                f"covariance must be 'exact' or 'truncated', got {covariance!r}.")
+        if (not isinstance(noise_variance, Real) or isinstance(noise_variance, bool)
+                or not np.isfinite(noise_variance) or noise_variance < 0):
+            raise ValueError(
+                f"noise_variance must be a finite number >= 0, got {noise_variance!r}.")
+        noise = float(noise_variance)
+        if noise > 0 and covariance == "truncated":
+            raise ValueError("noise_variance > 0 needs covariance='exact'.")
+        if noise > 0 and self.mu * self.prior_scale_ == 0:
+            raise ValueError(
+                "noise_variance > 0 needs mu > 0: at mu = 0 the model has no smooth part "
+                "to estimate the observed entries with.")
+        if covariance == "exact" and getattr(self, "_data_factor", None) is None:
+            raise ValueError(
+                "this model holds no training data factor (it was not fitted by "
+                "RegularizedPCA.fit); use covariance='truncated'.")
+        return X, covariance, noise
+
+    def _complete_exact(self, X, return_std, n_draws, rng, noise):
+        """Conditional mean, standard deviation and draws under ``C + t W^+``."""
+        laplacian = self.laplacian_
+        mass = laplacian.mass
+        U = np.asarray(self._data_factor) / np.sqrt(mass)[:, None]
+        t = self.mu * self.prior_scale_
+        labels = laplacian._components()[1]
+        stiffness = laplacian.stiffness.tocsr()
+        X64 = X.astype(np.float64, copy=False)
+        completed = X64.copy()
+        std = np.zeros_like(X64) if return_std else None
+        draws = np.repeat(X64[np.newaxis], n_draws, axis=0) if n_draws else None
+        missing = np.isnan(X64)
+        n_dead = 0
+        for pattern, rows in _patterns(missing):
+            if not pattern.any() and noise == 0:
+                continue
+            observed = ~pattern
+            live = _gaussian.live_vertices(labels, observed)
+            dead = ~live
+            if dead.any():
+                n_dead += len(rows)
+                completed[np.ix_(rows, dead)] = self.mean_[dead]
+                if draws is not None:
+                    draws[:, rows[:, None], dead] = self.mean_[dead]
+            if not live.any():
+                continue
+            index = np.flatnonzero(live)
+            residuals = X64[np.ix_(rows, index[observed[index]])] - self.mean_[
+                index[observed[index]]]
+            posterior = _gaussian.condition(
+                stiffness[index][:, index], U[index], t, observed[index], residuals,
+                noise=np.full(residuals.shape[1], noise) if noise > 0 else None)
+            unknown = index[posterior.unknown]
+            completed[np.ix_(rows, unknown)] = self.mean_[unknown] + posterior.mean
+            if return_std:
+                std[np.ix_(rows, unknown)] = np.sqrt(np.maximum(
+                    posterior.variance(rng=0), 0.0))
+            if draws is not None:
+                draws[:, rows[:, None], unknown] = (
+                    self.mean_[unknown] + posterior.sample(n_draws, rng))
+        if n_dead:
+            warnings.warn(
+                f"{n_dead} row(s) have a connected piece of the surface with no observed "
+                "entry; those pieces were given mean_ (their level is not determined by "
+                "the observed entries).", UserWarning, stacklevel=3)
+        return completed, std, draws
+
+    def _complete_truncated(self, X, return_std):
+        """Conditional mean and standard deviation under the model of :meth:`score`."""
+        X = X.astype(np.float64, copy=False)
         variances, noise = self._model_variances()
         mass = self.laplacian_.mass
         # w = sqrt(variances - noise) u with u ~ N(0, I): a well-conditioned posterior.
@@ -675,8 +853,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         completed = X.copy()
         std = np.zeros_like(X)
         missing = np.isnan(X)
-        patterns, inverse = np.unique(missing, axis=0, return_inverse=True)
-        for pattern, rows in zip(patterns, _groups(inverse.ravel(), len(patterns))):
+        for pattern, rows in _patterns(missing):
             if not pattern.any():
                 continue
             observed = ~pattern
@@ -690,7 +867,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 spread = scipy.linalg.cho_solve(factor, PS[pattern].T)
                 variance = np.einsum("ij,ji->i", PS[pattern], spread) + noise / mass[pattern]
                 std[np.ix_(rows, pattern)] = np.sqrt(np.maximum(variance, 0.0))
-        return (completed, std) if return_std else completed
+        return completed, std
 
     @property
     def _n_features_out(self):
@@ -798,8 +975,14 @@ def _dense_parts(solution):
 
 
 def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, solver,
-                total_variance):
-    """Set the fitted attributes from symmetric-frame eigenpairs."""
+                total_variance, data=None):
+    """Set the fitted attributes from symmetric-frame eigenpairs.
+
+    ``data`` is the scaled data ``G`` of :func:`_prepare`, which the exact
+    Gaussian of :meth:`RegularizedPCA.complete` needs (``None`` leaves only
+    the truncated model to it).
+    """
+    estimator._data_factor = data
     components = _operators.flip_signs((Q / np.sqrt(laplacian.mass)[:, None]).T)
     estimator.components_ = components
     estimator.explained_variance_ = np.maximum(values, 0.0)
@@ -853,11 +1036,12 @@ def _log_likelihood(squared, Z, variances, noise, laplacian):
                    - laplacian._log_mass_sum())
 
 
-def _groups(labels, n_groups):
-    """Indices of each label, for labels ``0 .. n_groups - 1``."""
-    order = np.argsort(labels, kind="stable")
-    bounds = np.searchsorted(labels[order], np.arange(n_groups + 1))
-    return [order[bounds[i]:bounds[i + 1]] for i in range(n_groups)]
+def _patterns(missing):
+    """``(pattern, rows)`` for each distinct row of the boolean ``missing``."""
+    groups = {}
+    for row, key in enumerate(np.packbits(missing, axis=1)):
+        groups.setdefault(key.tobytes(), []).append(row)
+    return [(missing[rows[0]], np.array(rows)) for rows in groups.values()]
 
 
 def _variance_ratio(Q, G, total_variance):

@@ -564,7 +564,7 @@ def dense_conditional(model, x):
 
 
 @pytest.mark.parametrize("mu, n_components", [(0.0, 3), (0.5, 8)])
-def test_complete_is_the_gaussian_conditional(mesh_problem, mu, n_components):
+def test_complete_truncated_is_its_gaussian_conditional(mesh_problem, mu, n_components):
     # (at mu = 0 below the data rank, 5, so that the remainder has variance)
     laplacian, X = small_gaussian_problem(mesh_problem)
     model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, solver="dense").fit(X)
@@ -575,7 +575,8 @@ def test_complete_is_the_gaussian_conditional(mesh_problem, mu, n_components):
     Y[2, :40] = np.nan  # the pattern of row 0 again
     Y[3] = np.nan
     full = X[4:6].copy()
-    completed, std = model.complete(np.vstack([Y, full]), return_std=True)
+    completed, std = model.complete(np.vstack([Y, full]), return_std=True,
+                                    covariance="truncated")
     for row in range(3):
         mean, spread = dense_conditional(model, Y[row])
         missing = np.isnan(Y[row])
@@ -586,7 +587,48 @@ def test_complete_is_the_gaussian_conditional(mesh_problem, mu, n_components):
     np.testing.assert_allclose(completed[3], model.mean_)
     np.testing.assert_allclose(std[3], np.sqrt(np.diag(model.get_covariance())))
     np.testing.assert_array_equal(completed[4:], full)
-    np.testing.assert_array_equal(model.complete(Y), completed[:4])
+    np.testing.assert_array_equal(model.complete(Y, covariance="truncated"), completed[:4])
+
+
+def test_complete_keeps_float32_and_the_exact_model_is_the_default(mesh_problem):
+    laplacian, X = small_gaussian_problem(mesh_problem)
+    model = RegularizedPCA(4, mu=0.05, laplacian=laplacian, center=False).fit(X)
+    Y = X[:3].copy()
+    Y[:, :30] = np.nan
+    exact, std = model.complete(Y, return_std=True)
+    np.testing.assert_array_equal(exact, model.complete(Y, covariance="exact"))
+    assert np.abs(exact - model.complete(Y, covariance="truncated")).max() > 1e-6
+    filled, std32 = model.complete(Y.astype(np.float32), return_std=True)
+    assert filled.dtype == np.float32 and std32.dtype == np.float32
+    np.testing.assert_allclose(filled, exact, rtol=1e-5, atol=1e-6)
+    draws = model.sample_completions(Y.astype(np.float32), 2, random_state=0)
+    assert draws.dtype == np.float32 and draws.shape == (2, 3, X.shape[1])
+    # A row with nothing missing is returned as it is.
+    np.testing.assert_array_equal(model.complete(X[:2]), X[:2])
+
+
+def test_complete_refuses_bad_options(mesh_problem):
+    laplacian, X = small_gaussian_problem(mesh_problem)
+    model = RegularizedPCA(4, mu=0.05, laplacian=laplacian, center=False).fit(X)
+    Y = X[:1].copy()
+    Y[0, :10] = np.nan
+    with pytest.raises(ValueError, match="covariance must be"):
+        model.complete(Y, covariance="full")
+    for bad in (-1.0, np.nan, "0.1", True):
+        with pytest.raises(ValueError, match="noise_variance must be"):
+            model.complete(Y, noise_variance=bad)
+    with pytest.raises(ValueError, match="needs covariance='exact'"):
+        model.complete(Y, covariance="truncated", noise_variance=0.1)
+    with pytest.raises(ValueError, match="needs mu > 0"):
+        RegularizedPCA(4, mu=0.0, laplacian=laplacian).fit(X).complete(Y, noise_variance=0.1)
+    with pytest.raises(ValueError, match="n_draws"):
+        model.sample_completions(Y, 0)
+    bare = pickle.loads(pickle.dumps(model))
+    bare._data_factor = None
+    with pytest.raises(ValueError, match="no training data factor"):
+        bare.complete(Y)
+    np.testing.assert_array_equal(bare.complete(Y, covariance="truncated"),
+                                  model.complete(Y, covariance="truncated"))
 
 
 def test_complete_and_fit_refuse_bad_input():

@@ -1,0 +1,252 @@
+"""The exact Gaussian of the regularized covariance, conditioned by sparse solves.
+
+The covariance whose eigenfunctions the estimator computes is, on function
+values,
+
+    Sigma = C + t W^+,    C = U U^T,    t = mu * prior_scale_,
+
+with ``U = Xc^T / sqrt(max(n_samples - 1, 1))`` (``n_features x n_samples``)
+and ``W^+`` the pseudo-inverse of the stiffness in the ``A`` inner product.
+The locally constant functions (the null space of ``W``) get a flat prior:
+the limit of a prior variance ``1/eps`` as ``eps -> 0``. Written as a
+generative model, a function is
+
+    x = mean + U a + g,    a ~ N(0, I),    p(g) ~ exp(-g^T W g / (2 t)),
+
+so the precision of ``x`` is the sparse ``W / t`` less a rank-``n_samples``
+term (Woodbury):
+
+    Sigma^-1 = W/t - (W/t) U (I + U^T W U / t)^-1 U^T (W/t).
+
+Conditioning on observed entries ``o`` (``m`` the missing ones) never forms
+an ``n x n`` array. For a fixed ``a`` the missing part of ``g`` is the
+harmonic extension of its observed part, ``g_m = -W_mm^-1 W_mo g_o``, with
+covariance ``t W_mm^-1``; ``a`` has the posterior precision ``I + Q / t``
+with ``Q = E^T W E``, ``E`` the harmonic extension of ``U_o``. Hence
+
+    x_m = mean_m + R_m + (U - E)_m a_hat,      a_hat = (t I + Q)^-1 E^T W R,
+    Cov(x_m) = t W_mm^-1 + (U - E)_m [t (t I + Q)^-1] (U - E)_m^T,
+
+with ``R`` the harmonic extension of the observed residual ``x_o - mean_o``:
+one sparse factorization of ``W_mm`` and ``n_samples + n_rows`` solves per
+pattern of missing entries. With observation noise of variance ``s2`` on
+each observed entry the same form holds with ``W_mm`` replaced by ``W + t D``
+over all the vertices (``D = diag(1/s2)`` on the observed ones), ``E`` and
+``R`` the smoothed fits ``(W + t D)^-1 t D (.)_o`` and ``Q`` the matching
+energy (see :func:`condition`).
+
+Only the connected pieces with an observed entry take part; the others are
+left out (their constants have an unbounded posterior variance).
+"""
+
+import numpy as np
+import scipy.linalg
+import scipy.sparse
+import scipy.sparse.linalg
+
+from ._operators import NOT_PSD
+
+__all__ = ["Posterior", "condition", "live_vertices"]
+
+# Up to this many unknowns the diagonal of the sparse part of the posterior covariance
+# is computed exactly, by solves against blocks of identity columns; past it, from
+# posterior draws (see ``Posterior.variance``).
+EXACT_VARIANCE_MAX = 20_000
+# Width of the blocks of identity columns, and number of draws of the estimate.
+VARIANCE_BLOCK = 256
+VARIANCE_DRAWS = 200
+
+
+def live_vertices(labels, observed):
+    """Vertices whose connected piece (``labels``) has at least one ``observed`` entry."""
+    count = int(labels.max()) + 1 if labels.size else 0
+    seen = np.bincount(labels[observed], minlength=count) > 0
+    return seen[labels]
+
+
+class _SparseFactor:
+    """Cholesky factorization (CHOLMOD, through cholespy) of a sparse positive definite matrix."""
+
+    def __init__(self, matrix):
+        from cholespy import CholeskySolverD, MatrixType
+
+        coo = scipy.sparse.coo_matrix(matrix)
+        self.matrix = matrix
+        self.n = matrix.shape[0]
+        try:
+            self._solver = CholeskySolverD(
+                self.n, np.ascontiguousarray(coo.row, dtype=np.int32),
+                np.ascontiguousarray(coo.col, dtype=np.int32),
+                np.ascontiguousarray(coo.data, dtype=np.float64), MatrixType.COO)
+        except ValueError:
+            raise ValueError(NOT_PSD) from None
+
+    def solve(self, rhs):
+        rhs = np.array(rhs, dtype=np.float64, order="C")
+        out = np.empty_like(rhs)
+        if rhs.size:
+            self._solver.solve(rhs, out)
+        return out
+
+    def inverse_diagonal(self):
+        """``diag(matrix^-1)``, exactly, from solves against blocks of identity columns."""
+        diagonal = np.empty(self.n)
+        for start in range(0, self.n, VARIANCE_BLOCK):
+            stop = min(start + VARIANCE_BLOCK, self.n)
+            block = np.zeros((self.n, stop - start))
+            block[np.arange(start, stop), np.arange(stop - start)] = 1.0
+            solved = self.solve(block)
+            diagonal[start:stop] = solved[np.arange(start, stop), np.arange(stop - start)]
+        return diagonal
+
+    def draw(self, n_draws, rng):
+        """``n_draws`` columns ``N(0, matrix^-1)``.
+
+        From the ``L D L^T`` factorization of the symmetrically permuted
+        matrix (SuperLU with no pivoting off the diagonal, which a positive
+        definite matrix allows): ``L^-T D^-1/2 z`` is ``U^-1 (D^1/2 z)``.
+        """
+        if "lu" not in self.__dict__:
+            self.lu = scipy.sparse.linalg.splu(
+                scipy.sparse.csc_matrix(self.matrix), permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        lu = self.lu
+        if not np.array_equal(lu.perm_r, lu.perm_c):  # pragma: no cover - SPD input
+            raise RuntimeError("the symmetric factorization pivoted off the diagonal.")
+        d = lu.U.diagonal()
+        z = rng.standard_normal((self.n, n_draws)) * np.sqrt(d)[:, None]
+        solved = scipy.sparse.linalg.spsolve_triangular(
+            lu.U.tocsr(), z, lower=False, unit_diagonal=False)
+        return solved[lu.perm_c]
+
+
+class Posterior:
+    """The Gaussian of the unknown entries of rows sharing one pattern of observed entries.
+
+    Built by :func:`condition`. ``unknown`` indexes the vertices estimated
+    (the missing vertices of the pieces with an observation; all the
+    vertices of those pieces when the observations are noisy); ``mean`` is
+    ``(n_rows, n_unknown)``, the deviation from the model mean.
+    """
+
+    def __init__(self, unknown, mean, factor, t, spread, weights):
+        self.unknown = unknown
+        self.mean = mean
+        self._factor = factor
+        self._t = t
+        self._spread = spread      # (U - E) on the unknowns
+        self._weights = weights    # symmetric square root of t (t I + Q)^-1
+
+    def variance(self, rng=None):
+        """The posterior variance of each unknown entry.
+
+        ``t diag(B^-1)`` (``B`` the sparse block) plus the low-rank term,
+        exactly; past ``EXACT_VARIANCE_MAX`` unknowns the first term is
+        the mean square of ``VARIANCE_DRAWS`` exact draws, an unbiased
+        estimate with a relative standard deviation of
+        ``sqrt(2 / VARIANCE_DRAWS)`` (10%) on each variance.
+        """
+        low_rank = self._spread @ self._weights
+        variance = np.einsum("ij,ij->i", low_rank, low_rank)
+        if self._t > 0 and self._factor is not None:
+            if self._factor.n <= EXACT_VARIANCE_MAX:
+                sparse = self._factor.inverse_diagonal()
+            else:
+                draws = self._factor.draw(VARIANCE_DRAWS, np.random.default_rng(rng))
+                sparse = np.mean(draws**2, axis=1)
+            variance += self._t * sparse
+        return variance
+
+    def sample(self, n_draws, rng):
+        """``(n_draws, n_rows, n_unknown)`` draws of the deviation from the model mean."""
+        n_rows, n_unknown = self.mean.shape
+        k = self._weights.shape[1]
+        out = np.empty((n_draws, n_rows, n_unknown))
+        for row in range(n_rows):
+            z = rng.standard_normal((k, n_draws))
+            noise = self._spread @ (self._weights @ z)
+            if self._t > 0 and self._factor is not None:
+                noise += np.sqrt(self._t) * self._factor.draw(n_draws, rng)
+            out[:, row, :] = self.mean[row] + noise.T
+        return out
+
+
+def condition(stiffness, U, t, observed, residuals, noise=None):
+    """The posterior of the unknown entries given observed residuals.
+
+    Parameters
+    ----------
+    stiffness : scipy.sparse.csr_matrix of shape (n, n)
+        ``W``, restricted to the pieces with an observation.
+    U : ndarray of shape (n, k)
+        The data factor, ``C = U U^T``.
+    t : float
+        The prior's weight, ``>= 0``.
+    observed : ndarray of bool, shape (n,)
+    residuals : ndarray of shape (n_rows, n_observed)
+        ``x_o - mean_o`` of each row.
+    noise : None or ndarray of shape (n_observed,)
+        Variance of the observation noise of each observed entry; ``None``
+        for exact observations. Requires ``t > 0``.
+
+    Returns
+    -------
+    Posterior
+    """
+    n, k = U.shape
+    o = np.flatnonzero(observed)
+    U_o = U[o]
+    r = residuals.T  # (n_observed, n_rows)
+    if noise is None:
+        unknown = np.flatnonzero(~observed)
+        W_mo = stiffness[unknown][:, o]
+        block = stiffness[unknown][:, unknown]
+        factor = _SparseFactor(block.tocsr()) if unknown.size else None
+        if unknown.size:
+            solved = -factor.solve(W_mo @ np.hstack([U_o, r]))
+        else:
+            solved = np.zeros((0, k + r.shape[1]))
+        E_m, R_m = solved[:, :k], solved[:, k:]
+        # (W E) vanishes on the unknowns (E is harmonic there): E^T W E = U_o^T (W E)_o.
+        W_om = stiffness[o][:, unknown]
+        W_oo = stiffness[o][:, o]
+        WE_o = W_oo @ U_o + W_om @ E_m
+        WR_o = W_oo @ r + W_om @ R_m
+        Q = U_o.T @ WE_o
+        b = U_o.T @ WR_o
+        spread = U[unknown] - E_m
+        deviation = R_m
+    else:
+        unknown = np.arange(n)
+        tD = np.zeros(n)
+        tD[o] = t / noise
+        block = (stiffness + scipy.sparse.diags(tD)).tocsr()
+        factor = _SparseFactor(block)
+        padded = np.zeros((n, k + r.shape[1]))
+        padded[o] = np.hstack([U_o, r]) * (t / noise)[:, None]
+        solved = factor.solve(padded)
+        E, R = solved[:, :k], solved[:, k:]
+        # v^T Pi w = E_v^T W E_w / t + (v - E_v)_o^T D (w - E_w)_o, times t.
+        fit_U = U_o - E[o]
+        fit_r = r - R[o]
+        scaled = (t / noise)[:, None]
+        Q = E.T @ (stiffness @ E) + fit_U.T @ (scaled * fit_U)
+        b = E.T @ (stiffness @ R) + fit_U.T @ (scaled * fit_r)
+        spread = U - E
+        deviation = R
+    Q = 0.5 * (Q + Q.T)
+    values, vectors = scipy.linalg.eigh(Q)
+    values = np.maximum(values, 0.0)
+    if t > 0:
+        inverse = 1.0 / (t + values)
+        weight = np.sqrt(t * inverse)
+    else:
+        # mu -> 0+: the pseudo-inverse of Q, and the prior left on its null space.
+        cutoff = max(k, 1) * np.finfo(float).eps * max(values.max(initial=0.0), 1e-300)
+        kept = values > cutoff
+        inverse = np.where(kept, 1.0 / np.where(kept, values, 1.0), 0.0)
+        weight = np.where(kept, 0.0, 1.0)
+    coefficients = vectors @ (inverse[:, None] * (vectors.T @ b))
+    mean = (deviation + spread @ coefficients).T
+    weights = vectors * weight
+    return Posterior(unknown, mean, factor, t, spread, weights)

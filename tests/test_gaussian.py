@@ -1,0 +1,313 @@
+"""The exact Gaussian of completion against dense Gaussian conditionals."""
+
+import numpy as np
+import pytest
+import scipy.sparse
+from conftest import igl_laplacian
+
+from skrpca import RegularizedPCA, patch_around
+from skrpca import _gaussian
+
+
+# --- an independent reference: the dense Gaussian, built from the definitions ------
+def dense_model(laplacian, X, center):
+    """``C``, ``W^+`` (pinv in the A inner product), the mean and the piece indicators."""
+    W = laplacian.stiffness.toarray()
+    mass = laplacian.mass
+    inv_sqrt = 1 / np.sqrt(mass)
+    pinv = np.linalg.pinv(W * inv_sqrt[:, None] * inv_sqrt, rcond=1e-10, hermitian=True)
+    W_pinv = pinv * inv_sqrt[:, None] * inv_sqrt
+    mean = X.mean(axis=0) if center else np.zeros(X.shape[1])
+    Xc = X - mean
+    C = Xc.T @ Xc / max(len(X) - 1, 1)
+    labels = laplacian.component_labels
+    indicators = np.stack([labels == c for c in range(labels.max() + 1)], axis=1) * 1.0
+    return C, W_pinv, mean, indicators
+
+
+def kriging(C, W_pinv, mean, indicators, t, x, noise=0.0):
+    """Mean and covariance of ``x`` given its finite entries, exactly in the flat limit.
+
+    ``x = mean + N c + z``, ``z ~ N(0, C + t W^+)``, ``c`` with a flat prior
+    (universal kriging: the generalized least-squares ``c``), the pieces with
+    no observation left out. Returns the unknown indices (the missing ones,
+    or all the live ones with noise), their mean and covariance.
+    """
+    observed = ~np.isnan(x)
+    live = indicators[observed].sum(axis=0) > 0
+    vertices = indicators[:, live].sum(axis=1) > 0
+    o = np.flatnonzero(observed)
+    u = np.flatnonzero(vertices & ~observed) if noise == 0 else np.flatnonzero(vertices)
+    N = indicators[:, live]
+    S = C + t * W_pinv
+    K = np.linalg.inv(S[np.ix_(o, o)] + noise * np.eye(len(o)))
+    gram = N[o].T @ K @ N[o]
+    r = x[o] - mean[o]
+    c = np.linalg.solve(gram, N[o].T @ K @ r)
+    gain = S[np.ix_(u, o)] @ K
+    mean_u = mean[u] + N[u] @ c + gain @ (r - N[o] @ c)
+    spread = N[u] - gain @ N[o]
+    cov_u = S[np.ix_(u, u)] - gain @ S[np.ix_(o, u)] + spread @ np.linalg.solve(gram, spread.T)
+    return u, mean_u, cov_u
+
+
+def flat_limit(C, W_pinv, mean, indicators, t, x, eps):
+    """The plain conditional with the constants' prior variance ``1 / eps``."""
+    observed = ~np.isnan(x)
+    o, m = np.flatnonzero(observed), np.flatnonzero(~observed)
+    S = C + t * W_pinv + indicators @ indicators.T / eps
+    return mean[m] + S[np.ix_(m, o)] @ np.linalg.solve(S[np.ix_(o, o)], x[o] - mean[o])
+
+
+def poses(V, seed, n_poses=3):
+    rng = np.random.default_rng(seed)
+    return np.vstack([(V * (1 + 0.1 * rng.normal(size=3))).T
+                      + 0.05 * np.sin(3 * V[:, [rng.integers(3)]]).T for _ in range(n_poses)])
+
+
+@pytest.fixture(scope="module", params=["open", "pieces"])
+def surface(request, small_mesh, two_spheres):
+    V, F = small_mesh if request.param == "open" else two_spheres
+    return V, igl_laplacian(V, F)
+
+
+def patterns(V, laplacian, rng):
+    """A random 40%, a patch of 15% and 6 landmarks, as NaN masks."""
+    n = len(V)
+    scattered = rng.random(n) < 0.4
+    patch = patch_around(V, int(rng.integers(n)), 0.15)
+    landmarks = np.ones(n, dtype=bool)
+    labels = laplacian.component_labels
+    for c in range(labels.max() + 1):  # one landmark or more on each piece
+        landmarks[rng.choice(np.flatnonzero(labels == c), 3, replace=False)] = False
+    return {"scattered": scattered, "patch": patch, "landmarks": landmarks}
+
+
+# --- the conditional mean and standard deviation -----------------------------------
+@pytest.mark.parametrize("center", [False, True])
+@pytest.mark.parametrize("mu", [1e-3, 0.1, 10.0])
+def test_complete_is_the_dense_conditional(surface, center, mu):
+    V, laplacian = surface
+    X = poses(V, 0)
+    model = RegularizedPCA(4, mu=mu, laplacian=laplacian, center=center, solver="dense").fit(X)
+    C, W_pinv, mean, N = dense_model(laplacian, X, center)
+    t = mu * model.prior_scale_
+    rng = np.random.default_rng(1)
+    x = poses(V, 2, 1)[0]
+    for name, missing in patterns(V, laplacian, rng).items():
+        partial = np.where(missing, np.nan, x)
+        u, mean_u, cov_u = kriging(C, W_pinv, mean, N, t, partial)
+        completed, std = model.complete(partial[None], return_std=True)
+        scale = np.abs(mean_u).max()
+        np.testing.assert_allclose(completed[0, u], mean_u, rtol=0, atol=1e-8 * scale,
+                                   err_msg=name)
+        np.testing.assert_allclose(std[0, u], np.sqrt(np.diag(cov_u)), rtol=1e-8,
+                                   err_msg=name)
+        np.testing.assert_array_equal(completed[0, ~missing], x[~missing])
+        assert np.all(std[0, ~missing] == 0)
+
+
+def test_the_flat_prior_is_the_limit_of_a_large_prior_variance(surface):
+    V, laplacian = surface
+    X = poses(V, 3)
+    model = RegularizedPCA(4, mu=0.05, laplacian=laplacian, center=False, solver="dense").fit(X)
+    C, W_pinv, mean, N = dense_model(laplacian, X, False)
+    x = poses(V, 4, 1)[0]
+    partial = np.where(patch_around(V, 0, 0.3), np.nan, x)
+    completed = model.complete(partial[None])[0, np.isnan(partial)]
+    t = 0.05 * model.prior_scale_
+    errors = [np.abs(flat_limit(C, W_pinv, mean, N, t, partial, eps) - completed).max()
+              for eps in (1e-3, 1e-4, 1e-5)]
+    # The gap closes linearly in eps (to rounding, which grows as 1 / eps).
+    assert errors[0] > 5 * errors[1] > 25 * errors[2]
+    assert errors[2] < 1e-5 * np.abs(completed).max()
+
+
+def test_a_piece_with_no_observed_entry_gets_the_mean(two_spheres):
+    V, F = two_spheres
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 5)
+    model = RegularizedPCA(4, mu=0.01, laplacian=laplacian, center=True, solver="dense").fit(X)
+    labels = laplacian.component_labels
+    x = poses(V, 6, 1)[0]
+    partial = x.copy()
+    partial[labels == 1] = np.nan          # the second sphere, wholly
+    partial[patch_around(V, 0, 0.1)] = np.nan  # and a patch of the first
+    with pytest.warns(UserWarning, match="no observed entry"):
+        completed, std = model.complete(partial[None], return_std=True)
+    np.testing.assert_array_equal(completed[0, labels == 1], model.mean_[labels == 1])
+    assert np.all(std[0, labels == 1] == 0)
+    u, mean_u, cov_u = kriging(*dense_model(laplacian, X, True), 0.01 * model.prior_scale_,
+                               partial)
+    assert np.all(labels[u] == 0)
+    np.testing.assert_allclose(completed[0, u], mean_u, atol=1e-8 * np.abs(mean_u).max())
+    np.testing.assert_allclose(std[0, u], np.sqrt(np.diag(cov_u)), rtol=1e-8)
+    with pytest.warns(UserWarning, match="no observed entry"):
+        nothing = model.complete(np.full((1, len(V)), np.nan))
+    np.testing.assert_array_equal(nothing[0], model.mean_)
+
+
+# --- the two limits -------------------------------------------------------------------
+def harmonic_fill(laplacian, x):
+    W = laplacian.stiffness.toarray()
+    m = np.isnan(x)
+    filled = x.copy()
+    filled[m] = -np.linalg.solve(W[np.ix_(m, m)], W[np.ix_(m, ~m)] @ x[~m])
+    return filled
+
+
+def test_large_mu_tends_to_the_harmonic_fill(small_mesh):
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 7)
+    x = poses(V, 8, 1)[0]
+    partial = np.where(patch_around(V, 5, 0.2), np.nan, x)
+    reference = harmonic_fill(laplacian, partial)
+    m = np.isnan(partial)
+    gaps = []
+    for mu in (1e2, 1e4, 1e6):
+        model = RegularizedPCA(4, mu=mu, laplacian=laplacian, center=False,
+                               solver="dense").fit(X)
+        gaps.append(np.abs(model.complete(partial[None])[0, m] - reference[m]).max())
+    assert gaps[0] > 50 * gaps[1] > 2500 * gaps[2]
+
+
+def test_mu_zero_is_the_limit_of_small_mu(small_mesh):
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 9, 4)
+    x = poses(V, 10, 1)[0]
+    partial = np.where(patch_around(V, 11, 0.2), np.nan, x)
+    m = np.isnan(partial)
+
+    def fill(mu):
+        return RegularizedPCA(4, mu=mu, laplacian=laplacian, center=False,
+                              solver="dense").fit(X).complete(partial[None])[0, m]
+
+    at_zero = fill(0.0)
+    gaps = [np.abs(fill(mu) - at_zero).max() for mu in (1e-6, 1e-8)]
+    assert gaps[0] > 50 * gaps[1]
+    assert gaps[1] < 1e-5 * np.abs(at_zero).max()
+    # Its definition: the fit of the data span to the observed part in the energy of
+    # W (the Schur complement S), then the harmonic completion of what it leaves.
+    W = laplacian.stiffness.toarray()
+    o = ~m
+    S = W[np.ix_(o, o)] - W[np.ix_(o, m)] @ np.linalg.solve(W[np.ix_(m, m)], W[np.ix_(m, o)])
+    U = X.T
+    values, vectors = np.linalg.eigh(0.5 * (S + S.T))
+    half = vectors * np.sqrt(np.clip(values, 0, None))
+    a = np.linalg.lstsq(half.T @ U[o], half.T @ x[o], rcond=1e-10)[0]
+    harmonic = harmonic_fill(laplacian, np.where(m, np.nan, x - U @ a))
+    np.testing.assert_allclose(at_zero, (U @ a + harmonic)[m], atol=1e-7 * np.abs(at_zero).max())
+
+
+# --- noisy observations -------------------------------------------------------------
+@pytest.mark.parametrize("center", [False, True])
+def test_noisy_observations_are_the_dense_conditional(surface, center):
+    V, laplacian = surface
+    X = poses(V, 12)
+    model = RegularizedPCA(4, mu=0.02, laplacian=laplacian, center=center, solver="dense").fit(X)
+    C, W_pinv, mean, N = dense_model(laplacian, X, center)
+    t = 0.02 * model.prior_scale_
+    x = poses(V, 13, 1)[0]
+    partial = np.where(patch_around(V, 3, 0.25), np.nan, x)
+    for noise in (1e-4, 1e-2):
+        u, mean_u, cov_u = kriging(C, W_pinv, mean, N, t, partial, noise=noise)
+        completed, std = model.complete(partial[None], return_std=True, noise_variance=noise)
+        assert len(u) == len(V)
+        np.testing.assert_allclose(completed[0, u], mean_u, atol=1e-8 * np.abs(mean_u).max())
+        np.testing.assert_allclose(std[0, u], np.sqrt(np.diag(cov_u)), rtol=1e-8)
+    exact = model.complete(partial[None])
+    gaps = [np.abs(model.complete(partial[None], noise_variance=s2) - exact).max()
+            for s2 in (1e-6, 1e-8)]
+    assert gaps[0] > 50 * gaps[1] and gaps[1] < 1e-5 * np.abs(exact).max()
+
+
+# --- draws ----------------------------------------------------------------------------
+@pytest.mark.parametrize("noise", [0.0, 1e-3])
+def test_draws_have_the_conditional_covariance(small_mesh, noise):
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 14)
+    model = RegularizedPCA(4, mu=0.1, laplacian=laplacian, center=True, solver="dense").fit(X)
+    x = poses(V, 15, 1)[0]
+    partial = np.where(patch_around(V, 7, 0.3), np.nan, x)
+    u, mean_u, cov_u = kriging(*dense_model(laplacian, X, True), 0.1 * model.prior_scale_,
+                               partial, noise=noise)
+    draws = model.sample_completions(np.vstack([partial, partial]), 20000,
+                                     noise_variance=noise, random_state=0)
+    assert draws.shape == (20000, 2, len(V))
+    for row in range(2):
+        sample = draws[:, row, u]
+        error = np.linalg.norm(np.cov(sample, rowvar=False) - cov_u) / np.linalg.norm(cov_u)
+        assert error < 0.05
+        spread = np.sqrt(np.diag(cov_u))
+        assert np.all(np.abs(sample.mean(axis=0) - mean_u) < 5 * spread / np.sqrt(20000))
+    if noise == 0:
+        assert np.all(draws[:, :, ~np.isnan(partial)] == x[~np.isnan(partial)])
+    # The two rows are drawn independently.
+    assert np.abs(np.corrcoef(draws[:, 0, u[0]], draws[:, 1, u[0]])[0, 1]) < 0.05
+    np.testing.assert_array_equal(
+        model.sample_completions(partial[None], 3, random_state=1),
+        model.sample_completions(partial[None], 3, random_state=1))
+
+
+def test_sparse_factor_draws_and_inverse_diagonal():
+    rng = np.random.default_rng(16)
+    n = 60
+    B = scipy.sparse.random(n, n, density=0.05, random_state=16)
+    matrix = scipy.sparse.csr_matrix(B @ B.T + scipy.sparse.diags(rng.uniform(0.5, 1, n)))
+    factor = _gaussian._SparseFactor(matrix)
+    inverse = np.linalg.inv(matrix.toarray())
+    np.testing.assert_allclose(factor.inverse_diagonal(), np.diag(inverse), rtol=1e-10)
+
+    class Identity:  # draws of the identity's columns: the map itself
+        def standard_normal(self, shape):
+            return np.eye(*shape)
+
+    root = factor.draw(n, Identity())
+    np.testing.assert_allclose(root @ root.T, inverse, atol=1e-12 * np.abs(inverse).max())
+    with pytest.raises(ValueError, match="not positive"):
+        _gaussian._SparseFactor(scipy.sparse.csr_matrix(-matrix.toarray()))
+
+
+def test_the_variance_estimate_of_large_blocks(small_mesh, monkeypatch):
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 17)
+    model = RegularizedPCA(4, mu=0.5, laplacian=laplacian, center=False, solver="dense").fit(X)
+    partial = np.where(patch_around(V, 2, 0.6), np.nan, poses(V, 18, 1)[0])
+    _, exact = model.complete(partial[None], return_std=True)
+    monkeypatch.setattr(_gaussian, "EXACT_VARIANCE_MAX", 10)
+    _, estimate = model.complete(partial[None], return_std=True)
+    m = np.isnan(partial)
+    relative = estimate[0, m] ** 2 / exact[0, m] ** 2 - 1
+    # Of the sparse part, sqrt(2 / 200) = 10% relative; of the whole variance less.
+    assert np.sqrt(np.mean(relative**2)) < 0.1
+    assert 0.01 < np.sqrt(np.mean(relative**2))
+
+
+def test_rows_sharing_a_pattern_share_one_factorization(small_mesh, monkeypatch):
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    model = RegularizedPCA(3, mu=0.1, laplacian=laplacian, center=False).fit(poses(V, 19))
+    built = []
+    original = _gaussian._SparseFactor.__init__
+
+    def counting(self, matrix):
+        built.append(matrix.shape)
+        original(self, matrix)
+
+    monkeypatch.setattr(_gaussian._SparseFactor, "__init__", counting)
+    Y = poses(V, 20, 2)
+    Y[:, patch_around(V, 0, 0.2)] = np.nan
+    Y[1, :5] = np.nan
+    model.complete(np.vstack([Y, Y]))
+    assert len(built) == 2
+
+
+def test_live_vertices():
+    labels = np.array([0, 0, 1, 1, 2])
+    observed = np.array([False, True, False, False, True])
+    np.testing.assert_array_equal(_gaussian.live_vertices(labels, observed),
+                                  [True, True, False, False, True])
