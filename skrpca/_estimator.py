@@ -822,12 +822,29 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                     draws[:, rows[:, None], dead] = self.mean_[dead]
             if not live.any():
                 continue
-            index = np.flatnonzero(live)
-            residuals = X64[np.ix_(rows, index[observed[index]])] - self.mean_[
-                index[observed[index]]]
-            posterior = _gaussian.condition(
-                stiffness[index][:, index], U[index], t, observed[index], residuals,
-                noise=np.full(residuals.shape[1], noise) if noise > 0 else None)
+            residuals = X64[np.ix_(rows, observed)] - self.mean_[observed]
+            if (noise == 0 and not return_std and not n_draws
+                    and np.count_nonzero(observed) <= _gaussian.GREEN_MAX_OBSERVED):
+                # Few observed vertices: extend from them with the operator's own
+                # factorization of W, instead of factoring the missing block.
+                pieces = np.flatnonzero(np.bincount(labels[observed],
+                                                    minlength=labels.max() + 1))
+                posterior = _gaussian.condition(
+                    stiffness, U, t, observed, residuals, pinned=laplacian._factor(),
+                    indicators=laplacian.constant_functions()[:, pieces])
+                index = np.arange(len(labels))
+                keep = live[posterior.unknown]
+                posterior.unknown, posterior.mean = (posterior.unknown[keep],
+                                                     posterior.mean[:, keep])
+            else:
+                index = np.flatnonzero(live)
+                if not dead.any():
+                    sub_stiffness, sub_U = stiffness, U
+                else:
+                    sub_stiffness, sub_U = stiffness[index][:, index], U[index]
+                posterior = _gaussian.condition(
+                    sub_stiffness, sub_U, t, observed[index], residuals,
+                    noise=np.full(residuals.shape[1], noise) if noise > 0 else None)
             unknown = index[posterior.unknown]
             completed[np.ix_(rows, unknown)] = self.mean_[unknown] + posterior.mean
             if return_std:

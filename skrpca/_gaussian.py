@@ -55,6 +55,10 @@ EXACT_VARIANCE_MAX = 20_000
 # Width of the blocks of identity columns, and number of draws of the estimate.
 VARIANCE_BLOCK = 256
 VARIANCE_DRAWS = 200
+# Up to this many observed vertices the mean alone is extended from them with the
+# operator's factorization of all of W (``green_extension``): that many solves, and no
+# factorization of the missing block.
+GREEN_MAX_OBSERVED = 100
 
 
 def live_vertices(labels, observed):
@@ -137,6 +141,10 @@ class Posterior:
         self._spread = spread      # (U - E) on the unknowns
         self._weights = weights    # symmetric square root of t (t I + Q)^-1
 
+    def _check_covariance(self):
+        if self._factor is False:
+            raise RuntimeError("this posterior was computed for its mean only.")
+
     def variance(self, rng=None):
         """The posterior variance of each unknown entry.
 
@@ -146,9 +154,10 @@ class Posterior:
         estimate with a relative standard deviation of
         ``sqrt(2 / VARIANCE_DRAWS)`` (10%) on each variance.
         """
+        self._check_covariance()
         low_rank = self._spread @ self._weights
         variance = np.einsum("ij,ij->i", low_rank, low_rank)
-        if self._t > 0 and self._factor is not None:
+        if self._t > 0 and self._factor:
             if self._factor.n <= EXACT_VARIANCE_MAX:
                 sparse = self._factor.inverse_diagonal()
             else:
@@ -159,19 +168,45 @@ class Posterior:
 
     def sample(self, n_draws, rng):
         """``(n_draws, n_rows, n_unknown)`` draws of the deviation from the model mean."""
+        self._check_covariance()
         n_rows, n_unknown = self.mean.shape
         k = self._weights.shape[1]
         out = np.empty((n_draws, n_rows, n_unknown))
         for row in range(n_rows):
             z = rng.standard_normal((k, n_draws))
             noise = self._spread @ (self._weights @ z)
-            if self._t > 0 and self._factor is not None:
+            if self._t > 0 and self._factor:
                 noise += np.sqrt(self._t) * self._factor.draw(n_draws, rng)
             out[:, row, :] = self.mean[row] + noise.T
         return out
 
 
-def condition(stiffness, U, t, observed, residuals, noise=None):
+def green_extension(pinned, indicators, observed, values):
+    """Harmonic extension of ``values`` (given on ``observed``) by the factor of all of ``W``.
+
+    For few observed vertices: with ``Z`` the solve of the pinned factor
+    (``W Z b = b`` for ``b`` summing to zero on each piece), the extension is
+    ``z = Z E_o lam + N c`` with ``z_o = values`` and ``N_o^T lam = 0``, a
+    bordered system of size ``n_observed + n_pieces`` built from
+    ``n_observed`` solves; ``W z = E_o lam``, so ``lam`` is ``(W z)_o``.
+
+    Returns the extension ``(n, n_columns)`` and ``lam``.
+    """
+    n, n_pieces = indicators.shape
+    o = np.flatnonzero(observed)
+    unit = np.zeros((n, len(o)))
+    unit[o, np.arange(len(o))] = 1.0
+    green = pinned.solve(unit)
+    N_o = indicators[o]
+    bordered = np.block([[green[o], N_o], [N_o.T, np.zeros((n_pieces, n_pieces))]])
+    rhs = np.vstack([values, np.zeros((n_pieces, values.shape[1]))])
+    solution = scipy.linalg.solve(0.5 * (bordered + bordered.T), rhs, assume_a="sym")
+    lam, c = solution[:len(o)], solution[len(o):]
+    return green @ lam + indicators @ c, lam
+
+
+def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
+              indicators=None):
     """The posterior of the unknown entries given observed residuals.
 
     Parameters
@@ -188,6 +223,11 @@ def condition(stiffness, U, t, observed, residuals, noise=None):
     noise : None or ndarray of shape (n_observed,)
         Variance of the observation noise of each observed entry; ``None``
         for exact observations. Requires ``t > 0``.
+    pinned : PinnedFactor or None
+        The factorization of all of ``W``, to extend from few observed
+        vertices (:func:`green_extension`) instead of factoring the missing
+        block; with ``indicators``, the indicator functions of the pieces.
+        The posterior then gives the mean only.
 
     Returns
     -------
@@ -197,7 +237,15 @@ def condition(stiffness, U, t, observed, residuals, noise=None):
     o = np.flatnonzero(observed)
     U_o = U[o]
     r = residuals.T  # (n_observed, n_rows)
-    if noise is None:
+    if pinned is not None:
+        unknown = np.flatnonzero(~observed)
+        extension, lam = green_extension(pinned, indicators, observed, np.hstack([U_o, r]))
+        Q = U_o.T @ lam[:, :k]
+        b = U_o.T @ lam[:, k:]
+        spread = U[unknown] - extension[unknown, :k]
+        deviation = extension[unknown, k:]
+        factor = False  # the mean only
+    elif noise is None:
         unknown = np.flatnonzero(~observed)
         W_mo = stiffness[unknown][:, o]
         block = stiffness[unknown][:, unknown]

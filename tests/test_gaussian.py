@@ -105,6 +105,9 @@ def test_complete_is_the_dense_conditional(surface, center, mu):
                                    err_msg=name)
         np.testing.assert_array_equal(completed[0, ~missing], x[~missing])
         assert np.all(std[0, ~missing] == 0)
+        # The mean alone (from the operator's factor when few vertices are observed).
+        np.testing.assert_allclose(model.complete(partial[None])[0, u], mean_u, rtol=0,
+                                   atol=1e-8 * scale, err_msg=name)
 
 
 def test_the_flat_prior_is_the_limit_of_a_large_prior_variance(surface):
@@ -142,6 +145,16 @@ def test_a_piece_with_no_observed_entry_gets_the_mean(two_spheres):
     assert np.all(labels[u] == 0)
     np.testing.assert_allclose(completed[0, u], mean_u, atol=1e-8 * np.abs(mean_u).max())
     np.testing.assert_allclose(std[0, u], np.sqrt(np.diag(cov_u)), rtol=1e-8)
+    # Landmarks on the first sphere only: its fill from the operator's factor.
+    landmarks = np.full(len(V), np.nan)
+    chosen = np.flatnonzero(labels == 0)[::17]
+    landmarks[chosen] = x[chosen]
+    u, mean_u, _ = kriging(*dense_model(laplacian, X, True), 0.01 * model.prior_scale_,
+                           landmarks)
+    with pytest.warns(UserWarning, match="no observed entry"):
+        completed = model.complete(landmarks[None])
+    np.testing.assert_allclose(completed[0, u], mean_u, atol=1e-8 * np.abs(mean_u).max())
+    np.testing.assert_array_equal(completed[0, labels == 1], model.mean_[labels == 1])
     with pytest.warns(UserWarning, match="no observed entry"):
         nothing = model.complete(np.full((1, len(V)), np.nan))
     np.testing.assert_array_equal(nothing[0], model.mean_)
@@ -269,6 +282,24 @@ def test_sparse_factor_draws_and_inverse_diagonal():
     np.testing.assert_allclose(root @ root.T, inverse, atol=1e-12 * np.abs(inverse).max())
     with pytest.raises(ValueError, match="not positive"):
         _gaussian._SparseFactor(scipy.sparse.csr_matrix(-matrix.toarray()))
+
+
+def test_a_posterior_for_the_mean_only_refuses_its_covariance(small_mesh):
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    U = poses(V, 21).T
+    observed = np.zeros(len(V), dtype=bool)
+    observed[::20] = True
+    posterior = _gaussian.condition(
+        laplacian.stiffness.tocsr(), U, 0.1, observed, U[observed, :1].T,
+        pinned=laplacian._factor(), indicators=laplacian.constant_functions())
+    exact = _gaussian.condition(laplacian.stiffness.tocsr(), U, 0.1, observed,
+                                U[observed, :1].T)
+    np.testing.assert_allclose(posterior.mean, exact.mean, atol=1e-10)
+    with pytest.raises(RuntimeError, match="mean only"):
+        posterior.variance()
+    with pytest.raises(RuntimeError, match="mean only"):
+        posterior.sample(1, np.random.default_rng(0))
 
 
 def test_the_variance_estimate_of_large_blocks(small_mesh, monkeypatch):
