@@ -14,7 +14,13 @@ from ._estimator import RegularizedPCA
 from ._io import write_mesh
 from ._knn import knn_laplacian
 from ._laplacian import Laplacian, path_laplacian
-from ._scoring import explained_variance_score, generalization_score, specificity_score
+from ._scoring import (
+    completion_mask,
+    completion_score,
+    explained_variance_score,
+    generalization_score,
+    specificity_score,
+)
 from ._operators import ConvergenceError
 from ._plotting import plot_mesh
 from ._shapes import (
@@ -53,5 +59,7 @@ __all__ = [
     "generalization_score",
     "explained_variance_score",
     "specificity_score",
+    "completion_score",
+    "completion_mask",
     "__version__",
 ]

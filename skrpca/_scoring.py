@@ -8,15 +8,20 @@ three measures are those used to compare statistical shape models (Davies,
 Twining & Taylor, 2008): how well the model represents unseen shapes
 (generalization), how much of their variance it holds (compactness), and
 how much what it generates looks like real shapes (specificity).
+:func:`completion_score` measures how well the model fills hidden parts.
 """
 
+from numbers import Real
+
 import numpy as np
+from scipy.sparse.csgraph import breadth_first_order
 from sklearn.utils.validation import check_is_fitted
 
 from ._estimator import RegularizedPCA, _squared_errors
 from ._validation import check_int
 
-__all__ = ["generalization_score", "explained_variance_score", "specificity_score"]
+__all__ = ["generalization_score", "explained_variance_score", "specificity_score",
+           "completion_score", "completion_mask"]
 
 
 def _final_step(estimator, X):
@@ -166,3 +171,115 @@ def specificity_score(estimator, X, y=None, *, n_draws=200, random_state=0):
                + _weighted_squared_norms(X, mass)[None, :])
     nearest = np.sqrt(np.maximum(squared.min(axis=1), 0.0) / mass.sum())
     return float(-nearest.mean())
+
+
+def completion_mask(laplacian, n_groups, *, fraction=0.15, random_state=0):
+    """The patches that :func:`completion_score` hides, one per group of rows.
+
+    For each group a vertex is drawn uniformly (``numpy.random.default_rng
+    (random_state).integers``, one draw per group in order) and the patch is
+    the ``round(fraction * n_vertices)`` vertices nearest to it in hops over
+    the edges of the stiffness (breadth-first order from it), or its whole
+    connected piece if that is smaller.
+
+    Parameters
+    ----------
+    laplacian : Laplacian
+    n_groups : int
+    fraction : float, default=0.15
+        In ``(0, 1)``.
+    random_state : int, default=0
+
+    Returns
+    -------
+    mask : ndarray of bool, shape (n_groups, n_vertices)
+        True on the hidden vertices.
+
+    Examples
+    --------
+    >>> from skrpca import completion_mask, path_laplacian
+    >>> completion_mask(path_laplacian(10), 1, fraction=0.3, random_state=0).astype(int)
+    array([[0, 0, 0, 0, 0, 0, 0, 1, 1, 1]])
+    """
+    n_vertices = laplacian.n_vertices
+    size = max(1, int(round(fraction * n_vertices)))
+    rng = np.random.default_rng(random_state)
+    stiffness = laplacian.stiffness.tocsr()
+    mask = np.zeros((n_groups, n_vertices), dtype=bool)
+    for group, center in enumerate(rng.integers(0, n_vertices, size=n_groups)):
+        order = breadth_first_order(stiffness, int(center), directed=False,
+                                    return_predecessors=False)
+        mask[group, order[:size]] = True
+    return mask
+
+
+def completion_score(estimator, X, y=None, *, rows_per_shape=1, fraction=0.15,
+                     random_state=0, covariance="exact"):
+    """Minus the mean RMS error of :meth:`RegularizedPCA.complete` on hidden patches of ``X``.
+
+    Each group of ``rows_per_shape`` consecutive rows (3 for the x, y, z
+    rows of a pose from :func:`~skrpca.poses_to_samples`) gets one patch of
+    ``fraction`` of the vertices hidden (the seeded rule of
+    :func:`completion_mask`: the vertices nearest, in hops over the mesh, to
+    a vertex drawn with ``random_state``); the rows are completed and the
+    error of the group is ``sqrt(sum_rows sum_v mass_v (x_v - x_hat_v)^2 /
+    area)`` over the patch (for poses, the RMS distance in the units of the
+    coordinates). Pass it to :class:`~sklearn.model_selection.GridSearchCV`
+    (or :class:`RegularizedPCACV`) as ``scoring=`` to choose ``mu`` for
+    completion, with :func:`functools.partial` to set the options.
+
+    Parameters
+    ----------
+    estimator : RegularizedPCA
+        Fitted.
+    X : array-like of shape (n_samples, n_features)
+        Held-out functions, complete.
+    y : None
+        Ignored.
+    rows_per_shape : int, default=1
+        Rows that share one patch; must divide ``n_samples``.
+    fraction : float, default=0.15
+        Fraction of the vertices hidden per group, in ``(0, 1)``.
+    random_state : int, default=0
+        Seeds the patches.
+    covariance : {"exact", "truncated"}, default="exact"
+        The Gaussian of :meth:`RegularizedPCA.complete`.
+
+    Returns
+    -------
+    score : float
+        ``-mean(error)``; 0 is a perfect fill.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import RegularizedPCA, completion_score
+    >>> t = np.linspace(0, 1, 60)
+    >>> X = np.array([np.sin(2 * np.pi * (t - s)) for s in np.linspace(0, 1, 9)])
+    >>> model = RegularizedPCA(4, mu=0.01, center=False).fit(X[::2])
+    >>> bool(-0.05 < completion_score(model, X[1::2]) < 0)
+    True
+    """
+    model, X = _final_step(estimator, X)
+    rows_per_shape = check_int(rows_per_shape, "rows_per_shape", minimum=1)
+    if not isinstance(fraction, Real) or not 0 < fraction < 1:
+        raise ValueError(f"fraction must be a number in (0, 1), got {fraction!r}.")
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != model.n_features_in_:
+        raise ValueError(
+            f"X must have shape (n_samples, {model.n_features_in_}), got {X.shape}.")
+    if not np.all(np.isfinite(X)):
+        raise ValueError("X must be complete (finite): the score hides its patches itself.")
+    if X.shape[0] % rows_per_shape:
+        raise ValueError(
+            f"rows_per_shape={rows_per_shape} must divide the {X.shape[0]} rows of X.")
+    n_groups = X.shape[0] // rows_per_shape
+    mask = completion_mask(model.laplacian_, n_groups, fraction=fraction,
+                           random_state=random_state)
+    hidden = np.repeat(mask, rows_per_shape, axis=0)
+    completed = model.complete(np.where(hidden, np.nan, X), covariance=covariance)
+    mass = model.laplacian_.mass
+    squared = ((completed - X) ** 2 * mass).reshape(n_groups, rows_per_shape, -1).sum(axis=1)
+    area = mask @ mass
+    errors = np.sqrt((squared * mask).sum(axis=1) / area)
+    return float(-errors.mean())

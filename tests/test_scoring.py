@@ -86,3 +86,81 @@ def test_scorers_reject_other_estimators_and_bad_input(fitted):
         specificity_score(model, X[:, :10])
     with pytest.raises(ValueError, match="n_draws must be >= 1"):
         specificity_score(model, X, n_draws=0)
+
+
+# --- completion ---------------------------------------------------------------------
+def test_completion_mask_is_the_breadth_first_patch_of_a_seeded_vertex():
+    from skrpca import completion_mask, path_laplacian
+
+    laplacian = path_laplacian(30)
+    mask = completion_mask(laplacian, 4, fraction=0.2, random_state=5)
+    centers = np.random.default_rng(5).integers(0, 30, size=4)
+    for row, center in zip(mask, centers):
+        # On a chain the 6 nearest vertices in hops are a run around the center.
+        hidden = np.flatnonzero(row)
+        assert len(hidden) == 6 and center in hidden
+        assert np.all(np.diff(hidden) == 1)
+        distance = np.abs(np.arange(30) - center)
+        assert distance[hidden].max() <= distance[~row].min()
+    np.testing.assert_array_equal(mask, completion_mask(laplacian, 4, fraction=0.2,
+                                                        random_state=5))
+
+
+def test_completion_score_is_the_rms_error_on_the_hidden_patches(fitted):
+    from skrpca import completion_mask, completion_score
+
+    model, X, mass = fitted
+    X = X[:4]
+    for rows_per_shape, covariance in ((1, "exact"), (2, "truncated")):
+        mask = completion_mask(model.laplacian_, 4 // rows_per_shape, fraction=0.25,
+                               random_state=7)
+        hidden = np.repeat(mask, rows_per_shape, axis=0)
+        completed = model.complete(np.where(hidden, np.nan, X), covariance=covariance)
+        errors = []
+        for g, patch in enumerate(mask):
+            rows = slice(g * rows_per_shape, (g + 1) * rows_per_shape)
+            squared = ((completed[rows] - X[rows]) ** 2)[:, patch] @ mass[patch]
+            errors.append(np.sqrt(squared.sum() / mass[patch].sum()))
+        score = completion_score(model, X, rows_per_shape=rows_per_shape, fraction=0.25,
+                                 random_state=7, covariance=covariance)
+        assert score == pytest.approx(-np.mean(errors), rel=1e-12)
+        assert score < 0
+
+
+def test_completion_score_drives_a_grid_search_over_mu(fitted):
+    from functools import partial
+
+    from skrpca import completion_score
+
+    model, X, _ = fitted
+    rng = np.random.default_rng(8)
+    data = np.vstack([X + 0.05 * rng.normal(size=X.shape) for _ in range(3)])
+    groups = np.repeat(np.arange(3), len(X))
+    scorer = partial(completion_score, fraction=0.2, random_state=1)
+    search = GridSearchCV(RegularizedPCA(3, laplacian=model.laplacian_),
+                          {"mu": [1e-3, 1e-1, 1e3]}, cv=GroupKFold(3), scoring=scorer)
+    search.fit(data, groups=groups)
+    scores = search.cv_results_["mean_test_score"]
+    # Each candidate's score is the completion score of its fold fits, recomputed here.
+    for i, mu in enumerate([1e-3, 1e-1, 1e3]):
+        direct = [scorer(RegularizedPCA(3, mu=mu, laplacian=model.laplacian_).fit(
+            data[groups != g]), data[groups == g]) for g in range(3)]
+        assert scores[i] == pytest.approx(np.mean(direct), rel=1e-10)
+    assert search.best_params_["mu"] == [1e-3, 1e-1, 1e3][int(np.argmax(scores))]
+
+
+def test_completion_score_rejects_bad_input(fitted):
+    from skrpca import completion_score
+
+    model, X, _ = fitted
+    with pytest.raises(ValueError, match="rows_per_shape=3 must divide the 4 rows"):
+        completion_score(model, X[:4], rows_per_shape=3)
+    with pytest.raises(ValueError, match="rows_per_shape must be >= 1"):
+        completion_score(model, X, rows_per_shape=0)
+    for bad in (0.0, 1.0, "0.1"):
+        with pytest.raises(ValueError, match=r"fraction must be a number in \(0, 1\)"):
+            completion_score(model, X, fraction=bad)
+    with pytest.raises(ValueError, match="must be complete"):
+        completion_score(model, np.where(np.eye(len(X), X.shape[1]) > 0, np.nan, X))
+    with pytest.raises(ValueError, match=r"X must have shape \(n_samples, 40\)"):
+        completion_score(model, X[:, :10])
