@@ -164,3 +164,22 @@ def test_completion_score_rejects_bad_input(fitted):
         completion_score(model, np.where(np.eye(len(X), X.shape[1]) > 0, np.nan, X))
     with pytest.raises(ValueError, match=r"X must have shape \(n_samples, 40\)"):
         completion_score(model, X[:, :10])
+
+
+def test_completion_score_in_regularized_pca_cv_with_the_truncated_model(fitted):
+    from functools import partial
+
+    from skrpca import RegularizedPCACV, completion_score
+
+    model, X, _ = fitted
+    rng = np.random.default_rng(9)
+    data = np.vstack([X + 0.05 * rng.normal(size=X.shape) for _ in range(3)])
+    groups = np.repeat(np.arange(3), len(X))
+    scorer = partial(completion_score, fraction=0.2, covariance="truncated")
+    search = RegularizedPCACV((3,), (1e-2, 1.0), laplacian=model.laplacian_, cv=GroupKFold(3),
+                              scoring=scorer).fit(data, groups=groups)
+    for i, mu in enumerate((1e-2, 1.0)):
+        direct = [scorer(RegularizedPCA(3, mu=mu, laplacian=model.laplacian_).fit(
+            data[groups != g]), data[groups == g]) for g in range(3)]
+        assert search.cv_results_["mean_test_score"][i] == pytest.approx(np.mean(direct),
+                                                                         rel=1e-6)
