@@ -684,9 +684,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             The Gaussian to condition, see above.
         noise_variance : float, default=0.0
             Variance of independent noise on each observed entry, in the
-            squared units of ``X`` (``"exact"`` with ``mu > 0`` only). The
-            observed entries are then estimated too (denoised); as it goes
-            to 0 the result tends to exact interpolation.
+            squared units of ``X`` (``"exact"`` only). The observed entries
+            are then estimated too (denoised); as it goes to 0 the result
+            tends to exact interpolation. At ``mu = 0`` the smooth part of
+            the model is the locally constant functions alone: a row is
+            ``mean_`` plus the data span plus a constant on each piece.
 
         Returns
         -------
@@ -785,10 +787,6 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         noise = float(noise_variance)
         if noise > 0 and covariance == "truncated":
             raise ValueError("noise_variance > 0 needs covariance='exact'.")
-        if noise > 0 and self.mu * self.prior_scale_ == 0:
-            raise ValueError(
-                "noise_variance > 0 needs mu > 0: at mu = 0 the model has no smooth part "
-                "to estimate the observed entries with.")
         if covariance == "exact" and getattr(self, "_data_factor", None) is None:
             raise ValueError(
                 "this model holds no training data factor (it was not fitted by "
@@ -842,9 +840,12 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                     sub_stiffness, sub_U = stiffness, U
                 else:
                     sub_stiffness, sub_U = stiffness[index][:, index], U[index]
+                pieces = np.flatnonzero(np.bincount(labels[observed],
+                                                    minlength=labels.max() + 1))
                 posterior = _gaussian.condition(
                     sub_stiffness, sub_U, t, observed[index], residuals,
-                    noise=np.full(residuals.shape[1], noise) if noise > 0 else None)
+                    noise=np.full(residuals.shape[1], noise) if noise > 0 else None,
+                    indicators=laplacian.constant_functions()[np.ix_(index, pieces)])
             unknown = index[posterior.unknown]
             completed[np.ix_(rows, unknown)] = self.mean_[unknown] + posterior.mean
             if return_std:

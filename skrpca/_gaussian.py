@@ -222,7 +222,8 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
         ``x_o - mean_o`` of each row.
     noise : None or ndarray of shape (n_observed,)
         Variance of the observation noise of each observed entry; ``None``
-        for exact observations. Requires ``t > 0``.
+        for exact observations. At ``t = 0`` it needs ``indicators`` (see
+        :func:`_noisy_data_span`).
     pinned : PinnedFactor or None
         The factorization of all of ``W``, to extend from few observed
         vertices (:func:`green_extension`) instead of factoring the missing
@@ -237,6 +238,8 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
     o = np.flatnonzero(observed)
     U_o = U[o]
     r = residuals.T  # (n_observed, n_rows)
+    if noise is not None and t == 0:
+        return _noisy_data_span(U, indicators, observed, r, noise)
     if pinned is not None:
         unknown = np.flatnonzero(~observed)
         extension, lam = green_extension(pinned, indicators, observed, np.hstack([U_o, r]))
@@ -298,3 +301,26 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
     mean = (deviation + spread @ coefficients).T
     weights = vectors * weight
     return Posterior(unknown, mean, factor, t, spread, weights)
+
+
+def _noisy_data_span(U, indicators, observed, r, noise):
+    """The limit ``t -> 0`` with noisy observations: ``x = mean + U a + N c``.
+
+    The smooth part shrinks to the locally constant functions ``N c`` (``c``
+    flat), so the posterior is that of the coefficients ``(a, c)``, with
+    prior precision ``diag(1, .., 1, 0, .., 0)`` and the observations'
+    precision ``D = diag(1 / noise)``: a dense system of size
+    ``n_samples + n_pieces``.
+    """
+    k = U.shape[1]
+    basis = np.hstack([U, indicators])
+    o = np.flatnonzero(observed)
+    weighted = basis[o] / noise[:, None]
+    precision = basis[o].T @ weighted
+    precision[np.arange(k), np.arange(k)] += 1.0
+    values, vectors = scipy.linalg.eigh(0.5 * (precision + precision.T))
+    values = np.maximum(values, np.finfo(float).tiny)
+    coefficients = vectors @ ((vectors.T @ (weighted.T @ r)) / values[:, None])
+    weights = vectors / np.sqrt(values)
+    return Posterior(np.arange(len(basis)), (basis @ coefficients).T, None, 0.0, basis,
+                     weights)

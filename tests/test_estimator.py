@@ -619,8 +619,6 @@ def test_complete_refuses_bad_options(mesh_problem):
             model.complete(Y, noise_variance=bad)
     with pytest.raises(ValueError, match="needs covariance='exact'"):
         model.complete(Y, covariance="truncated", noise_variance=0.1)
-    with pytest.raises(ValueError, match="needs mu > 0"):
-        RegularizedPCA(4, mu=0.0, laplacian=laplacian).fit(X).complete(Y, noise_variance=0.1)
     with pytest.raises(ValueError, match="n_draws"):
         model.sample_completions(Y, 0)
     bare = pickle.loads(pickle.dumps(model))

@@ -236,6 +236,27 @@ def test_noisy_observations_are_the_dense_conditional(surface, center):
     assert gaps[0] > 50 * gaps[1] and gaps[1] < 1e-5 * np.abs(exact).max()
 
 
+def test_noisy_observations_at_mu_zero(surface):
+    V, laplacian = surface
+    X = poses(V, 22)
+    model = RegularizedPCA(4, mu=0.0, laplacian=laplacian, center=True, solver="dense").fit(X)
+    C, W_pinv, mean, N = dense_model(laplacian, X, True)
+    x = poses(V, 23, 1)[0]
+    partial = np.where(patch_around(V, 4, 0.25), np.nan, x)
+    u, mean_u, cov_u = kriging(C, W_pinv, mean, N, 0.0, partial, noise=1e-3)
+    completed, std = model.complete(partial[None], return_std=True, noise_variance=1e-3)
+    np.testing.assert_allclose(completed[0, u], mean_u, atol=1e-8 * np.abs(mean_u).max())
+    np.testing.assert_allclose(std[0, u], np.sqrt(np.diag(cov_u)), rtol=1e-8)
+    # The limit of small mu.
+    near = RegularizedPCA(4, mu=1e-9, laplacian=laplacian, center=True, solver="dense").fit(X)
+    gap = np.abs(near.complete(partial[None], noise_variance=1e-3) - completed).max()
+    assert gap < 1e-5 * np.abs(completed).max()
+    draws = model.sample_completions(partial[None], 4000, noise_variance=1e-3,
+                                     random_state=0)[:, 0, u]
+    error = np.linalg.norm(np.cov(draws, rowvar=False) - cov_u) / np.linalg.norm(cov_u)
+    assert error < 0.05
+
+
 # --- draws ----------------------------------------------------------------------------
 @pytest.mark.parametrize("noise", [0.0, 1e-3])
 def test_draws_have_the_conditional_covariance(small_mesh, noise):
