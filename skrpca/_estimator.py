@@ -654,7 +654,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         W^+)``, the covariance whose eigenfunctions are the components
         (``C`` the sample covariance, ``t = mu * prior_scale_``, ``W^+`` in
         the ``A`` inner product), with a flat prior on the locally constant
-        functions. Its precision is the sparse ``W / t`` less a term of rank
+        functions (for either ``keep_constants``). Its precision is the sparse ``W / t`` less a term of rank
         ``n_samples_``, so the conditional takes one sparse Cholesky
         factorization of the missing block of ``W`` and ``n_samples_`` solves
         per pattern; no ``n_features x n_features`` array is formed.
