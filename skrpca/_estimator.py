@@ -661,7 +661,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         ``mu = 0`` is the limit ``mu -> 0+``: the fit of the data span to the
         observed part (in the energy of ``W``) plus the harmonic completion
         of what it leaves; as ``mu`` grows the completion tends to the
-        harmonic fill ``-W_mm^-1 W_mo (x_o - mean_o)`` about the mean. A
+        harmonic fill ``-W_mm^-1 W_mo (x_o - mean_o)`` about the mean. The
+        result depends on ``mu``, ``center`` and the training data, not on
+        ``n_components``; the fit keeps the scaled training data for it
+        (``n_features x n_samples_`` numbers). A
         connected piece of the surface with no observed entry gets ``mean_``
         (its constant is not determined), with a warning.
 

@@ -110,18 +110,17 @@ class _SparseFactor:
         matrix (SuperLU with no pivoting off the diagonal, which a positive
         definite matrix allows): ``L^-T D^-1/2 z`` is ``U^-1 (D^1/2 z)``.
         """
-        if "lu" not in self.__dict__:
-            self.lu = scipy.sparse.linalg.splu(
+        if "_upper" not in self.__dict__:
+            lu = scipy.sparse.linalg.splu(
                 scipy.sparse.csc_matrix(self.matrix), permc_spec="MMD_AT_PLUS_A",
                 diag_pivot_thresh=0.0, options={"SymmetricMode": True})
-        lu = self.lu
-        if not np.array_equal(lu.perm_r, lu.perm_c):  # pragma: no cover - SPD input
-            raise RuntimeError("the symmetric factorization pivoted off the diagonal.")
-        d = lu.U.diagonal()
-        z = rng.standard_normal((self.n, n_draws)) * np.sqrt(d)[:, None]
-        solved = scipy.sparse.linalg.spsolve_triangular(
-            lu.U.tocsr(), z, lower=False, unit_diagonal=False)
-        return solved[lu.perm_c]
+            if not np.array_equal(lu.perm_r, lu.perm_c):  # pragma: no cover - SPD input
+                raise RuntimeError("the symmetric factorization pivoted off the diagonal.")
+            self._upper, self._order = lu.U.tocsr(), lu.perm_c
+        z = rng.standard_normal((self.n, n_draws)) * np.sqrt(self._upper.diagonal())[:, None]
+        solved = scipy.sparse.linalg.spsolve_triangular(self._upper, z, lower=False,
+                                                        unit_diagonal=False)
+        return solved[self._order]
 
 
 class Posterior:
