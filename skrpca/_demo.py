@@ -70,7 +70,8 @@ class DemoResult:
         as fractions of the bounding-box diagonal.
     completion : dict of str to ndarray
         Per test pose error, on a hidden patch of 15% of its vertices, of the
-        completion (:meth:`~skrpca.RegularizedPCA.complete`) by the LBO model
+        completion (:meth:`~skrpca.RegularizedPCA.complete`, its truncated
+        model ``covariance="truncated"``) by the LBO model
         (``mu = 1e4``), PCA and the hybrid (at ``mu``), as fractions of the
         bounding-box diagonal.
     timings : dict of str to float
@@ -191,7 +192,7 @@ def _completion_error(model, pose, mask, mass):
     partial = pose.copy()
     partial[mask] = np.nan
     X = poses_to_samples(partial[np.newaxis], allow_missing=True)
-    completed = samples_to_poses(model.complete(X))[0]
+    completed = samples_to_poses(model.complete(X, covariance="truncated"))[0]
     squared = np.sum((completed[mask] - pose[mask]) ** 2, axis=1)
     return np.sqrt(squared @ mass[mask] / mass[mask].sum()) / np.linalg.norm(np.ptp(pose, axis=0))
 
