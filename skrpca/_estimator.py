@@ -671,7 +671,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         ``covariance="truncated"`` conditions the model of :meth:`score`
         instead, ``P diag(v) P^T + noise (A^-1 - P P^T)``: outside the
         ``n_components_`` components a function is white noise, so nothing
-        ties a missing value to its neighbours.
+        ties a missing value to its neighbours. A model that holds no
+        training data (the ``best_estimator_`` of :class:`RegularizedPCACV`)
+        uses it, with a warning.
 
         Parameters
         ----------
@@ -769,13 +771,13 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         >>> model.sample_completions(partial, 5, random_state=0).shape
         (5, 1, 40)
         """
-        X, _, noise = self._check_completion(X, "exact", noise_variance)
+        X, _, noise = self._check_completion(X, "exact", noise_variance, fallback=False)
         n_draws = _validation.check_int(n_draws, "n_draws", minimum=1)
         rng = check_random_state(random_state)
         _, _, draws = self._complete_exact(X, False, n_draws, rng, noise)
         return draws.astype(X.dtype, copy=False)
 
-    def _check_completion(self, X, covariance, noise_variance):
+    def _check_completion(self, X, covariance, noise_variance, fallback=True):
         """Validated ``X``, ``covariance`` and noise variance of a completion."""
         check_is_fitted(self)
         X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False,
@@ -791,9 +793,15 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         if noise > 0 and covariance == "truncated":
             raise ValueError("noise_variance > 0 needs covariance='exact'.")
         if covariance == "exact" and getattr(self, "_data_factor", None) is None:
-            raise ValueError(
+            if noise > 0 or not fallback:
+                raise ValueError(
+                    "this model holds no training data factor (it was not fitted by "
+                    "RegularizedPCA.fit), which the exact model needs.")
+            warnings.warn(
                 "this model holds no training data factor (it was not fitted by "
-                "RegularizedPCA.fit); use covariance='truncated'.")
+                "RegularizedPCA.fit); completing with covariance='truncated'.",
+                UserWarning, stacklevel=3)
+            covariance = "truncated"
         return X, covariance, noise
 
     def _complete_exact(self, X, return_std, n_draws, rng, noise):

@@ -623,10 +623,13 @@ def test_complete_refuses_bad_options(mesh_problem):
         model.sample_completions(Y, 0)
     bare = pickle.loads(pickle.dumps(model))
     bare._data_factor = None
-    with pytest.raises(ValueError, match="no training data factor"):
-        bare.complete(Y)
-    np.testing.assert_array_equal(bare.complete(Y, covariance="truncated"),
-                                  model.complete(Y, covariance="truncated"))
+    with pytest.warns(UserWarning, match="no training data factor"):
+        fallback = bare.complete(Y)
+    np.testing.assert_array_equal(fallback, model.complete(Y, covariance="truncated"))
+    for call in (lambda: bare.complete(Y, noise_variance=0.1),
+                 lambda: bare.sample_completions(Y)):
+        with pytest.raises(ValueError, match="no training data factor"):
+            call()
 
 
 def test_complete_and_fit_refuse_bad_input():
