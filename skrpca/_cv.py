@@ -340,7 +340,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             if hasattr(self, "feature_names_in_"):
                 best.feature_names_in_ = self.feature_names_in_
             _set_fitted(best, laplacian, values, Q, _variance_ratio(Q, G, total),
-                        prepared[0], scale, n_samples, used, total)
+                        prepared[0], scale, n_samples, used, total, data=G)
             self.best_estimator_ = best
         return self
 
@@ -549,7 +549,7 @@ class _Grid:
             model = self.search._model(mu, n)
             model.n_features_in_ = X_test.shape[1]
             _set_fitted(model, self.laplacian, values[:n], Q[:, :n], ratio[:n], mean, scale,
-                        X_train.shape[0], used, total)
+                        X_train.shape[0], used, total, data=G)
             result = scorer(model, X_test)
             for name, value in (result.items() if isinstance(result, dict)
                                 else [("score", result)]):

@@ -225,10 +225,8 @@ def completion_score(estimator, X, y=None, *, rows_per_shape=1, fraction=0.15,
     error of the group is ``sqrt(sum_rows sum_v mass_v (x_v - x_hat_v)^2 /
     area)`` over the patch (for poses, the RMS distance in the units of the
     coordinates). Pass it to :class:`~sklearn.model_selection.GridSearchCV`
-    as ``scoring=`` to choose ``mu`` for completion, with
-    :func:`functools.partial` to set the options. :class:`RegularizedPCACV`
-    builds its fold models without the training data that the exact model
-    needs: there it takes ``covariance="truncated"``.
+    or :class:`~skrpca.RegularizedPCACV` as ``scoring=`` to choose ``mu``
+    for completion, with :func:`functools.partial` to set the options.
 
     Parameters
     ----------

@@ -166,7 +166,8 @@ def test_completion_score_rejects_bad_input(fitted):
         completion_score(model, X[:, :10])
 
 
-def test_completion_score_in_regularized_pca_cv_with_the_truncated_model(fitted):
+@pytest.mark.parametrize("covariance", ["exact", "truncated"])
+def test_completion_score_in_regularized_pca_cv_equals_its_direct_folds(fitted, covariance):
     from functools import partial
 
     from skrpca import RegularizedPCACV, completion_score
@@ -175,7 +176,7 @@ def test_completion_score_in_regularized_pca_cv_with_the_truncated_model(fitted)
     rng = np.random.default_rng(9)
     data = np.vstack([X + 0.05 * rng.normal(size=X.shape) for _ in range(3)])
     groups = np.repeat(np.arange(3), len(X))
-    scorer = partial(completion_score, fraction=0.2, covariance="truncated")
+    scorer = partial(completion_score, fraction=0.2, covariance=covariance)
     search = RegularizedPCACV((3,), (1e-2, 1.0), laplacian=model.laplacian_, cv=GroupKFold(3),
                               scoring=scorer).fit(data, groups=groups)
     for i, mu in enumerate((1e-2, 1.0)):
