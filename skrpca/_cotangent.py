@@ -293,7 +293,7 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         ``pyvista.PolyData`` of triangles, read by their attributes (none of
         these libraries is imported); or the path of an ``.obj``, ``.off`` or
         ``.ply`` file, read with :func:`skrpca.read_mesh` in the file's vertex
-        order (PLY needs open3d).
+        order.
     mass : {"voronoi", "barycentric"}, default="voronoi"
         The lumped mass. ``"voronoi"`` is the mixed Voronoi area of Meyer et
         al. (2003): the Voronoi area of each corner of a non-obtuse triangle,

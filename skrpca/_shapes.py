@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.utils import Bunch
 
+from ._io import read_ply
 from ._validation import check_int
 
 __all__ = [
@@ -374,8 +375,36 @@ def _fan(polygon):
     return [(polygon[0], polygon[k], polygon[k + 1]) for k in range(1, len(polygon) - 1)]
 
 
+class MeshData(tuple):
+    """What :func:`read_mesh` returns: the pair ``(vertices, faces)``, with
+    the file's other per-vertex values as the attribute ``values``."""
+
+    def __new__(cls, vertices, faces, values):
+        self = super().__new__(cls, (vertices, faces))
+        self.values = values
+        return self
+
+    def __getnewargs__(self):
+        return (self[0], self[1], self.values)
+
+    @property
+    def vertices(self):
+        return self[0]
+
+    @property
+    def faces(self):
+        return self[1]
+
+
+def _cut_short(path, number, line):
+    return ValueError(
+        f"{path}:{number}: could not read {line.strip()!r} (the file is truncated or "
+        "malformed)."
+    )
+
+
 def _read_obj(path):
-    vertices, faces = [], []
+    vertices, faces, colours = [], [], []
     with open(path, encoding="utf-8", errors="replace") as stream:
         for number, line in enumerate(stream, start=1):
             tokens = line.split("#", 1)[0].split()
@@ -384,11 +413,15 @@ def _read_obj(path):
             try:
                 if tokens[0] == "v":
                     if len(tokens) < 4:
-                        raise ValueError(f"{path}:{number}: a vertex needs 3 coordinates.")
+                        raise ValueError(f"{path}:{number}: a vertex needs 3 coordinates "
+                                         "(the file is truncated or malformed).")
                     vertices.append([float(value) for value in tokens[1:4]])
+                    if len(tokens) >= 7:  # the "v x y z r g b" extension
+                        colours.append([float(value) for value in tokens[4:7]])
                 elif tokens[0] == "f":
                     if len(tokens) < 4:
-                        raise ValueError(f"{path}:{number}: a face needs at least 3 vertices.")
+                        raise ValueError(f"{path}:{number}: a face needs at least 3 vertices "
+                                         "(the file is truncated or malformed).")
                     # "i", "i/t", "i//n" or "i/t/n"; negative indices count from the end.
                     polygon = []
                     for token in tokens[1:]:
@@ -398,8 +431,11 @@ def _read_obj(path):
             except ValueError as exc:
                 if str(exc).startswith(str(path)):
                     raise
-                raise ValueError(f"{path}:{number}: could not read {line.strip()!r}.") from None
-    return vertices, faces
+                raise _cut_short(path, number, line) from None
+    values = {}
+    if colours and len(colours) == len(vertices):
+        values = dict(zip(("red", "green", "blue"), np.array(colours, dtype=np.float64).T))
+    return vertices, faces, values
 
 
 def _read_off(path):
@@ -413,43 +449,65 @@ def _read_off(path):
         raise ValueError(f"{path}: only plain OFF is supported, got header {tokens[0]!r}.")
     try:
         n_vertices, n_faces = int(tokens[1]), int(tokens[2])
-        position = 4
-        coordinates = np.array(tokens[position : position + 3 * n_vertices], dtype=np.float64)
-        if coordinates.size != 3 * n_vertices:
-            raise ValueError("fewer coordinates than the header's vertex count")
-        position += 3 * n_vertices
-        faces = []
-        for _ in range(n_faces):
+        int(tokens[3])
+    except (IndexError, ValueError):
+        raise ValueError(f"{path}: malformed OFF file (the line after OFF must give the "
+                         "numbers of vertices, faces and edges).") from None
+    if n_vertices < 0 or n_faces < 0:
+        raise ValueError(f"{path}: malformed OFF file (negative counts).")
+    position = 4
+    try:
+        coordinates = np.array(tokens[position:position + 3 * n_vertices], dtype=np.float64)
+    except ValueError:
+        raise ValueError(f"{path}: malformed OFF file (a vertex coordinate is not a "
+                         "number).") from None
+    if coordinates.size != 3 * n_vertices:
+        raise ValueError(
+            f"{path}: truncated OFF file: its header declares {n_vertices} vertices, the file "
+            f"holds {coordinates.size // 3}."
+        )
+    position += 3 * n_vertices
+    faces = []
+    for face in range(n_faces):
+        try:
             count = int(tokens[position])
-            faces.extend(_fan([int(value) for value in tokens[position + 1 : position + 1 + count]]))
-            position += 1 + count
-    except (IndexError, ValueError) as exc:
-        raise ValueError(f"{path}: malformed OFF file ({exc}).") from None
-    return coordinates.reshape(n_vertices, 3).tolist(), faces
+            polygon = [int(value) for value in tokens[position + 1:position + 1 + count]]
+        except IndexError:
+            polygon, count = [], 1
+        except ValueError:
+            raise ValueError(f"{path}: malformed OFF file (face {face} is not a list of "
+                             "vertex indices).") from None
+        if len(polygon) != count:
+            raise ValueError(
+                f"{path}: truncated OFF file: its header declares {n_faces} faces, the file "
+                f"holds {face}."
+            )
+        if count < 3:
+            raise ValueError(f"{path}: malformed OFF file (face {face} has {count} vertices).")
+        faces.extend(_fan(polygon))
+        position += 1 + count
+    return coordinates.reshape(n_vertices, 3), faces, {}
 
 
 def _read_ply(path):
-    try:
-        import open3d
-    except ImportError:
-        raise ImportError(
-            f"reading PLY files ({path}) needs open3d: pip install 'skrpca[open3d]', "
-            "or convert the meshes to OBJ or OFF."
-        ) from None
-    mesh = open3d.io.read_triangle_mesh(str(path))
-    return np.asarray(mesh.vertices).tolist(), np.asarray(mesh.triangles).tolist()
+    return read_ply(path, _fan)
 
 
 _READERS = {".obj": _read_obj, ".off": _read_off, ".ply": _read_ply}
 
 
 def read_mesh(path):
-    """Read one triangle mesh, keeping the file's vertex order.
+    """Read one triangle mesh or point cloud, keeping the file's vertex order.
 
-    OBJ and OFF are read by a small built-in parser (polygons are split into
-    fans of triangles; texture and normal indices are ignored, and vertices
-    are never merged or split, so vertex ``i`` is line ``i`` of the file). PLY
-    is read with open3d.
+    OBJ, OFF and PLY (ASCII and binary) are read by small built-in parsers:
+    polygons are split into fans of triangles, texture and normal indices are
+    ignored, and vertices are never merged or split, so vertex ``i`` is
+    vertex ``i`` of the file. A file with vertices and no faces is a point
+    cloud (``faces`` of shape ``(0, 3)``). A PLY or OFF file cut short (its
+    header declares more vertices or faces than it holds), a PLY file whose
+    header is cut or missing, and a line of an OBJ file cut inside a vertex
+    or a face raise a ``ValueError`` that says so. (An OBJ file holds no
+    counts: one cut at the end of a line reads as a smaller mesh.)
 
     Parameters
     ----------
@@ -458,10 +516,23 @@ def read_mesh(path):
 
     Returns
     -------
+    mesh : tuple ``(vertices, faces)``
+        Unpacks as the pair below, also available as ``mesh.vertices`` and
+        ``mesh.faces``; ``mesh.values`` is a dict of the file's other
+        per-vertex values, by name, each a float64 ``(n_vertices,)`` array:
+        every vertex property of a PLY file but ``x``, ``y`` and ``z`` (the
+        properties :func:`write_mesh` writes, colors as ``red``, ``green``,
+        ``blue`` in ``[0, 255]``, normals, ...), the colors of an OBJ file's
+        ``v x y z r g b`` lines as ``red``, ``green``, ``blue`` in ``[0, 1]``;
+        empty if there are none.
     vertices : ndarray of shape (n_vertices, 3)
         Vertex coordinates (float64).
     faces : ndarray of shape (n_faces, 3)
         Triangle vertex indices (intp), checked to be in range.
+
+    See Also
+    --------
+    write_mesh : Write meshes and point clouds with values per vertex.
 
     Examples
     --------
@@ -482,19 +553,19 @@ def read_mesh(path):
         )
     if not path.is_file():
         raise FileNotFoundError(f"no such mesh file: {path}")
-    vertex_list, face_list = reader(path)
+    vertex_list, face_list, values = reader(path)
     vertices = np.asarray(vertex_list, dtype=np.float64).reshape(-1, 3)
     faces = np.asarray(face_list, dtype=np.intp).reshape(-1, 3)
-    if len(vertices) == 0 or len(faces) == 0:
-        raise ValueError(f"{path}: the mesh has no vertices or no faces.")
-    if faces.min() < 0 or faces.max() >= len(vertices):
+    if len(vertices) == 0:
+        raise ValueError(f"{path}: the file holds no vertices.")
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise ValueError(
             f"{path}: face indices must lie in [0, {len(vertices)}), got "
-            f"[{faces.min()}, {faces.max()}]."
+            f"[{faces.min()}, {faces.max()}] (the file is corrupt or its vertices cut short)."
         )
     if not np.all(np.isfinite(vertices)):
         raise ValueError(f"{path}: NaN or infinite vertex coordinates.")
-    return vertices, faces
+    return MeshData(vertices, faces, values)
 
 
 def _triangle_set(faces):

@@ -208,7 +208,8 @@ def check_vertices_faces(V, F):
             f"{F.shape}; split polygons into triangles first."
         )
     if F.shape[0] == 0:
-        raise ValueError("F must have at least one face, got shape (0, 3).")
+        raise ValueError("F must have at least one face, got shape (0, 3); for a point cloud "
+                         "(no faces) use knn_laplacian.")
     n_vertices = V.shape[0]
     low, high = F.min(), F.max()
     if low < 0 or high >= n_vertices:

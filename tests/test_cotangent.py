@@ -502,7 +502,7 @@ def test_mesh_files_give_the_same_matrices(small_mesh, tmp_path):
     assert_same_laplacian(cotangent_laplacian(str(off)), reference)
 
 
-def test_ply_files_are_read_with_open3d(small_mesh, tmp_path):
+def test_ply_files_written_by_open3d_are_read(small_mesh, tmp_path):
     o3d = pytest.importorskip("open3d")
     V, F = small_mesh
     path = tmp_path / "mesh.ply"
@@ -523,11 +523,16 @@ def test_missing_mesh_file_raises(tmp_path):
         cotangent_laplacian(tmp_path / "missing.obj")
 
 
-def test_ply_without_open3d_raises(tmp_path, monkeypatch):
-    path = tmp_path / "mesh.ply"
-    path.write_text("ply\n")
+def test_ply_is_read_without_open3d(tmp_path, monkeypatch):
+    V, F = icosphere(1)
+    path = skrpca.write_mesh(tmp_path / "mesh.ply", V, F)
     monkeypatch.setitem(sys.modules, "open3d", None)  # makes "import open3d" fail
-    with pytest.raises(ImportError, match=r"reading PLY files .* needs open3d"):
+    assert_same_laplacian(cotangent_laplacian(path), cotangent_laplacian((V, F)))
+
+
+def test_point_cloud_file_points_to_knn_laplacian(tmp_path):
+    path = skrpca.write_mesh(tmp_path / "points.ply", icosphere(1)[0])
+    with pytest.raises(ValueError, match="knn_laplacian"):
         cotangent_laplacian(path)
 
 

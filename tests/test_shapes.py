@@ -224,7 +224,7 @@ def test_read_off(tmp_path):
 
 
 def test_read_ply_with_open3d(tmp_path):
-    open3d = pytest.importorskip("open3d")
+    open3d = pytest.importorskip("open3d", exc_type=ImportError)
     vertices = np.random.default_rng(0).normal(size=(6, 3))
     faces = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 0]])
     mesh = open3d.geometry.TriangleMesh(
@@ -240,9 +240,21 @@ def test_read_ply_with_open3d(tmp_path):
 def test_read_ply_without_open3d(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "open3d", None)  # makes the import fail
     path = tmp_path / "mesh.ply"
-    path.write_text("ply\n")
-    with pytest.raises(ImportError, match="needs open3d"):
-        read_mesh(path)
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                    "property float y\nproperty float z\nproperty float u\n"
+                    "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                    "0 0 0 1\n1 0 0 2\n0 1 0 3\n3 0 1 2\n")
+    mesh = read_mesh(path)
+    np.testing.assert_array_equal(mesh.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2]])
+    np.testing.assert_array_equal(mesh.values["u"], [1, 2, 3])
+
+
+def test_read_mesh_of_a_point_cloud_has_no_faces(tmp_path):
+    path = tmp_path / "points.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\n")
+    vertices, faces = mesh = read_mesh(path)
+    assert vertices.shape == (2, 3) and faces.shape == (0, 3) and mesh.values == {}
 
 
 @pytest.mark.parametrize(
@@ -250,15 +262,25 @@ def test_read_ply_without_open3d(tmp_path, monkeypatch):
     [
         ("mesh.stl", "", ValueError, "unsupported mesh format"),
         ("bad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", ValueError, r"face indices"),
-        ("bad.obj", "v 0 0\n", ValueError, "3 coordinates"),
+        ("bad.obj", "v 0 0\n", ValueError, "3 coordinates .the file is truncated"),
+        ("bad.obj", "# nothing\n", ValueError, "no vertices"),
         ("bad.obj", "v 0 0 x\n", ValueError, r"bad\.obj:1: could not read"),
         ("bad.obj", "v 0 0 0\nf 1 2 a\n", ValueError, r"bad\.obj:2: could not read"),
         ("bad.obj", "v 0 0 0\nv 1 0 0\nf 1 2\n", ValueError, "at least 3 vertices"),
-        ("bad.obj", "v 0 0 0\n", ValueError, "no vertices or no faces"),
         ("bad.obj", "v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ValueError, "NaN"),
         ("bad.off", "PLY\n", ValueError, "no OFF header"),
         ("bad.off", "COFF\n3 1 0\n", ValueError, "only plain OFF"),
-        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n", ValueError, "malformed OFF"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n", ValueError,
+         "declares 3 vertices, the file holds 2"),
+        ("bad.off", "OFF\n3 2 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", ValueError,
+         "declares 2 faces, the file holds 1"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1\n", ValueError,
+         "declares 1 faces, the file holds 0"),
+        ("bad.off", "OFF\n3\n", ValueError, "numbers of vertices, faces and edges"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 x\n3 0 1 2\n", ValueError,
+         "not a number"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n", ValueError,
+         "face 0 has 2 vertices"),
     ],
 )
 def test_read_mesh_rejects(tmp_path, name, text, error, match):
