@@ -70,12 +70,16 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         The operator of the surface the rows of ``X`` live on, with
         ``n_vertices == n_features``. ``None`` uses
         ``path_laplacian(n_features)``, the chain over ordered features,
-        built at fit time (so a default instance fits any ``X``).
+        built at fit time (so a default instance fits any ``X``). For
+        functions on a mesh or a point cloud this default is wrong (it links
+        vertex ``i`` to ``i + 1`` in storage order): pass
+        ``cotangent_laplacian(mesh)`` or ``knn_laplacian(points)``.
 
     center : bool, default=True
-        Subtract the column mean before computing the covariance. For
-        coordinate functions of shapes (rows x, y, z of each pose), use
-        ``center=False``: a column mean would mix x with y.
+        Subtract the column mean before computing the covariance. The
+        default is wrong for coordinate functions of shapes (rows x, y, z of
+        each pose, from :func:`~skrpca.poses_to_samples`): use
+        ``center=False``, as a column mean would mix x with y.
 
     keep_constants : bool, default=True
         For ``mu > 0``, put the locally constant functions (one per
@@ -190,8 +194,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         The scale ``s = sigma_1 * lambda_1``, with ``sigma_1`` the largest
         eigenvalue of ``A^(1/2) C A^(1/2)`` and ``lambda_1`` the smallest
         nonzero eigenvalue of ``W v = lambda A v``. When the samples have no
-        variance (one sample with ``center=True``, or identical samples)
-        ``sigma_1`` is taken as 1, so the prior alone shapes the basis; when
+        variance (one sample with ``center=True``, identical samples, all-zero
+        samples with ``center=False``) ``sigma_1`` is taken as 1, so the
+        prior alone shapes the basis; identical samples count as such when
+        ``sigma_1`` is no more than the rounding of their mean can leave,
+        ``(64 eps max|X|)^2 mass.sum() n_samples / (n_samples - 1)``. When
         ``W`` is zero (every vertex its own component) ``lambda_1`` is taken
         as 1 and the prior is zero.
 
@@ -263,6 +270,19 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
     **dtypes.** The eigenproblem is solved in float64; float32 input gives
     float32 output from ``transform`` and ``inverse_transform``.
+
+    **Units.** The fit runs on ``X`` times the power of two that brings
+    ``max |X|`` near 1 (an exact scaling), so no product underflows or
+    overflows and the basis does not depend on the units of ``X``; the
+    variances are given in the units of ``X``. If they are outside the range
+    of float64 numbers (``|X|`` past about ``1e150`` or below ``1e-150``)
+    ``fit`` raises a ``ValueError``.
+
+    **No variance.** With no sample variance and no prior (``mu = 0``, or a
+    Laplacian with no edges) the model is a point mass, and
+    ``score_samples``, ``score``, ``get_covariance``, ``get_precision`` and
+    ``sample`` raise a ``ValueError``; with ``mu > 0`` the prior alone gives
+    a proper density.
 
     References
     ----------
@@ -340,7 +360,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         Parameters
         ----------
         X : array-like of shape (n_samples, n_features)
-            One function on the vertices per row.
+            One function on the vertices per row; for poses of a shape,
+            ``poses_to_samples(vertices)``.
         y : None
             Ignored.
 
@@ -372,13 +393,16 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         return self._coordinates(X)
 
     def _fit(self, X):
-        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=True)
+        _check_not_poses(X)
+        X = _validate(self, X, reset=True, method="fit")
         n_samples, n_features = X.shape
         laplacian = _check_laplacian(self.laplacian, n_features)
         n_wanted = self._check_n_components(n_samples, n_features)
         log = _Log(type(self).__name__, self.verbose)
         log.operator(laplacian)
-        mean, G, total_variance, scale = _prepare(X, laplacian, self.center)
+        # In units where products of entries stay in range (a power of two: the basis is
+        # the same bit for bit); the variances are brought back to X's units below.
+        mean, G, total_variance, scale, k = _prepare_scaled(X, laplacian, self.center)
         t = self.mu * scale
         eig = _single_fit_eig(laplacian, G, self.tol,
                               check_random_state(self.random_state), self.keep_constants,
@@ -405,6 +429,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             n_keep = int(np.searchsorted(np.cumsum(ratio), self.n_components, side="right") + 1)
             n_keep = min(n_keep, len(values))
             values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]
+        values, total_variance, scale = _in_units(values, total_variance, scale, k)
         _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used,
                     total_variance)
         return X
@@ -455,7 +480,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             ``sqrt(explained_variance_)`` if ``whiten``.
         """
         check_is_fitted(self)
-        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False)
+        X = _validate(self, X, reset=False, method="transform")
         return self._coordinates(X)
 
     def inverse_transform(self, X):
@@ -508,7 +533,16 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
     def _model_variances(self):
         """Variances of the model along the components and of the remainder, floored."""
-        return _model_variances(self.explained_variance_, self.noise_variance_)
+        noise = self.noise_variance_
+        if noise == 0 and not np.any(self.explained_variance_ > 0):
+            raise ValueError(
+                "the model has no variance to floor: the training samples have none (one "
+                "sample with center=True, identical samples, or all-zero samples with "
+                "center=False) and there is no prior (mu=0, or a Laplacian with no edges), "
+                "so the Gaussian model is a point mass. Fit with mu > 0, whose prior gives "
+                "it a proper density, or on samples that vary."
+            )
+        return _model_variances(self.explained_variance_, noise)
 
     def get_covariance(self):
         """The model's covariance, a dense ``(n_features, n_features)`` array.
@@ -584,7 +618,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         log_likelihood : ndarray of shape (n_samples,)
         """
         check_is_fitted(self)
-        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False)
+        X = _validate(self, X, reset=False, method="score_samples")
         Y = (X.astype(np.float64, copy=False) - self.mean_) * np.sqrt(self.laplacian_.mass)
         Z = Y @ (np.sqrt(self.laplacian_.mass)[:, None] * self.components_.T)
         variances, noise = self._model_variances()
@@ -702,6 +736,41 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         return tags
 
 
+def _check_not_poses(X):
+    """Refuse an ``(n_poses, n_vertices, 3)`` array of poses, naming the conversion."""
+    shape = getattr(X, "shape", None)
+    if shape is None and isinstance(X, (list, tuple)):
+        shape = np.shape(X) if len(X) and np.ndim(X[0]) == 2 else None
+    if shape is not None and len(shape) == 3 and shape[2] == 3:
+        raise ValueError(
+            f"X has shape {tuple(shape)}, like poses of vertices; RegularizedPCA expects one "
+            "function on the vertices per row, (n_samples, n_features): for the x, y, z "
+            "coordinates of poses use X = poses_to_samples(vertices), and center=False."
+        )
+
+
+_MISSING_ADVICE = {
+    "fit": "fit needs every entry of its samples",
+    "transform": "transform needs every entry",
+    "score_samples": "the likelihood needs every entry",
+}
+
+
+def _validate(estimator, X, *, reset, method):
+    """``validate_data`` as float64 or float32, with a NaN pointing to ``complete``."""
+    try:
+        return validate_data(estimator, X, dtype=[np.float64, np.float32], reset=reset)
+    except ValueError as exc:
+        if "contains NaN" not in str(exc):
+            raise
+        raise ValueError(
+            f"X contains NaN: {_MISSING_ADVICE[method]}. For rows with missing entries (NaN "
+            "where a vertex is not observed, such as a partial scan) use complete(X) on a "
+            "fitted model, which fills them with their posterior mean; for partial poses "
+            "build X with poses_to_samples(vertices, allow_missing=True)."
+        ) from None
+
+
 def _check_laplacian(laplacian, n_features):
     """The estimator's operator: ``laplacian``, or the chain over the features."""
     if laplacian is None:
@@ -714,23 +783,87 @@ def _check_laplacian(laplacian, n_features):
     return laplacian
 
 
-def _prepare(X, laplacian, center):
-    """Mean, data factor ``G``, total variance and prior scale of validated ``X``."""
+# Below this size against the data's largest entry, the leading singular value of the
+# centred data is what rounding leaves of rows that are all the same.
+_ROUNDING = 64 * np.finfo(float).eps
+
+
+def _power_of_two(X):
+    """The exponent ``k`` such that ``2**k * max |X|`` lies in ``[0.5, 1)`` (0 for a zero ``X``).
+
+    Multiplying by a power of two is exact, so a fit in these units gives the
+    same basis bit for bit, and products of entries neither underflow nor
+    overflow.
+    """
+    largest = max(float(X.max()), -float(X.min())) if X.size else 0.0
+    return -int(np.frexp(largest)[1]) if largest > 0 else 0
+
+
+def _prepare_scaled(X, laplacian, center):
+    """Mean, data factor ``G``, total variance and prior scale of validated ``X``, in
+    units that keep the products of entries in range.
+
+    ``G``, the total variance and the prior scale are those of ``X * 2**k``
+    (see :func:`_power_of_two`); multiply the variances by ``2**(-2 k)`` for
+    ``X``'s units. The mean is in ``X``'s units. A largest
+    variance that is only the rounding of the mean (identical rows) counts as
+    none: ``G`` is then zero, as for a single row.
+    """
     n_samples, n_features = X.shape
     X64 = X.astype(np.float64, copy=False)
     mean = X64.mean(axis=0) if center else np.zeros(n_features)
+    k = _power_of_two(X64)
+    weights = np.ldexp(np.sqrt(laplacian.mass) / np.sqrt(max(n_samples - 1, 1)), k)
     # Column-major (a transposed view where X is row-major): the solvers' products
     # G^T V read it in the order BLAS wants, 2.5 times as fast at 655k vertices.
-    G = np.asfortranarray(
-        ((X64 - mean) * (np.sqrt(laplacian.mass) / np.sqrt(max(n_samples - 1, 1)))).T)
+    G = np.asfortranarray(((X64 - mean) * weights).T)
     data_values = _gram_eigenvalues(G)
     sigma_1 = float(data_values[0]) if data_values.size else 0.0
+    total_variance = float(data_values.sum())
+    if center and sigma_1 > 0:
+        # Rows equal to the mean leave at most an ulp or two of max |X| an entry.
+        largest = np.ldexp(max(float(X64.max()), -float(X64.min())), k)
+        rounding = (_ROUNDING * largest) ** 2 * float(laplacian.mass.sum()) * (
+            n_samples / max(n_samples - 1, 1))
+        if sigma_1 <= rounding:
+            G[...] = 0.0
+            sigma_1 = total_variance = 0.0
     lambda_1 = laplacian._lambda_1()
     if lambda_1 is None:
         scale = 0.0
     else:
         scale = (sigma_1 if sigma_1 > 0 else 1.0) * lambda_1
-    return mean, G, float(data_values.sum()), float(scale)
+    return mean, G, total_variance, float(scale), k
+
+
+def _prepare(X, laplacian, center):
+    """Mean, data factor ``G``, total variance and prior scale of validated ``X``."""
+    mean, G, total_variance, scale, k = _prepare_scaled(X, laplacian, center)
+    if k:
+        G = np.ldexp(G, -k, out=G)
+    if total_variance == 0:
+        return mean, G, 0.0, scale
+    return mean, G, float(np.ldexp(total_variance, -2 * k)), float(np.ldexp(scale, -2 * k))
+
+
+def _in_units(values, total_variance, scale, k):
+    """The variances and prior scale of a fit in scaled units, in the units of ``X``.
+
+    With no sample variance there is nothing to scale: the prior scale is
+    ``lambda_1`` alone and the variances are the prior's. Raise if ``X``'s
+    variance is outside the range of float64 numbers.
+    """
+    if total_variance == 0:
+        return values, 0.0, scale
+    with np.errstate(over="ignore", under="ignore"):
+        total = float(np.ldexp(total_variance, -2 * k))
+    if not np.isfinite(total) or total < np.finfo(float).tiny:
+        raise ValueError(
+            f"the variance of X ({total_variance:.3g} x 2**{-2 * k}) is outside "
+            "the range of float64 numbers, so explained_variance_ and the model cannot hold "
+            "it; multiply X by a constant (the basis does not depend on it)."
+        )
+    return np.ldexp(values, -2 * k), total, float(np.ldexp(scale, -2 * k))
 
 
 class _Log:
@@ -844,11 +977,17 @@ def _log_likelihood(squared, Z, variances, noise, laplacian):
     coordinates ``Z`` along the components (``variances``), remainder ``noise``."""
     n_features = laplacian.n_vertices
     n_components = len(variances)
-    log_det = np.sum(np.log(variances)) + (n_features - n_components) * np.log(noise)
+    # In units of the largest variance, so that neither a floored variance nor its
+    # inverse leaves the range of float64 numbers, whatever the units of X.
+    unit = max(float(np.max(variances, initial=0.0)), noise)
+    variances, noise = variances / unit, noise / unit
+    Z = Z / np.sqrt(unit)
+    log_det = (np.sum(np.log(variances)) + (n_features - n_components) * np.log(noise)
+               + n_features * np.log(unit))
     mahalanobis = (Z**2) @ (1.0 / variances)
     if n_components < n_features:  # a complete basis leaves no remainder
         captured = np.einsum("ij,ij->i", Z, Z)
-        mahalanobis += np.maximum(squared - captured, 0.0) / noise
+        mahalanobis += np.maximum(squared / unit - captured, 0.0) / noise
     return -0.5 * (n_features * np.log(2 * np.pi) + log_det + mahalanobis
                    - laplacian._log_mass_sum())
 

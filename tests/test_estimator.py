@@ -788,3 +788,127 @@ def test_default_solver_on_a_round_sphere_matches_dense():
                                rtol=1e-10)
     np.testing.assert_allclose(model.inverse_transform(model.transform(X)),
                                dense.inverse_transform(dense.transform(X)), atol=1e-9)
+
+
+# --- units, identical rows and zero variance -------------------------------------------
+@pytest.fixture(scope="module")
+def signals():
+    rng = np.random.default_rng(40)
+    t = np.linspace(0, 1, 40)
+    return np.array([np.sin(2 * np.pi * (t - s)) + 0.3 * np.cos(4 * np.pi * (t + s))
+                     for s in rng.uniform(size=7)])
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.1])
+def test_units_do_not_change_the_basis(signals, mu):
+    lap = path_laplacian(signals.shape[1])
+    sigma, P, s, _ = reference(lap, signals, mu, 10, center=True, keep_constants=True)
+    base = RegularizedPCA(10, mu=mu, solver="dense").fit(signals)
+    # A power of two is exact, so the fit is the same bit for bit.
+    exact = RegularizedPCA(10, mu=mu, solver="dense").fit(signals * 2.0**-480)
+    np.testing.assert_array_equal(exact.components_, base.components_)
+    np.testing.assert_array_equal(exact.explained_variance_,
+                                  np.ldexp(base.explained_variance_, -960))
+    for c in (1e-150, 1e-80, 1e80, 1e150):
+        model = RegularizedPCA(10, mu=mu, solver="dense").fit(signals * c)
+        np.testing.assert_allclose(model.components_, base.components_, atol=1e-10)
+        np.testing.assert_allclose(model.explained_variance_ / c**2, base.explained_variance_,
+                                   rtol=1e-10, atol=1e-12 * base.explained_variance_[0])
+        if mu > 0:
+            np.testing.assert_allclose(model.prior_scale_ / c**2, s, rtol=1e-10)
+            # Against the independent solve (past the kept constant).
+            np.testing.assert_allclose(model.explained_variance_[1:] / c**2, sigma, rtol=1e-8)
+            cosines = np.linalg.svd(model.components_[1:] @ (lap.mass[:, None] * P),
+                                    compute_uv=False)
+            np.testing.assert_allclose(cosines, 1.0, atol=1e-8)
+        # The model with a remainder (fewer components than the data rank, 4).
+        small, scaled = (RegularizedPCA(3, mu=mu, solver="dense").fit(signals * f)
+                         for f in (1.0, c))
+        np.testing.assert_allclose(scaled.noise_variance_ / c**2, small.noise_variance_,
+                                   rtol=1e-9)
+        np.testing.assert_allclose(scaled.score(signals * c),
+                                   small.score(signals) - signals.shape[1] * np.log(c),
+                                   rtol=1e-10)
+
+
+@pytest.mark.parametrize("c, where", [(1e-170, "2\\*\\*-"), (1e160, "2\\*\\*1")])
+def test_variances_out_of_float_range_are_an_error(signals, c, where):
+    with pytest.raises(ValueError, match=f"variance of X .*{where}.* outside the range of "
+                                         "float64.*multiply X by a constant"):
+        RegularizedPCA(5, mu=0.1).fit(signals * c)
+
+
+@pytest.mark.parametrize("mu", [0.0, 0.1])
+def test_identical_rows_behave_as_one_row(signals, mu):
+    row = signals[:1] * 3.7 + 1e3  # an offset, so that centring rounds
+    one = RegularizedPCA(6, mu=mu, solver="dense").fit(row)
+    ten = RegularizedPCA(6, mu=mu, solver="dense").fit(np.repeat(row, 10, axis=0))
+    assert ten.prior_scale_ == one.prior_scale_
+    np.testing.assert_array_equal(ten.explained_variance_, one.explained_variance_)
+    np.testing.assert_allclose(ten.components_, one.components_, atol=1e-12)
+    # Both are the prior's basis: the leading Laplace-Beltrami eigenfunctions (DCT-II).
+    _, Phi = scipy.linalg.eigh(path_laplacian(40).stiffness.toarray())
+    cosines = np.linalg.svd(Phi[:, :6].T @ ten.components_.T, compute_uv=False)
+    np.testing.assert_allclose(cosines, 1.0, atol=1e-8)
+    assert np.all(ten.explained_variance_ratio_ == 0)
+
+
+def test_small_variance_is_not_taken_for_rounding(signals):
+    # Variation at 1e-9 of the offset is far above rounding (1e-16): it is data.
+    X = 1e3 + 1e-6 * signals
+    model = RegularizedPCA(4, mu=0.1, solver="dense").fit(X)
+    Xc = X - X.mean(axis=0)
+    sigma_1 = np.linalg.eigvalsh(Xc.T @ Xc / (len(X) - 1))[-1]
+    lambda_1 = 4 * np.sin(np.pi / 80) ** 2
+    assert model.prior_scale_ == pytest.approx(sigma_1 * lambda_1, rel=1e-6)
+    assert model.explained_variance_ratio_.sum() > 0.9
+
+
+@pytest.mark.parametrize("X, center", [
+    (np.random.default_rng(41).normal(size=(1, 12)), True),
+    (np.zeros((4, 12)), False),
+    (np.repeat(np.random.default_rng(42).normal(size=(1, 12)), 10, axis=0), True),
+])
+def test_zero_variance(X, center):
+    Y = np.random.default_rng(43).normal(size=(3, 12))
+    flat = RegularizedPCA(4, mu=0.0, center=center).fit(X)
+    for method in (flat.score_samples, flat.score):
+        with pytest.raises(ValueError, match="no variance to floor.*mu > 0"):
+            method(Y)
+    for method in (flat.get_precision, flat.get_covariance, flat.sample):
+        with pytest.raises(ValueError, match="no variance to floor"):
+            method()
+    # With a prior the model is a proper density: finite, and the Gaussian formula.
+    model = RegularizedPCA(4, mu=0.1, center=center).fit(X)
+    cov, precision = model.get_covariance(), model.get_precision()
+    assert np.all(np.isfinite(precision))
+    np.testing.assert_allclose(precision @ cov, np.eye(12), atol=1e-8)
+    _, log_det = np.linalg.slogdet(cov)
+    D = Y - model.mean_
+    expected = -0.5 * (12 * np.log(2 * np.pi) + log_det
+                       + np.einsum("ij,jk,ik->i", D, np.linalg.inv(cov), D))
+    np.testing.assert_allclose(model.score_samples(Y), expected, rtol=1e-9)
+
+
+# --- messages that name the fix ---------------------------------------------------------
+def test_poses_array_names_poses_to_samples():
+    vertices = np.random.default_rng(44).normal(size=(2, 10, 3))
+    for X in (vertices, list(vertices)):
+        with pytest.raises(ValueError, match=r"shape \(2, 10, 3\), like poses.*"
+                                             r"poses_to_samples\(vertices\)"):
+            RegularizedPCA(2).fit(X)
+    with pytest.raises(ValueError, match="dim"):  # other 3-D arrays: scikit-learn's message
+        RegularizedPCA(2).fit(np.zeros((2, 10, 4)))
+
+
+def test_nan_points_to_complete():
+    X = np.random.default_rng(45).normal(size=(6, 20))
+    model = RegularizedPCA(3, mu=0.1).fit(X)
+    partial = X[:2].copy()
+    partial[0, 5] = np.nan
+    for method in (model.transform, model.score_samples, model.score,
+                   RegularizedPCA(3).fit):
+        with pytest.raises(ValueError, match=r"X contains NaN.*complete\(X\).*allow_missing"):
+            method(partial)
+    with pytest.raises(ValueError, match="infinity"):  # not a missing value
+        model.transform(np.full((1, 20), np.inf))
