@@ -29,9 +29,9 @@ __all__ = [
 ]
 
 
-def _check_poses(vertices, name="vertices", allow_missing=False):
+def _check_poses(vertices, name="vertices", allow_missing=False, hint=""):
     """Return ``vertices`` as a finite float (n_poses, n_vertices, 3) array
-    (NaN allowed with ``allow_missing``)."""
+    (NaN allowed with ``allow_missing``; ``hint`` ends the message about NaN)."""
     array = np.asarray(vertices)
     if array.dtype == object or not np.issubdtype(array.dtype, np.number):
         raise TypeError(f"{name} must hold real numbers, got dtype {array.dtype}.")
@@ -50,7 +50,13 @@ def _check_poses(vertices, name="vertices", allow_missing=False):
         if np.any(np.isinf(array)):
             raise ValueError(f"{name} has infinite coordinates (NaN marks a missing value).")
     elif not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} has NaN or infinite coordinates.")
+        finite = np.all(np.isfinite(array), axis=2)
+        pose, vertex = (int(a[0]) for a in np.nonzero(~finite))
+        if np.any(np.isinf(array)):
+            raise ValueError(f"{name} has infinite coordinates (first at vertex {vertex} of "
+                             f"pose {pose}).")
+        raise ValueError(f"{name} has NaN coordinates (first at vertex {vertex} of pose "
+                         f"{pose}){hint}.")
     return array
 
 
@@ -110,7 +116,10 @@ def poses_to_samples(vertices, *, allow_missing=False):
            [ 7., 10.],
            [ 8., 11.]])
     """
-    vertices = _check_poses(vertices, allow_missing=allow_missing)
+    vertices = _check_poses(
+        vertices, allow_missing=allow_missing,
+        hint="; if NaN marks vertices that are not observed (a partial scan), pass "
+             "allow_missing=True and fill the rows with RegularizedPCA.complete")
     n_poses, n_vertices, _ = vertices.shape
     return np.ascontiguousarray(vertices.transpose(0, 2, 1)).reshape(3 * n_poses, n_vertices)
 
@@ -246,12 +255,18 @@ def procrustes_align(vertices, reference=0, *, weights=None, return_transforms=F
     flipped when needed so that ``R`` is a proper rotation, never a
     reflection). No scaling. Vertex ``i`` must be the same point in all poses.
 
+    A partial pose, with ``NaN`` coordinates where a vertex is not observed
+    (a scan in correspondence with the template), is aligned on the vertices
+    observed in it and in the reference, and its missing vertices stay
+    ``NaN``: align it, then fill it with :meth:`RegularizedPCA.complete`.
+
     Parameters
     ----------
     vertices : array-like of shape (n_poses, n_vertices, 3)
-        The poses to align.
+        The poses to align; ``NaN`` marks a vertex that is not observed.
     reference : int or array-like of shape (n_vertices, 3), default=0
-        The index of the pose to align to, or the target coordinates.
+        The index of the pose to align to, or the target coordinates
+        (``NaN`` where not known).
     weights : array-like of shape (n_vertices,), default=None
         Nonnegative weights of the vertices, such as the lumped mass of a
         Laplacian (then the alignment minimizes the ``A``-weighted error).
@@ -278,8 +293,15 @@ def procrustes_align(vertices, reference=0, *, weights=None, return_transforms=F
     >>> aligned = procrustes_align(np.stack([pose, moved]))
     >>> bool(np.allclose(aligned[1], pose))
     True
+
+    A partial scan: the vertices it misses stay missing.
+
+    >>> moved[:20] = np.nan
+    >>> aligned = procrustes_align(moved[np.newaxis], pose)[0]
+    >>> bool(np.allclose(aligned[20:], pose[20:])), bool(np.isnan(aligned[:20]).all())
+    (True, True)
     """
-    vertices = _check_poses(vertices).astype(np.float64, copy=False)
+    vertices = _check_poses(vertices, allow_missing=True).astype(np.float64, copy=False)
     n_poses, n_vertices, _ = vertices.shape
     if isinstance(reference, (int, np.integer)) and not isinstance(reference, bool):
         if not -n_poses <= reference < n_poses:
@@ -288,27 +310,41 @@ def procrustes_align(vertices, reference=0, *, weights=None, return_transforms=F
             )
         target = vertices[reference]
     else:
-        target = _check_poses(np.asarray(reference)[np.newaxis], "reference")[0]
+        target = _check_poses(np.asarray(reference)[np.newaxis], "reference",
+                              allow_missing=True)[0]
         if target.shape[0] != n_vertices:
             raise ValueError(
                 f"reference must have shape ({n_vertices}, 3) like each pose, "
                 f"got {target.shape}."
             )
     weights = _check_weights(weights, n_vertices)
-    weights = weights / weights.sum()
+    # A vertex counts for a pose where both it and the reference observe it.
+    observed = np.all(~np.isnan(vertices), axis=2) & np.all(~np.isnan(target), axis=1)
+    pose_weights = np.where(observed, weights, 0.0)
+    counts = np.count_nonzero(pose_weights, axis=1)
+    if np.any(counts < 3):
+        pose = int(np.flatnonzero(counts < 3)[0])
+        raise ValueError(
+            f"pose {pose} has {counts[pose]} vertices with a positive weight observed in it "
+            "and in the reference; a rigid alignment needs at least 3."
+        )
+    pose_weights /= pose_weights.sum(axis=1, keepdims=True)
+    known = np.where(observed[:, :, np.newaxis], vertices, 0.0)
+    target = np.where(np.isnan(target), 0.0, target)
 
-    target_centroid = weights @ target
-    centroids = np.einsum("v,pvc->pc", weights, vertices)
-    centered = vertices - centroids[:, np.newaxis, :]
-    # Cross-covariance H_p = sum_i w_i (v_i - c_p) (r_i - c_r)^T, one per pose.
-    cross = np.einsum("pvi,vj->pij", centered * weights[:, None], target - target_centroid)
+    target_centroids = pose_weights @ target
+    centroids = np.einsum("pv,pvc->pc", pose_weights, known)
+    # Cross-covariance H_p = sum_i w_pi (v_i - c_p) (r_i - c_r)^T, one per pose.
+    cross = np.einsum("pvi,pvj->pij",
+                      (known - centroids[:, np.newaxis, :]) * pose_weights[:, :, None],
+                      target[np.newaxis] - target_centroids[:, np.newaxis, :])
     u, _, vt = np.linalg.svd(cross)
     signs = np.sign(np.linalg.det(np.matmul(vt.transpose(0, 2, 1), u.transpose(0, 2, 1))))
     signs[signs == 0] = 1.0
     correction = np.ones((n_poses, 3))
     correction[:, 2] = signs
     rotations = np.matmul(vt.transpose(0, 2, 1) * correction[:, None, :], u.transpose(0, 2, 1))
-    translations = target_centroid - np.einsum("pij,pj->pi", rotations, centroids)
+    translations = target_centroids - np.einsum("pij,pj->pi", rotations, centroids)
     aligned = np.matmul(vertices, rotations.transpose(0, 2, 1)) + translations[:, None, :]
     if return_transforms:
         return aligned, rotations, translations

@@ -52,7 +52,11 @@ def test_integer_poses_become_float():
         (np.zeros((5, 3)), ValueError, r"vertices\[np.newaxis\]"),
         (np.zeros((2, 5, 2)), ValueError, r"shape \(n_poses, n_vertices, 3\)"),
         (np.zeros((0, 5, 3)), ValueError, "at least one pose"),
-        (np.full((1, 2, 3), np.nan), ValueError, "NaN or infinite"),
+        (np.full((1, 2, 3), np.nan), ValueError,
+         r"NaN coordinates \(first at vertex 0 of pose 0\); if NaN marks .*allow_missing=True"
+         r".*RegularizedPCA.complete"),
+        (np.array([[[0, 0, 0], [0, np.inf, 0]]]), ValueError,
+         r"infinite coordinates \(first at vertex 1 of pose 0\)"),
         (np.zeros((1, 2, 3), dtype=complex), TypeError, "must be real"),
         (np.array([[["a", "b", "c"]]]), TypeError, "real numbers"),
     ],
@@ -154,11 +158,49 @@ def test_procrustes_against_a_direct_search(poses):
         ({"weights": np.ones(3)}, r"shape \(25,\)"),
         ({"weights": -np.ones(25)}, "nonnegative"),
         ({"weights": np.zeros(25)}, "not all zero"),
+        ({"weights": np.r_[np.ones(2), np.zeros(23)]}, "pose 0 has 2 vertices.*at least 3"),
+        ({"reference": np.r_[np.zeros((23, 3)), np.full((2, 3), np.inf)]}, "infinite"),
     ],
 )
 def test_procrustes_rejects(poses, kwargs, match):
     with pytest.raises(ValueError, match=match):
         procrustes_align(poses, **kwargs)
+
+
+def test_procrustes_refuses_a_pose_with_too_few_observed_vertices(poses):
+    partial = poses[:2].copy()
+    partial[1, 2:] = np.nan
+    with pytest.raises(ValueError, match="pose 1 has 2 vertices"):
+        procrustes_align(partial)
+
+
+def test_procrustes_aligns_a_partial_pose_on_its_observed_vertices(poses):
+    reference = poses[0]
+    rotation = Rotation.from_euler("xyz", [20, 40, -70], degrees=True).as_matrix()
+    moved = reference @ rotation.T + np.array([1.0, 2.0, -3.0])
+    scan = moved.copy()
+    scan[3:11] = np.nan  # a hole
+    scan[12, 1] = np.nan  # one coordinate missing: the vertex is not observed
+    aligned, rotations, _ = procrustes_align(scan[np.newaxis], reference,
+                                             return_transforms=True)
+    observed = ~np.isnan(scan).any(axis=1)
+    np.testing.assert_allclose(aligned[0, observed], reference[observed], atol=1e-12)
+    np.testing.assert_allclose(rotations[0], rotation.T, atol=1e-12)
+    assert np.isnan(aligned[0, ~observed]).all()
+    # With noise it is the weighted alignment with zero weight on the missing vertices.
+    noisy = moved + np.random.default_rng(5).normal(scale=0.05, size=moved.shape)
+    scan = noisy.copy()
+    scan[~observed] = np.nan
+    got = procrustes_align(scan[np.newaxis], reference)[0]
+    expected = procrustes_align(noisy[np.newaxis], reference, weights=observed * 1.0)[0]
+    np.testing.assert_allclose(got[observed], expected[observed], atol=1e-12)
+    # A reference with holes: only the vertices known in both count.
+    holed = reference.copy()
+    holed[20:] = np.nan
+    got = procrustes_align(noisy[np.newaxis], holed)[0]
+    expected = procrustes_align(noisy[np.newaxis], reference,
+                                weights=np.r_[np.ones(20), np.zeros(5)])[0]
+    np.testing.assert_allclose(got, expected, atol=1e-12)
 
 
 # --- error ----------------------------------------------------------------------------
@@ -347,7 +389,7 @@ def test_patch_around_takes_the_nearest_vertices():
 def test_poses_to_samples_with_missing_vertices():
     V = np.arange(12.0).reshape(2, 2, 3)
     V[1, 0] = np.nan
-    with pytest.raises(ValueError, match="NaN or infinite"):
+    with pytest.raises(ValueError, match="NaN coordinates.*allow_missing=True"):
         poses_to_samples(V)
     X = poses_to_samples(V, allow_missing=True)
     assert np.isnan(X[3:, 0]).all() and not np.isnan(X[:3]).any()
