@@ -1,0 +1,67 @@
+"""The Python snippets of the README and of the user guide run as scripts."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from skrpca import cotangent_laplacian, poses_to_samples
+from skrpca.datasets import make_icosphere
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def python_blocks(path):
+    """The ```python blocks of a Markdown file, with the line each starts on."""
+    text = path.read_text(encoding="utf-8")
+    blocks = []
+    for match in re.finditer(r"^```python\n(.*?)^```$", text, flags=re.M | re.S):
+        blocks.append((text.count("\n", 0, match.start()) + 2, match.group(1)))
+    return blocks
+
+
+def run(source, name, namespace):
+    exec(compile(source, name, "exec"), namespace)
+
+
+def test_the_blocks_are_found():
+    assert len(python_blocks(ROOT / "README.md")) == 1
+    assert len(python_blocks(ROOT / "docs" / "guide.md")) >= 5
+
+
+@pytest.mark.slow
+def test_readme_snippet_runs_as_a_script(capsys):
+    (line, source), = python_blocks(ROOT / "README.md")
+    run(source, f"README.md:{line}", {"__name__": "__main__"})
+    printed = capsys.readouterr().out
+    # It ends by printing the chosen parameters and the shape of the coordinates.
+    assert re.search(r"\{'mu': .*'n_components': \d+\} \(24, \d+\)", printed), printed
+
+
+@pytest.mark.slow
+def test_guide_snippets_run_as_scripts(tmp_path, monkeypatch):
+    """Each block in turn, in one namespace, as a reader runs them one after the other.
+
+    What the guide leaves to the reader (a Laplacian, the rows ``X`` of poses, a
+    pose to complete) comes from a small synthetic pose set, so that the grids
+    run in seconds.
+    """
+    monkeypatch.chdir(tmp_path)  # the joblib snippet writes a file
+    V, F = make_icosphere(2, bumps=0.1, random_state=0)  # 162 vertices
+    rng = np.random.default_rng(0)
+    vertices = np.stack([V * (1 + 0.2 * rng.normal(size=3)) + 0.05 * np.sin(3 * V[:, [1]])
+                         for _ in range(8)])
+    X = poses_to_samples(vertices)
+    namespace = {"__name__": "__main__", "np": np, "laplacian": cotangent_laplacian((V, F)),
+                 "X": X, "X_train": X[:6], "pose": vertices[7], "vertex": 0}
+    ran = 0
+    for line, source in python_blocks(ROOT / "docs" / "guide.md"):
+        if "dask.distributed" in source:
+            continue  # needs a cluster: test_estimator runs it on a LocalCluster
+        run(source, f"docs/guide.md:{line}", namespace)
+        ran += 1
+    assert ran >= 4
+    # What the snippets left behind is what they say.
+    assert not np.isnan(namespace["completed"]).any()
+    assert namespace["Z"].shape == (24, namespace["search"].best_params_["n_components"])
