@@ -17,6 +17,9 @@ eigenfunctions. Without the TOSCA data file the example runs on the
 synthetic shape of ``make_articulated``.
 """
 
+import sys
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -64,4 +67,11 @@ for row, (name, basis) in zip(axes, bases.items()):
             ax.set_axis_off()
             ax.set_title(f"{name}: no component {index + 1}", fontsize=9)
 fig.tight_layout()
-plt.show()
+# On screen, or, run as a script without a display (matplotlib's Agg backend), as
+# PNG files in the working directory.
+if "sphinx_gallery" in sys.modules or plt.get_backend().lower() not in ("agg", "pdf", "svg"):
+    plt.show()
+else:
+    for number in plt.get_fignums():
+        plt.figure(number).savefig(f"{Path(__file__).stem}_{number}.png", dpi=100)
+        print(f"saved {Path(__file__).stem}_{number}.png")

@@ -19,7 +19,9 @@ Without the TOSCA data file it runs on the synthetic shape of
 ``make_articulated``.
 """
 
+import sys
 import time
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -74,4 +76,11 @@ ax.legend()
 figure.tight_layout()
 for mu, row in zip(grid["mu"], rms):
     print(f"mu={mu:<6g} " + "  ".join(f"{value:5.2f}%" for value in row))
-plt.show()
+# On screen, or, run as a script without a display (matplotlib's Agg backend), as
+# PNG files in the working directory.
+if "sphinx_gallery" in sys.modules or plt.get_backend().lower() not in ("agg", "pdf", "svg"):
+    plt.show()
+else:
+    for number in plt.get_fignums():
+        plt.figure(number).savefig(f"{Path(__file__).stem}_{number}.png", dpi=100)
+        print(f"saved {Path(__file__).stem}_{number}.png")

@@ -20,7 +20,9 @@ against ``mu``. Without the TOSCA data file it runs on the synthetic shape of
 ``make_articulated``.
 """
 
+import sys
 import time
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -148,4 +150,11 @@ ax.set_ylabel("mean relative RMS error (%)")
 ax.legend(fontsize=8)
 figure.tight_layout()
 print(f"done in {time.perf_counter() - started:.0f} s")
-plt.show()
+# On screen, or, run as a script without a display (matplotlib's Agg backend), as
+# PNG files in the working directory.
+if "sphinx_gallery" in sys.modules or plt.get_backend().lower() not in ("agg", "pdf", "svg"):
+    plt.show()
+else:
+    for number in plt.get_fignums():
+        plt.figure(number).savefig(f"{Path(__file__).stem}_{number}.png", dpi=100)
+        print(f"saved {Path(__file__).stem}_{number}.png")

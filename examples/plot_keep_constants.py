@@ -15,6 +15,9 @@ components for ``mu`` from 1e-3 to 1e3, prints the mean relative RMS error
 for both settings and plots it.
 """
 
+import sys
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -66,4 +69,11 @@ ax.set_title("2 training poses, 100 components")
 ax.grid(True, which="both", alpha=0.3)
 ax.legend()
 figure.tight_layout()
-plt.show()
+# On screen, or, run as a script without a display (matplotlib's Agg backend), as
+# PNG files in the working directory.
+if "sphinx_gallery" in sys.modules or plt.get_backend().lower() not in ("agg", "pdf", "svg"):
+    plt.show()
+else:
+    for number in plt.get_fignums():
+        plt.figure(number).savefig(f"{Path(__file__).stem}_{number}.png", dpi=100)
+        print(f"saved {Path(__file__).stem}_{number}.png")

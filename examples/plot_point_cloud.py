@@ -13,7 +13,9 @@ The example prints the mean error of each basis and draws a test pose in the
 three bases, points coloured by their distance to the true position.
 """
 
+import sys
 import time
+from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -101,4 +103,11 @@ for ax, (title, points, distance) in zip(axes, panels):
 figure.suptitle(f"point clouds, {n_components} components: colour = distance to the true "
                 f"point (0 to {vmax:.1f}% of the bounding-box diagonal)")
 print(f"done in {time.perf_counter() - started:.0f} s")
-plt.show()
+# On screen, or, run as a script without a display (matplotlib's Agg backend), as
+# PNG files in the working directory.
+if "sphinx_gallery" in sys.modules or plt.get_backend().lower() not in ("agg", "pdf", "svg"):
+    plt.show()
+else:
+    for number in plt.get_fignums():
+        plt.figure(number).savefig(f"{Path(__file__).stem}_{number}.png", dpi=100)
+        print(f"saved {Path(__file__).stem}_{number}.png")

@@ -65,3 +65,49 @@ def test_guide_snippets_run_as_scripts(tmp_path, monkeypatch):
     # What the snippets left behind is what they say.
     assert not np.isnan(namespace["completed"]).any()
     assert namespace["Z"].shape == (24, namespace["search"].best_params_["n_components"])
+
+
+EXAMPLES = sorted((ROOT / "examples").glob("plot_*.py"))
+SHOW_OR_SAVE = "# On screen, or, run as a script without a display"
+
+
+@pytest.mark.parametrize("path", [p for p in EXAMPLES if SHOW_OR_SAVE in p.read_text()],
+                         ids=lambda p: p.stem)
+def test_examples_save_their_figures_when_run_without_a_display(path, tmp_path, monkeypatch):
+    import sys
+
+    import matplotlib.pyplot as plt
+
+    tail = path.read_text()[path.read_text().index(SHOW_OR_SAVE):]
+    monkeypatch.chdir(tmp_path)
+    plt.switch_backend("agg")  # no display
+    shown = []
+    monkeypatch.setattr(plt, "show", lambda *a, **k: shown.append(True))
+    plt.close("all")
+    try:
+        for _ in range(2):
+            plt.figure().gca().plot([0, 1], [1, 0])
+        namespace = {"__file__": str(path), "__name__": "__main__"}
+        monkeypatch.delitem(sys.modules, "sphinx_gallery", raising=False)
+        exec(compile("import sys\nfrom pathlib import Path\nimport matplotlib.pyplot as plt\n"
+                     + tail, str(path), "exec"), namespace)
+        numbers = plt.get_fignums()
+        assert sorted(p.name for p in tmp_path.iterdir()) == [
+            f"{path.stem}_{n}.png" for n in numbers]
+        assert all((tmp_path / f"{path.stem}_{n}.png").read_bytes()[:4] == b"\x89PNG"
+                   for n in numbers)
+        assert not shown
+        # Under sphinx-gallery, which collects the figures itself, it shows them.
+        monkeypatch.setitem(sys.modules, "sphinx_gallery", sys.modules[__name__])
+        for stale in tmp_path.iterdir():
+            stale.unlink()
+        exec(compile("import sys\nfrom pathlib import Path\nimport matplotlib.pyplot as plt\n"
+                     + tail, str(path), "exec"), namespace)
+        assert shown and not list(tmp_path.iterdir())
+    finally:
+        plt.close("all")
+
+
+def test_every_example_but_the_completion_shows_or_saves():
+    missing = [p.stem for p in EXAMPLES if SHOW_OR_SAVE not in p.read_text()]
+    assert set(missing) <= {"plot_completion"}, missing
