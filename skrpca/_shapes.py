@@ -82,6 +82,9 @@ def poses_to_samples(vertices, *, allow_missing=False):
     ``(n_samples, n_features) == (3 * n_poses, n_vertices)`` that
     :class:`RegularizedPCA` expects: the paper's set-up, where the ``X``,
     ``Y`` and ``Z`` coordinates of the shapes are the training vectors.
+    Fit these rows with ``center=False`` (a column mean would mix ``x`` with
+    ``y``) and the surface's operator as ``laplacian`` (the default chain
+    over the vertex order is not the surface).
 
     Parameters
     ----------
