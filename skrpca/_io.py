@@ -1,6 +1,7 @@
 """Writing meshes and point clouds with per-vertex values; reading PLY files."""
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -254,15 +255,12 @@ def _read_ply_header(path, data):
     """Parse the header of a PLY file; return the format, the elements and the body offset."""
     if not data.startswith(b"ply") or data[3:4] not in (b"\n", b"\r"):
         raise ValueError(f"{path}: not a PLY file (it does not start with a 'ply' line).")
-    end = data.find(b"end_header")
-    if end < 0:
+    match = re.search(rb"\nend_header[ \t]*\r?\n", data)
+    if match is None:
         raise ValueError(f"{path}: the PLY header has no 'end_header' line: the file is "
                          "truncated or not a PLY file.")
-    newline = data.find(b"\n", end)
-    if newline < 0:
-        raise ValueError(f"{path}: the file ends right after its PLY header: truncated.")
     try:
-        lines = data[:end].decode("ascii").splitlines()
+        lines = data[:match.start()].decode("ascii").splitlines()
     except UnicodeDecodeError:
         raise ValueError(f"{path}: the PLY header is not ASCII text: the file is corrupt or "
                          "not a PLY file.") from None
@@ -294,7 +292,7 @@ def _read_ply_header(path, data):
             raise ValueError(f"{path}: header line {number} is not valid PLY: {line!r}.")
     if fmt is None:
         raise ValueError(f"{path}: the PLY header has no 'format' line.")
-    return fmt, elements, newline + 1
+    return fmt, elements, match.end()
 
 
 def _truncated(path, element, found):

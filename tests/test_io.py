@@ -330,3 +330,15 @@ def test_obj_cut_inside_a_line_is_an_error_that_says_so(sphere, tmp_path, fracti
     path.write_text(text[:cut])
     with pytest.raises(ValueError, match="truncated or malformed"):
         read_mesh(path)
+
+
+def test_ply_header_with_windows_line_ends_and_a_misleading_comment(tmp_path):
+    text = ("ply\r\nformat ascii 1.0\r\ncomment no end_header here\r\nelement vertex 3\r\n"
+            "property float x\r\nproperty float y\r\nproperty float z\r\n"
+            "element face 1\r\nproperty list uchar int vertex_indices\r\nend_header\r\n"
+            "0 0 0\r\n1 0 0\r\n0 1 0\r\n3 0 1 2\r\n")
+    path = tmp_path / "crlf.ply"
+    path.write_bytes(text.encode())
+    vertices, faces = read_mesh(path)
+    np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(faces, [[0, 1, 2]])
