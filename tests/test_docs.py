@@ -111,3 +111,20 @@ def test_examples_save_their_figures_when_run_without_a_display(path, tmp_path, 
 def test_every_example_but_the_completion_shows_or_saves():
     missing = [p.stem for p in EXAMPLES if SHOW_OR_SAVE not in p.read_text()]
     assert set(missing) <= {"plot_completion"}, missing
+
+
+MARKDOWN = [ROOT / "README.md", ROOT / "CHANGELOG.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+@pytest.mark.parametrize("page", MARKDOWN, ids=lambda p: p.name)
+def test_markdown_links_and_images_resolve_without_a_build(page):
+    """Relative links and images point to files in the repository, as a Markdown
+    viewer (GitHub's) and the Sphinx build both read them."""
+    text = re.sub(r"^```.*?^```$", "", page.read_text(encoding="utf-8"), flags=re.M | re.S)
+    broken = []
+    for target in re.findall(r"\]\(([^)\s]+)\)", text):
+        if re.match(r"[a-z]+:", target) or target.startswith("#"):
+            continue  # a URL or an anchor on the page
+        if not (page.parent / target.split("#", 1)[0]).exists():
+            broken.append(target)
+    assert not broken, f"{page.name}: {broken}"
