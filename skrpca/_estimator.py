@@ -981,13 +981,12 @@ def _log_likelihood(squared, Z, variances, noise, laplacian):
     # inverse leaves the range of float64 numbers, whatever the units of X.
     unit = max(float(np.max(variances, initial=0.0)), noise)
     variances, noise = variances / unit, noise / unit
-    Z = Z / np.sqrt(unit)
     log_det = (np.sum(np.log(variances)) + (n_features - n_components) * np.log(noise)
                + n_features * np.log(unit))
-    mahalanobis = (Z**2) @ (1.0 / variances)
+    mahalanobis = ((Z / np.sqrt(unit)) ** 2) @ (1.0 / variances)
     if n_components < n_features:  # a complete basis leaves no remainder
         captured = np.einsum("ij,ij->i", Z, Z)
-        mahalanobis += np.maximum(squared / unit - captured, 0.0) / noise
+        mahalanobis += np.maximum(squared - captured, 0.0) / unit / noise
     return -0.5 * (n_features * np.log(2 * np.pi) + log_det + mahalanobis
                    - laplacian._log_mass_sum())
 

@@ -98,7 +98,9 @@ def write_mesh(path, vertices, faces=None, values=None, *, name="value", colors=
     colors as the common ``v x y z r g b`` extension; OFF files are text and
     hold coordinates and faces only. Neither holds other values. Without
     faces the file is a point cloud: a PLY file with no face element, an OBJ
-    or OFF file with no faces.
+    or OFF file with no faces. trimesh reads the values of a PLY file into
+    ``mesh.metadata["_ply_raw"]["vertex"]["data"]``, and its colors as
+    vertex colors.
 
     Parameters
     ----------
