@@ -396,3 +396,13 @@ def test_poses_to_samples_with_missing_vertices():
     V[1, 1, 0] = np.inf
     with pytest.raises(ValueError, match="infinite coordinates"):
         poses_to_samples(V, allow_missing=True)
+
+
+def test_read_meshes_of_point_clouds(tmp_path, poses):
+    from skrpca import write_mesh
+
+    paths = [write_mesh(tmp_path / f"p{i}.ply", pose, values=np.arange(len(pose)))
+             for i, pose in enumerate(poses[:3])]
+    data = read_meshes(paths)
+    np.testing.assert_array_equal(data.vertices, poses[:3])
+    assert data.faces.shape == (0, 3)
