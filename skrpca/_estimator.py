@@ -789,7 +789,7 @@ _ROUNDING = 64 * np.finfo(float).eps
 
 
 def _power_of_two(X):
-    """The exponent ``k`` such that ``2**k * max |X|`` lies in ``[0.5, 1)`` (0 for a zero ``X``).
+    """The ``k`` that brings ``2**k * max |X|`` into ``[0.5, 1)`` (0 for a zero ``X``).
 
     Multiplying by a power of two is exact, so a fit in these units gives the
     same basis bit for bit, and products of entries neither underflow nor
@@ -805,65 +805,67 @@ def _prepare_scaled(X, laplacian, center):
 
     ``G``, the total variance and the prior scale are those of ``X * 2**k``
     (see :func:`_power_of_two`); multiply the variances by ``2**(-2 k)`` for
-    ``X``'s units. The mean is in ``X``'s units. A largest
-    variance that is only the rounding of the mean (identical rows) counts as
-    none: ``G`` is then zero, as for a single row.
+    ``X``'s units. The mean is in ``X``'s units. A largest variance that is
+    only the rounding of the mean (identical rows) counts as none: ``G`` is
+    then zero, as for a single row. Raise if the variance of ``X`` is outside
+    the range of float64 numbers.
     """
     n_samples, n_features = X.shape
-    X64 = X.astype(np.float64, copy=False)
-    mean = X64.mean(axis=0) if center else np.zeros(n_features)
-    k = _power_of_two(X64)
-    weights = np.ldexp(np.sqrt(laplacian.mass) / np.sqrt(max(n_samples - 1, 1)), k)
+    k = _power_of_two(X)
+    # Scaled before anything is summed or subtracted; exact, so the mean is X's to the bit.
+    scaled = np.ldexp(X.astype(np.float64, copy=False), k)
+    mean = scaled.mean(axis=0) if center else np.zeros(n_features)
+    scaled -= mean
+    scaled *= np.sqrt(laplacian.mass) / np.sqrt(max(n_samples - 1, 1))
     # Column-major (a transposed view where X is row-major): the solvers' products
     # G^T V read it in the order BLAS wants, 2.5 times as fast at 655k vertices.
-    G = np.asfortranarray(((X64 - mean) * weights).T)
+    G = np.asfortranarray(scaled.T)
     data_values = _gram_eigenvalues(G)
     sigma_1 = float(data_values[0]) if data_values.size else 0.0
     total_variance = float(data_values.sum())
     if center and sigma_1 > 0:
         # Rows equal to the mean leave at most an ulp or two of max |X| an entry.
-        largest = np.ldexp(max(float(X64.max()), -float(X64.min())), k)
+        largest = np.ldexp(max(float(X.max()), -float(X.min())), k)
         rounding = (_ROUNDING * largest) ** 2 * float(laplacian.mass.sum()) * (
             n_samples / max(n_samples - 1, 1))
         if sigma_1 <= rounding:
             G[...] = 0.0
             sigma_1 = total_variance = 0.0
+    if total_variance > 0:
+        with np.errstate(over="ignore", under="ignore"):
+            total = float(np.ldexp(total_variance, -2 * k))
+        if not np.isfinite(total) or total < np.finfo(float).tiny:
+            raise ValueError(
+                f"the variance of X ({total_variance:.3g} x 2**{-2 * k}) is outside the "
+                "range of float64 numbers, so explained_variance_ and the model cannot "
+                "hold it; multiply X by a constant (the basis does not depend on it)."
+            )
     lambda_1 = laplacian._lambda_1()
     if lambda_1 is None:
         scale = 0.0
     else:
         scale = (sigma_1 if sigma_1 > 0 else 1.0) * lambda_1
-    return mean, G, total_variance, float(scale), k
+    return np.ldexp(mean, -k), G, total_variance, float(scale), k
 
 
 def _prepare(X, laplacian, center):
     """Mean, data factor ``G``, total variance and prior scale of validated ``X``."""
     mean, G, total_variance, scale, k = _prepare_scaled(X, laplacian, center)
-    if k:
-        G = np.ldexp(G, -k, out=G)
-    if total_variance == 0:
-        return mean, G, 0.0, scale
-    return mean, G, float(np.ldexp(total_variance, -2 * k)), float(np.ldexp(scale, -2 * k))
+    G = np.ldexp(G, -k, out=G)
+    _, total_variance, scale = _in_units(np.zeros(0), total_variance, scale, k)
+    return mean, G, total_variance, scale
 
 
 def _in_units(values, total_variance, scale, k):
-    """The variances and prior scale of a fit in scaled units, in the units of ``X``.
+    """The variances and prior scale of a fit on ``X * 2**k``, in the units of ``X``.
 
     With no sample variance there is nothing to scale: the prior scale is
-    ``lambda_1`` alone and the variances are the prior's. Raise if ``X``'s
-    variance is outside the range of float64 numbers.
+    ``lambda_1`` alone and the variances are the prior's.
     """
     if total_variance == 0:
         return values, 0.0, scale
-    with np.errstate(over="ignore", under="ignore"):
-        total = float(np.ldexp(total_variance, -2 * k))
-    if not np.isfinite(total) or total < np.finfo(float).tiny:
-        raise ValueError(
-            f"the variance of X ({total_variance:.3g} x 2**{-2 * k}) is outside "
-            "the range of float64 numbers, so explained_variance_ and the model cannot hold "
-            "it; multiply X by a constant (the basis does not depend on it)."
-        )
-    return np.ldexp(values, -2 * k), total, float(np.ldexp(scale, -2 * k))
+    return (np.ldexp(values, -2 * k), float(np.ldexp(total_variance, -2 * k)),
+            float(np.ldexp(scale, -2 * k)))
 
 
 class _Log:
