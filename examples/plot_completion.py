@@ -26,6 +26,9 @@ landmarks alone. Without the TOSCA data file it runs on the synthetic shape
 of ``make_articulated``.
 """
 
+import sys
+from pathlib import Path
+
 import matplotlib.pyplot as plt
 import numpy as np
 
@@ -136,4 +139,11 @@ axes[0].scatter(pose[landmarks] @ np.asarray(view[0]), pose[landmarks] @ np.asar
 axes[0].set_title("true pose and the 20 landmarks", fontsize=10)
 plot_mesh(from_landmarks, faces, distance, ax=axes[1], view=view, vmin=0, vmax=vmax)
 axes[1].set_title(f"completed from them: {error:.2f}% RMS", fontsize=10)
-plt.show()
+# On screen, or, run as a script without a display (matplotlib's Agg backend), as
+# PNG files in the working directory.
+if "sphinx_gallery" in sys.modules or plt.get_backend().lower() not in ("agg", "pdf", "svg"):
+    plt.show()
+else:
+    for number in plt.get_fignums():
+        plt.figure(number).savefig(f"{Path(__file__).stem}_{number}.png", dpi=100)
+        print(f"saved {Path(__file__).stem}_{number}.png")

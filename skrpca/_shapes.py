@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from sklearn.utils import Bunch
 
+from ._io import read_ply
 from ._validation import check_int
 
 __all__ = [
@@ -28,9 +29,9 @@ __all__ = [
 ]
 
 
-def _check_poses(vertices, name="vertices", allow_missing=False):
+def _check_poses(vertices, name="vertices", allow_missing=False, hint=""):
     """Return ``vertices`` as a finite float (n_poses, n_vertices, 3) array
-    (NaN allowed with ``allow_missing``)."""
+    (NaN allowed with ``allow_missing``; ``hint`` ends the message about NaN)."""
     array = np.asarray(vertices)
     if array.dtype == object or not np.issubdtype(array.dtype, np.number):
         raise TypeError(f"{name} must hold real numbers, got dtype {array.dtype}.")
@@ -49,7 +50,13 @@ def _check_poses(vertices, name="vertices", allow_missing=False):
         if np.any(np.isinf(array)):
             raise ValueError(f"{name} has infinite coordinates (NaN marks a missing value).")
     elif not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} has NaN or infinite coordinates.")
+        finite = np.all(np.isfinite(array), axis=2)
+        pose, vertex = (int(a[0]) for a in np.nonzero(~finite))
+        if np.any(np.isinf(array)):
+            raise ValueError(f"{name} has infinite coordinates (first at vertex {vertex} of "
+                             f"pose {pose}).")
+        raise ValueError(f"{name} has NaN coordinates (first at vertex {vertex} of pose "
+                         f"{pose}){hint}.")
     return array
 
 
@@ -75,6 +82,9 @@ def poses_to_samples(vertices, *, allow_missing=False):
     ``(n_samples, n_features) == (3 * n_poses, n_vertices)`` that
     :class:`RegularizedPCA` expects: the paper's set-up, where the ``X``,
     ``Y`` and ``Z`` coordinates of the shapes are the training vectors.
+    Fit these rows with ``center=False`` (a column mean would mix ``x`` with
+    ``y``) and the surface's operator as ``laplacian`` (the default chain
+    over the vertex order is not the surface).
 
     Parameters
     ----------
@@ -109,7 +119,10 @@ def poses_to_samples(vertices, *, allow_missing=False):
            [ 7., 10.],
            [ 8., 11.]])
     """
-    vertices = _check_poses(vertices, allow_missing=allow_missing)
+    vertices = _check_poses(
+        vertices, allow_missing=allow_missing,
+        hint="; if NaN marks vertices that are not observed (a partial scan), pass "
+             "allow_missing=True and fill the rows with RegularizedPCA.complete")
     n_poses, n_vertices, _ = vertices.shape
     return np.ascontiguousarray(vertices.transpose(0, 2, 1)).reshape(3 * n_poses, n_vertices)
 
@@ -245,12 +258,18 @@ def procrustes_align(vertices, reference=0, *, weights=None, return_transforms=F
     flipped when needed so that ``R`` is a proper rotation, never a
     reflection). No scaling. Vertex ``i`` must be the same point in all poses.
 
+    A partial pose, with ``NaN`` coordinates where a vertex is not observed
+    (a scan in correspondence with the template), is aligned on the vertices
+    observed in it and in the reference, and its missing vertices stay
+    ``NaN``: align it, then fill it with :meth:`RegularizedPCA.complete`.
+
     Parameters
     ----------
     vertices : array-like of shape (n_poses, n_vertices, 3)
-        The poses to align.
+        The poses to align; ``NaN`` marks a vertex that is not observed.
     reference : int or array-like of shape (n_vertices, 3), default=0
-        The index of the pose to align to, or the target coordinates.
+        The index of the pose to align to, or the target coordinates
+        (``NaN`` where not known).
     weights : array-like of shape (n_vertices,), default=None
         Nonnegative weights of the vertices, such as the lumped mass of a
         Laplacian (then the alignment minimizes the ``A``-weighted error).
@@ -277,8 +296,15 @@ def procrustes_align(vertices, reference=0, *, weights=None, return_transforms=F
     >>> aligned = procrustes_align(np.stack([pose, moved]))
     >>> bool(np.allclose(aligned[1], pose))
     True
+
+    A partial scan: the vertices it misses stay missing.
+
+    >>> moved[:20] = np.nan
+    >>> aligned = procrustes_align(moved[np.newaxis], pose)[0]
+    >>> bool(np.allclose(aligned[20:], pose[20:])), bool(np.isnan(aligned[:20]).all())
+    (True, True)
     """
-    vertices = _check_poses(vertices).astype(np.float64, copy=False)
+    vertices = _check_poses(vertices, allow_missing=True).astype(np.float64, copy=False)
     n_poses, n_vertices, _ = vertices.shape
     if isinstance(reference, (int, np.integer)) and not isinstance(reference, bool):
         if not -n_poses <= reference < n_poses:
@@ -287,27 +313,41 @@ def procrustes_align(vertices, reference=0, *, weights=None, return_transforms=F
             )
         target = vertices[reference]
     else:
-        target = _check_poses(np.asarray(reference)[np.newaxis], "reference")[0]
+        target = _check_poses(np.asarray(reference)[np.newaxis], "reference",
+                              allow_missing=True)[0]
         if target.shape[0] != n_vertices:
             raise ValueError(
                 f"reference must have shape ({n_vertices}, 3) like each pose, "
                 f"got {target.shape}."
             )
     weights = _check_weights(weights, n_vertices)
-    weights = weights / weights.sum()
+    # A vertex counts for a pose where both it and the reference observe it.
+    observed = np.all(~np.isnan(vertices), axis=2) & np.all(~np.isnan(target), axis=1)
+    pose_weights = np.where(observed, weights, 0.0)
+    counts = np.count_nonzero(pose_weights, axis=1)
+    if np.any(counts < 3):
+        pose = int(np.flatnonzero(counts < 3)[0])
+        raise ValueError(
+            f"pose {pose} has {counts[pose]} vertices with a positive weight observed in it "
+            "and in the reference; a rigid alignment needs at least 3."
+        )
+    pose_weights /= pose_weights.sum(axis=1, keepdims=True)
+    known = np.where(observed[:, :, np.newaxis], vertices, 0.0)
+    target = np.where(np.isnan(target), 0.0, target)
 
-    target_centroid = weights @ target
-    centroids = np.einsum("v,pvc->pc", weights, vertices)
-    centered = vertices - centroids[:, np.newaxis, :]
-    # Cross-covariance H_p = sum_i w_i (v_i - c_p) (r_i - c_r)^T, one per pose.
-    cross = np.einsum("pvi,vj->pij", centered * weights[:, None], target - target_centroid)
+    target_centroids = pose_weights @ target
+    centroids = np.einsum("pv,pvc->pc", pose_weights, known)
+    # Cross-covariance H_p = sum_i w_pi (v_i - c_p) (r_i - c_r)^T, one per pose.
+    cross = np.einsum("pvi,pvj->pij",
+                      (known - centroids[:, np.newaxis, :]) * pose_weights[:, :, None],
+                      target[np.newaxis] - target_centroids[:, np.newaxis, :])
     u, _, vt = np.linalg.svd(cross)
     signs = np.sign(np.linalg.det(np.matmul(vt.transpose(0, 2, 1), u.transpose(0, 2, 1))))
     signs[signs == 0] = 1.0
     correction = np.ones((n_poses, 3))
     correction[:, 2] = signs
     rotations = np.matmul(vt.transpose(0, 2, 1) * correction[:, None, :], u.transpose(0, 2, 1))
-    translations = target_centroid - np.einsum("pij,pj->pi", rotations, centroids)
+    translations = target_centroids - np.einsum("pij,pj->pi", rotations, centroids)
     aligned = np.matmul(vertices, rotations.transpose(0, 2, 1)) + translations[:, None, :]
     if return_transforms:
         return aligned, rotations, translations
@@ -374,8 +414,36 @@ def _fan(polygon):
     return [(polygon[0], polygon[k], polygon[k + 1]) for k in range(1, len(polygon) - 1)]
 
 
+class MeshData(tuple):
+    """What :func:`read_mesh` returns: the pair ``(vertices, faces)``, with
+    the file's other per-vertex values as the attribute ``values``."""
+
+    def __new__(cls, vertices, faces, values):
+        self = super().__new__(cls, (vertices, faces))
+        self.values = values
+        return self
+
+    def __getnewargs__(self):
+        return (self[0], self[1], self.values)
+
+    @property
+    def vertices(self):
+        return self[0]
+
+    @property
+    def faces(self):
+        return self[1]
+
+
+def _cut_short(path, number, line):
+    return ValueError(
+        f"{path}:{number}: could not read {line.strip()!r} (the file is truncated or "
+        "malformed)."
+    )
+
+
 def _read_obj(path):
-    vertices, faces = [], []
+    vertices, faces, colours = [], [], []
     with open(path, encoding="utf-8", errors="replace") as stream:
         for number, line in enumerate(stream, start=1):
             tokens = line.split("#", 1)[0].split()
@@ -384,11 +452,15 @@ def _read_obj(path):
             try:
                 if tokens[0] == "v":
                     if len(tokens) < 4:
-                        raise ValueError(f"{path}:{number}: a vertex needs 3 coordinates.")
+                        raise ValueError(f"{path}:{number}: a vertex needs 3 coordinates "
+                                         "(the file is truncated or malformed).")
                     vertices.append([float(value) for value in tokens[1:4]])
+                    if len(tokens) >= 7:  # the "v x y z r g b" extension
+                        colours.append([float(value) for value in tokens[4:7]])
                 elif tokens[0] == "f":
                     if len(tokens) < 4:
-                        raise ValueError(f"{path}:{number}: a face needs at least 3 vertices.")
+                        raise ValueError(f"{path}:{number}: a face needs at least 3 vertices "
+                                         "(the file is truncated or malformed).")
                     # "i", "i/t", "i//n" or "i/t/n"; negative indices count from the end.
                     polygon = []
                     for token in tokens[1:]:
@@ -398,8 +470,11 @@ def _read_obj(path):
             except ValueError as exc:
                 if str(exc).startswith(str(path)):
                     raise
-                raise ValueError(f"{path}:{number}: could not read {line.strip()!r}.") from None
-    return vertices, faces
+                raise _cut_short(path, number, line) from None
+    values = {}
+    if colours and len(colours) == len(vertices):
+        values = dict(zip(("red", "green", "blue"), np.array(colours, dtype=np.float64).T))
+    return vertices, faces, values
 
 
 def _read_off(path):
@@ -413,43 +488,65 @@ def _read_off(path):
         raise ValueError(f"{path}: only plain OFF is supported, got header {tokens[0]!r}.")
     try:
         n_vertices, n_faces = int(tokens[1]), int(tokens[2])
-        position = 4
-        coordinates = np.array(tokens[position : position + 3 * n_vertices], dtype=np.float64)
-        if coordinates.size != 3 * n_vertices:
-            raise ValueError("fewer coordinates than the header's vertex count")
-        position += 3 * n_vertices
-        faces = []
-        for _ in range(n_faces):
+        int(tokens[3])
+    except (IndexError, ValueError):
+        raise ValueError(f"{path}: malformed OFF file (the line after OFF must give the "
+                         "numbers of vertices, faces and edges).") from None
+    if n_vertices < 0 or n_faces < 0:
+        raise ValueError(f"{path}: malformed OFF file (negative counts).")
+    position = 4
+    try:
+        coordinates = np.array(tokens[position:position + 3 * n_vertices], dtype=np.float64)
+    except ValueError:
+        raise ValueError(f"{path}: malformed OFF file (a vertex coordinate is not a "
+                         "number).") from None
+    if coordinates.size != 3 * n_vertices:
+        raise ValueError(
+            f"{path}: truncated OFF file: its header declares {n_vertices} vertices, the file "
+            f"holds {coordinates.size // 3}."
+        )
+    position += 3 * n_vertices
+    faces = []
+    for face in range(n_faces):
+        try:
             count = int(tokens[position])
-            faces.extend(_fan([int(value) for value in tokens[position + 1 : position + 1 + count]]))
-            position += 1 + count
-    except (IndexError, ValueError) as exc:
-        raise ValueError(f"{path}: malformed OFF file ({exc}).") from None
-    return coordinates.reshape(n_vertices, 3).tolist(), faces
+            polygon = [int(value) for value in tokens[position + 1:position + 1 + count]]
+        except IndexError:
+            polygon, count = [], 1
+        except ValueError:
+            raise ValueError(f"{path}: malformed OFF file (face {face} is not a list of "
+                             "vertex indices).") from None
+        if len(polygon) != count:
+            raise ValueError(
+                f"{path}: truncated OFF file: its header declares {n_faces} faces, the file "
+                f"holds {face}."
+            )
+        if count < 3:
+            raise ValueError(f"{path}: malformed OFF file (face {face} has {count} vertices).")
+        faces.extend(_fan(polygon))
+        position += 1 + count
+    return coordinates.reshape(n_vertices, 3), faces, {}
 
 
 def _read_ply(path):
-    try:
-        import open3d
-    except ImportError:
-        raise ImportError(
-            f"reading PLY files ({path}) needs open3d: pip install 'skrpca[open3d]', "
-            "or convert the meshes to OBJ or OFF."
-        ) from None
-    mesh = open3d.io.read_triangle_mesh(str(path))
-    return np.asarray(mesh.vertices).tolist(), np.asarray(mesh.triangles).tolist()
+    return read_ply(path, _fan)
 
 
 _READERS = {".obj": _read_obj, ".off": _read_off, ".ply": _read_ply}
 
 
 def read_mesh(path):
-    """Read one triangle mesh, keeping the file's vertex order.
+    """Read one triangle mesh or point cloud, keeping the file's vertex order.
 
-    OBJ and OFF are read by a small built-in parser (polygons are split into
-    fans of triangles; texture and normal indices are ignored, and vertices
-    are never merged or split, so vertex ``i`` is line ``i`` of the file). PLY
-    is read with open3d.
+    OBJ, OFF and PLY (ASCII and binary) are read by small built-in parsers:
+    polygons are split into fans of triangles, texture and normal indices are
+    ignored, and vertices are never merged or split, so vertex ``i`` is
+    vertex ``i`` of the file. A file with vertices and no faces is a point
+    cloud (``faces`` of shape ``(0, 3)``). A PLY or OFF file cut short (its
+    header declares more vertices or faces than it holds), a PLY file whose
+    header is cut or missing, and a line of an OBJ file cut inside a vertex
+    or a face raise a ``ValueError`` that says so. (An OBJ file holds no
+    counts: one cut at the end of a line reads as a smaller mesh.)
 
     Parameters
     ----------
@@ -458,10 +555,23 @@ def read_mesh(path):
 
     Returns
     -------
+    mesh : tuple ``(vertices, faces)``
+        Unpacks as the pair below, also available as ``mesh.vertices`` and
+        ``mesh.faces``; ``mesh.values`` is a dict of the file's other
+        per-vertex values, by name, each a float64 ``(n_vertices,)`` array:
+        every vertex property of a PLY file but ``x``, ``y`` and ``z`` (the
+        properties :func:`write_mesh` writes, colors as ``red``, ``green``,
+        ``blue`` in ``[0, 255]``, normals, ...), the colors of an OBJ file's
+        ``v x y z r g b`` lines as ``red``, ``green``, ``blue`` in ``[0, 1]``;
+        empty if there are none.
     vertices : ndarray of shape (n_vertices, 3)
         Vertex coordinates (float64).
     faces : ndarray of shape (n_faces, 3)
         Triangle vertex indices (intp), checked to be in range.
+
+    See Also
+    --------
+    write_mesh : Write meshes and point clouds with values per vertex.
 
     Examples
     --------
@@ -482,19 +592,19 @@ def read_mesh(path):
         )
     if not path.is_file():
         raise FileNotFoundError(f"no such mesh file: {path}")
-    vertex_list, face_list = reader(path)
+    vertex_list, face_list, values = reader(path)
     vertices = np.asarray(vertex_list, dtype=np.float64).reshape(-1, 3)
     faces = np.asarray(face_list, dtype=np.intp).reshape(-1, 3)
-    if len(vertices) == 0 or len(faces) == 0:
-        raise ValueError(f"{path}: the mesh has no vertices or no faces.")
-    if faces.min() < 0 or faces.max() >= len(vertices):
+    if len(vertices) == 0:
+        raise ValueError(f"{path}: the file holds no vertices.")
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
         raise ValueError(
             f"{path}: face indices must lie in [0, {len(vertices)}), got "
-            f"[{faces.min()}, {faces.max()}]."
+            f"[{faces.min()}, {faces.max()}] (the file is corrupt or its vertices cut short)."
         )
     if not np.all(np.isfinite(vertices)):
         raise ValueError(f"{path}: NaN or infinite vertex coordinates.")
-    return vertices, faces
+    return MeshData(vertices, faces, values)
 
 
 def _triangle_set(faces):

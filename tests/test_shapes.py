@@ -52,7 +52,11 @@ def test_integer_poses_become_float():
         (np.zeros((5, 3)), ValueError, r"vertices\[np.newaxis\]"),
         (np.zeros((2, 5, 2)), ValueError, r"shape \(n_poses, n_vertices, 3\)"),
         (np.zeros((0, 5, 3)), ValueError, "at least one pose"),
-        (np.full((1, 2, 3), np.nan), ValueError, "NaN or infinite"),
+        (np.full((1, 2, 3), np.nan), ValueError,
+         r"NaN coordinates \(first at vertex 0 of pose 0\); if NaN marks .*allow_missing=True"
+         r".*RegularizedPCA.complete"),
+        (np.array([[[0, 0, 0], [0, np.inf, 0]]]), ValueError,
+         r"infinite coordinates \(first at vertex 1 of pose 0\)"),
         (np.zeros((1, 2, 3), dtype=complex), TypeError, "must be real"),
         (np.array([[["a", "b", "c"]]]), TypeError, "real numbers"),
     ],
@@ -154,11 +158,49 @@ def test_procrustes_against_a_direct_search(poses):
         ({"weights": np.ones(3)}, r"shape \(25,\)"),
         ({"weights": -np.ones(25)}, "nonnegative"),
         ({"weights": np.zeros(25)}, "not all zero"),
+        ({"weights": np.r_[np.ones(2), np.zeros(23)]}, "pose 0 has 2 vertices.*at least 3"),
+        ({"reference": np.r_[np.zeros((23, 3)), np.full((2, 3), np.inf)]}, "infinite"),
     ],
 )
 def test_procrustes_rejects(poses, kwargs, match):
     with pytest.raises(ValueError, match=match):
         procrustes_align(poses, **kwargs)
+
+
+def test_procrustes_refuses_a_pose_with_too_few_observed_vertices(poses):
+    partial = poses[:2].copy()
+    partial[1, 2:] = np.nan
+    with pytest.raises(ValueError, match="pose 1 has 2 vertices"):
+        procrustes_align(partial)
+
+
+def test_procrustes_aligns_a_partial_pose_on_its_observed_vertices(poses):
+    reference = poses[0]
+    rotation = Rotation.from_euler("xyz", [20, 40, -70], degrees=True).as_matrix()
+    moved = reference @ rotation.T + np.array([1.0, 2.0, -3.0])
+    scan = moved.copy()
+    scan[3:11] = np.nan  # a hole
+    scan[12, 1] = np.nan  # one coordinate missing: the vertex is not observed
+    aligned, rotations, _ = procrustes_align(scan[np.newaxis], reference,
+                                             return_transforms=True)
+    observed = ~np.isnan(scan).any(axis=1)
+    np.testing.assert_allclose(aligned[0, observed], reference[observed], atol=1e-12)
+    np.testing.assert_allclose(rotations[0], rotation.T, atol=1e-12)
+    assert np.isnan(aligned[0, ~observed]).all()
+    # With noise it is the weighted alignment with zero weight on the missing vertices.
+    noisy = moved + np.random.default_rng(5).normal(scale=0.05, size=moved.shape)
+    scan = noisy.copy()
+    scan[~observed] = np.nan
+    got = procrustes_align(scan[np.newaxis], reference)[0]
+    expected = procrustes_align(noisy[np.newaxis], reference, weights=observed * 1.0)[0]
+    np.testing.assert_allclose(got[observed], expected[observed], atol=1e-12)
+    # A reference with holes: only the vertices known in both count.
+    holed = reference.copy()
+    holed[20:] = np.nan
+    got = procrustes_align(noisy[np.newaxis], holed)[0]
+    expected = procrustes_align(noisy[np.newaxis], reference,
+                                weights=np.r_[np.ones(20), np.zeros(5)])[0]
+    np.testing.assert_allclose(got, expected, atol=1e-12)
 
 
 # --- error ----------------------------------------------------------------------------
@@ -224,7 +266,7 @@ def test_read_off(tmp_path):
 
 
 def test_read_ply_with_open3d(tmp_path):
-    open3d = pytest.importorskip("open3d")
+    open3d = pytest.importorskip("open3d", exc_type=ImportError)
     vertices = np.random.default_rng(0).normal(size=(6, 3))
     faces = np.array([[0, 1, 2], [2, 3, 4], [4, 5, 0]])
     mesh = open3d.geometry.TriangleMesh(
@@ -240,9 +282,21 @@ def test_read_ply_with_open3d(tmp_path):
 def test_read_ply_without_open3d(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "open3d", None)  # makes the import fail
     path = tmp_path / "mesh.ply"
-    path.write_text("ply\n")
-    with pytest.raises(ImportError, match="needs open3d"):
-        read_mesh(path)
+    path.write_text("ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\n"
+                    "property float y\nproperty float z\nproperty float u\n"
+                    "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
+                    "0 0 0 1\n1 0 0 2\n0 1 0 3\n3 0 1 2\n")
+    mesh = read_mesh(path)
+    np.testing.assert_array_equal(mesh.vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2]])
+    np.testing.assert_array_equal(mesh.values["u"], [1, 2, 3])
+
+
+def test_read_mesh_of_a_point_cloud_has_no_faces(tmp_path):
+    path = tmp_path / "points.obj"
+    path.write_text("v 0 0 0\nv 1 0 0\n")
+    vertices, faces = mesh = read_mesh(path)
+    assert vertices.shape == (2, 3) and faces.shape == (0, 3) and mesh.values == {}
 
 
 @pytest.mark.parametrize(
@@ -250,15 +304,25 @@ def test_read_ply_without_open3d(tmp_path, monkeypatch):
     [
         ("mesh.stl", "", ValueError, "unsupported mesh format"),
         ("bad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n", ValueError, r"face indices"),
-        ("bad.obj", "v 0 0\n", ValueError, "3 coordinates"),
+        ("bad.obj", "v 0 0\n", ValueError, "3 coordinates .the file is truncated"),
+        ("bad.obj", "# nothing\n", ValueError, "no vertices"),
         ("bad.obj", "v 0 0 x\n", ValueError, r"bad\.obj:1: could not read"),
         ("bad.obj", "v 0 0 0\nf 1 2 a\n", ValueError, r"bad\.obj:2: could not read"),
         ("bad.obj", "v 0 0 0\nv 1 0 0\nf 1 2\n", ValueError, "at least 3 vertices"),
-        ("bad.obj", "v 0 0 0\n", ValueError, "no vertices or no faces"),
         ("bad.obj", "v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ValueError, "NaN"),
         ("bad.off", "PLY\n", ValueError, "no OFF header"),
         ("bad.off", "COFF\n3 1 0\n", ValueError, "only plain OFF"),
-        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n", ValueError, "malformed OFF"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n", ValueError,
+         "declares 3 vertices, the file holds 2"),
+        ("bad.off", "OFF\n3 2 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", ValueError,
+         "declares 2 faces, the file holds 1"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1\n", ValueError,
+         "declares 1 faces, the file holds 0"),
+        ("bad.off", "OFF\n3\n", ValueError, "numbers of vertices, faces and edges"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 x\n3 0 1 2\n", ValueError,
+         "not a number"),
+        ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n", ValueError,
+         "face 0 has 2 vertices"),
     ],
 )
 def test_read_mesh_rejects(tmp_path, name, text, error, match):
@@ -325,10 +389,20 @@ def test_patch_around_takes_the_nearest_vertices():
 def test_poses_to_samples_with_missing_vertices():
     V = np.arange(12.0).reshape(2, 2, 3)
     V[1, 0] = np.nan
-    with pytest.raises(ValueError, match="NaN or infinite"):
+    with pytest.raises(ValueError, match="NaN coordinates.*allow_missing=True"):
         poses_to_samples(V)
     X = poses_to_samples(V, allow_missing=True)
     assert np.isnan(X[3:, 0]).all() and not np.isnan(X[:3]).any()
     V[1, 1, 0] = np.inf
     with pytest.raises(ValueError, match="infinite coordinates"):
         poses_to_samples(V, allow_missing=True)
+
+
+def test_read_meshes_of_point_clouds(tmp_path, poses):
+    from skrpca import write_mesh
+
+    paths = [write_mesh(tmp_path / f"p{i}.ply", pose, values=np.arange(len(pose)))
+             for i, pose in enumerate(poses[:3])]
+    data = read_meshes(paths)
+    np.testing.assert_array_equal(data.vertices, poses[:3])
+    assert data.faces.shape == (0, 3)
