@@ -431,8 +431,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             n_keep = min(n_keep, len(values))
             values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]
         values, total_variance, scale = _in_units(values, total_variance, scale, k)
+        # The exact Gaussian of complete() takes the data in X's units, like the mean.
         _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used,
-                    total_variance, data=G)
+                    total_variance, data=np.ldexp(G, -k, out=G))
         return X
 
     def _check_n_components(self, n_samples, n_features):

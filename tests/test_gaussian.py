@@ -110,6 +110,27 @@ def test_complete_is_the_dense_conditional(surface, center, mu):
                                    atol=1e-8 * scale, err_msg=name)
 
 
+@pytest.mark.parametrize("unit", [1e-120, 3.0, 1e120])
+def test_completion_follows_the_units_of_x(small_mesh, unit):
+    # A fit in other units completes in those units: the mean and the standard
+    # deviation scale with them, against the dense conditional in the first units.
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 0)
+    C, W_pinv, mean, N = dense_model(laplacian, X, False)
+    model = RegularizedPCA(4, mu=0.1, laplacian=laplacian, center=False,
+                           solver="dense").fit(X * unit)
+    x = poses(V, 2, 1)[0]
+    missing = patch_around(V, 7, 0.15)
+    partial = np.where(missing, np.nan, x)
+    u, mean_u, cov_u = kriging(C, W_pinv, mean, N, 0.1 * model.prior_scale_ / unit**2,
+                               partial)
+    completed, std = model.complete(partial[None] * unit, return_std=True)
+    np.testing.assert_allclose(completed[0, u] / unit, mean_u, rtol=0,
+                               atol=1e-8 * np.abs(mean_u).max())
+    np.testing.assert_allclose(std[0, u] / unit, np.sqrt(np.diag(cov_u)), rtol=1e-7)
+
+
 def test_the_flat_prior_is_the_limit_of_a_large_prior_variance(surface):
     V, laplacian = surface
     X = poses(V, 3)
