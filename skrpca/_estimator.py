@@ -17,7 +17,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval, RealNotInt, StrOptions
 from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 
-from . import _operators, _solvers, _validation
+from . import _data, _operators, _solvers, _validation
 from ._laplacian import Laplacian, path_laplacian
 
 __all__ = ["RegularizedPCA"]
@@ -202,6 +202,16 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     n_components_ : int
         Number of components.
 
+    left_out_variance_ : float
+        0 when the fit saw the whole covariance (always for in-memory ``X``
+        of up to ``2**26`` entries, and through the Gram pass). When a
+        randomized range finder compressed the data term to its leading
+        ``rank = 2 n_components + 10`` directions, an estimate of the
+        ``(rank + 1)``-th eigenvalue of ``A^(1/2) C A^(1/2)``, the largest
+        part left out (a Rayleigh-Ritz value, a lower bound that the power
+        passes make close); 0 too when ``X - mean_`` has at most that rank,
+        and the fit is then exact. See Notes.
+
     n_samples_ : int
         Number of training samples.
 
@@ -263,6 +273,22 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
     **dtypes.** The eigenproblem is solved in float64; float32 input gives
     float32 output from ``transform`` and ``inverse_transform``.
+
+    **X larger than memory.** ``fit`` accepts a :class:`dask.array.Array`
+    chunked along the rows (chunks along the columns are merged) and a
+    :class:`numpy.memmap`, and reads them by blocks of rows, never whole; so
+    does an in-memory ``X`` of more than ``2**26`` entries (its data factor
+    and its image under ``L^+`` would outgrow a Krylov basis' 1 GiB). The
+    data term is first reduced to a factor with few columns: where the
+    columns are few, one pass accumulates their Gram, which is exact;
+    otherwise a randomized range finder (Halko, Martinsson & Tropp) takes
+    three passes and keeps ``2 n_components + 10`` directions. With
+    ``center=True`` one more pass computes the mean. Each block is converted
+    to float64 on its own, so a float32 ``X`` is never copied whole.
+    ``transform``, ``inverse_transform``, ``score_samples`` and ``complete``
+    of a Dask array return Dask arrays, lazy and computed by blocks of rows;
+    of a memory map, ndarrays computed block by block. See the user guide,
+    "Shape banks larger than memory".
 
     References
     ----------
@@ -339,8 +365,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
         Parameters
         ----------
-        X : array-like of shape (n_samples, n_features)
-            One function on the vertices per row.
+        X : array-like, dask.array.Array or numpy.memmap of shape (n_samples, n_features)
+            One function on the vertices per row. A Dask array or a memory
+            map is read by blocks of rows (see Notes of the class).
         y : None
             Ignored.
 
@@ -369,19 +396,33 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             Coordinates ``P^T A (x - mean_)`` of each row.
         """
         X = self._fit(X)
+        if _data.is_out_of_core(X):
+            return self.transform(X)
         return self._coordinates(X)
 
     def _fit(self, X):
-        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=True)
+        if _data.is_out_of_core(X):
+            X = _data.check_rows(self, X)
+        else:
+            X = validate_data(self, X, dtype=[np.float64, np.float32], reset=True)
         n_samples, n_features = X.shape
         laplacian = _check_laplacian(self.laplacian, n_features)
         n_wanted = self._check_n_components(n_samples, n_features)
         log = _Log(type(self).__name__, self.verbose)
         log.operator(laplacian)
-        mean, G, total_variance, scale = _prepare(X, laplacian, self.center)
+        rng = check_random_state(self.random_state)
+        if not _data.is_out_of_core(X) and _data.holds_rows(n_samples, n_features):
+            mean, G, total_variance, scale = _prepare(X, laplacian, self.center)
+            self.left_out_variance_ = 0.0
+        else:
+            with log.stage(lambda: f"data term ({term.method}, {term.passes} passes)"):
+                term = _data.reduce_rows(_data.RowBlocks(X), laplacian.mass, self.center,
+                                         n_wanted, rng)
+            mean, G, total_variance = term.mean, term.G, term.total_variance
+            scale = _prior_scale(term.values[0] if term.values.size else 0.0, laplacian)
+            self.left_out_variance_ = term.left_out
         t = self.mu * scale
-        eig = _single_fit_eig(laplacian, G, self.tol,
-                              check_random_state(self.random_state), self.keep_constants,
+        eig = _single_fit_eig(laplacian, G, self.tol, rng, self.keep_constants,
                               verbose=self.verbose)
 
         def solve(n):
@@ -440,6 +481,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         scale[scale == 0] = 1.0
         return scale
 
+    @_data.by_row_blocks
     def transform(self, X):
         """Coordinates of ``X`` in the basis: ``(X - mean_) @ (mass[:, None] * components_.T)``.
 
@@ -458,6 +500,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False)
         return self._coordinates(X)
 
+    @_data.by_row_blocks
     def inverse_transform(self, X):
         """Functions with the given coordinates: ``X @ components_ + mean_``.
 
@@ -569,6 +612,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                               matmat=apply, rmatvec=lambda v: apply(v.reshape(-1, 1))[:, 0],
                               dtype=np.float64)
 
+    @_data.by_row_blocks
     def score_samples(self, X):
         """Log-likelihood of each sample under the model.
 
@@ -640,6 +684,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         rest = E / sqrt_mass - ((E * sqrt_mass) @ P) @ P.T
         return self.mean_ + Z @ P.T + np.sqrt(noise) * rest
 
+    @_data.by_row_blocks
     def complete(self, X, *, return_std=False):
         """Posterior mean of every entry of ``X`` given its observed entries.
 
@@ -731,6 +776,15 @@ def _prepare(X, laplacian, center):
     else:
         scale = (sigma_1 if sigma_1 > 0 else 1.0) * lambda_1
     return mean, G, float(data_values.sum()), float(scale)
+
+
+def _prior_scale(sigma_1, laplacian):
+    """``sigma_1 * lambda_1`` of a data term whose ``G G^T`` has largest eigenvalue
+    ``sigma_1``, by the rule of :func:`_prepare`."""
+    lambda_1 = laplacian._lambda_1()
+    if lambda_1 is None:
+        return 0.0
+    return float((sigma_1 if sigma_1 > 0 else 1.0) * lambda_1)
 
 
 class _Log:

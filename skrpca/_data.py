@@ -1,0 +1,349 @@
+"""The data term of a fit when ``X`` is read by blocks of rows.
+
+A fit needs the data only through ``G G^T = A^(1/2) C A^(1/2)`` (see
+:mod:`skrpca._operators`). When ``X`` is a Dask array, a memory map, or an
+array with more rows than a fit holds as they are, it is read by blocks of
+rows and reduced to a factor ``G`` with few columns before any solver sees
+it: the blockwise Gram ``sum_b Y_b^T Y_b`` (exact, one pass) where the
+columns are few, else a randomized range finder over the rows (Halko,
+Martinsson & Tropp, 2011) that keeps the leading ``rank`` directions of the
+covariance and estimates the next eigenvalue, the part left out. Every pass
+is a sum over blocks of rows, each block converted to float64 on its own, so
+no more than one block of rows is ever in memory per worker and a float32
+``X`` is never copied whole.
+"""
+
+import functools
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._solvers.krylov import KRYLOV_MAX_BYTES
+
+__all__ = [
+    "DataTerm",
+    "RowBlocks",
+    "by_row_blocks",
+    "check_rows",
+    "choose_reduction",
+    "holds_rows",
+    "is_out_of_core",
+    "reduce_rows",
+    "sketch_sizes",
+]
+
+# Rows of an in-memory array or a memory map read at a time: this many bytes in float64.
+ROW_BLOCK_BYTES = 1 << 25
+
+# The Gram of the columns is formed only up to this many bytes.
+GRAM_MAX_BYTES = KRYLOV_MAX_BYTES // 2
+
+# Range finder: directions kept beyond twice the components, columns sketched beyond
+# those kept (they converge the kept ones and estimate the first left out), passes.
+EXTRA_RANK = 10
+OVERSAMPLING = 10
+RANGE_PASSES = 3
+
+
+def is_dask(X):
+    """Whether ``X`` is a :class:`dask.array.Array` (without importing Dask)."""
+    module = sys.modules.get("dask.array")
+    return module is not None and isinstance(X, module.Array)
+
+
+def is_out_of_core(X):
+    """Whether ``X`` is read by blocks of rows whatever its size: a Dask array or a
+    memory map."""
+    return is_dask(X) or isinstance(X, np.memmap)
+
+
+def holds_rows(n_samples, n_features):
+    """Whether a fit keeps one column of ``G`` per row, as Krylov start vectors.
+
+    It does while the start block and its image under ``L^+`` (two float64
+    arrays of ``n_features x n_samples``) fit the memory of a Krylov basis,
+    ``KRYLOV_MAX_BYTES``; past that the data term is reduced first.
+    """
+    return 2 * 8 * n_samples * n_features <= KRYLOV_MAX_BYTES
+
+
+def sketch_sizes(n_samples, n_features, n_components):
+    """``(rank, width)``: the directions the range finder keeps and the columns it
+    sketches, at most the rank ``min(n_samples, n_features)`` of ``X``."""
+    full = min(n_samples, n_features)
+    rank = min(full, 2 * n_components + EXTRA_RANK)
+    return rank, min(full, rank + OVERSAMPLING)
+
+
+def choose_reduction(n_samples, n_features, width):
+    """``"gram"`` or ``"range"``, by the cost of each in floating-point operations.
+
+    The Gram pass costs ``n f^2`` and its eigendecomposition about ``4 f^3``;
+    the range finder ``4 n f width`` per pass (``Y @ Q`` and ``Y^T`` times it)
+    for ``RANGE_PASSES`` passes. The Gram is taken when it is no dearer and
+    holds at most ``GRAM_MAX_BYTES``, and always when the sketch would be as
+    wide as the columns are many.
+    """
+    if 8 * n_features**2 > GRAM_MAX_BYTES:
+        return "range"
+    if width >= n_features:
+        return "gram"
+    gram = n_samples * n_features**2 + 4 * n_features**3
+    sketch = RANGE_PASSES * 4 * n_samples * n_features * width
+    return "gram" if gram <= sketch else "range"
+
+
+def check_rows(estimator, X):
+    """Check a Dask array or memory map for a fit without reading it; set
+    ``n_features_in_``. Finiteness is checked by the first pass."""
+    shape = tuple(X.shape)
+    if len(shape) != 2:
+        raise ValueError(f"Expected a 2D array of shape (n_samples, n_features), got "
+                         f"{len(shape)} dimensions.")
+    if any(np.isnan(size) for size in shape):
+        raise ValueError("X is a Dask array whose chunk sizes are unknown; call "
+                         "X.compute_chunk_sizes() first.")
+    if X.dtype.kind not in "fiub" or X.dtype.itemsize > 8:
+        raise TypeError(f"X has dtype {X.dtype}; expected real numbers (float32 or "
+                        "float64, or integers, converted block by block).")
+    if shape[0] < 1 or shape[1] < 1:
+        raise ValueError(f"Found array with shape {shape}; expected at least one sample "
+                         "and one feature.")
+    estimator.n_features_in_ = int(shape[1])
+    estimator.__dict__.pop("feature_names_in_", None)
+    return X
+
+
+class RowBlocks:
+    """``X`` read by blocks of rows: an ndarray (in memory or mapped) or a Dask array.
+
+    Each :meth:`reduce` is one pass over ``X``: it applies a function to every
+    block of rows and returns the sum of the results. A Dask array is reduced
+    by Dask (the blocks summed in a tree, on whatever scheduler is active, a
+    ``distributed.Client`` included); its chunks along the columns, if any,
+    are merged first, so that each block holds whole rows.
+    """
+
+    def __init__(self, X):
+        self.X = X
+        if is_dask(X) and X.numblocks[1] > 1:
+            self.X = X.rechunk({1: -1})
+        self.shape = tuple(int(size) for size in X.shape)
+        self.dtype = X.dtype
+        self.passes = 0
+
+    def _slices(self):
+        n_samples, n_features = self.shape
+        step = max(1, ROW_BLOCK_BYTES // (8 * max(n_features, 1)))
+        for start in range(0, n_samples, step):
+            yield slice(start, min(start + step, n_samples))
+
+    def reduce(self, function, *arguments):
+        """``sum_b function(X_b, *arguments)`` over the blocks ``X_b``, elementwise
+        over the tuples ``function`` returns."""
+        self.passes += 1
+        if is_dask(self.X):
+            import dask
+
+            shared = [dask.delayed(argument) for argument in arguments]
+            parts = [dask.delayed(function)(block, *shared)
+                     for block in self.X.to_delayed().ravel()]
+            while len(parts) > 1:  # a tree: no more than two partial sums a task
+                parts = [dask.delayed(_add)(*parts[i:i + 2]) if i + 1 < len(parts)
+                         else parts[i] for i in range(0, len(parts), 2)]
+            (total,) = dask.compute(parts[0])
+            return total
+        total = None
+        for rows in self._slices():
+            part = function(self.X[rows], *arguments)
+            total = part if total is None else _add(total, part)
+        return total
+
+
+def _add(first, second):
+    return tuple(a + b for a, b in zip(first, second))
+
+
+def _centered(block, mean, weights):
+    """``(block - mean) * weights`` as a new float64 array (one block)."""
+    Y = np.array(block, dtype=np.float64)
+    Y -= mean
+    Y *= weights
+    return Y
+
+
+def _block_sum(block):
+    return (np.sum(block, axis=0, dtype=np.float64),)
+
+
+def _block_gram(block, mean, weights):
+    Y = _centered(block, mean, weights)
+    return Y.T @ Y, np.einsum("ij,ij->", Y, Y)
+
+
+def _block_products(block, mean, weights, Q):
+    Y = _centered(block, mean, weights)
+    return Y.T @ (Y @ Q), np.einsum("ij,ij->", Y, Y)
+
+
+@dataclass
+class DataTerm:
+    """A reduced data term: ``G G^T`` stands for ``A^(1/2) C A^(1/2)``.
+
+    Attributes
+    ----------
+    mean : ndarray of shape (n_features,)
+    G : ndarray of shape (n_features, rank)
+        Orthogonal columns, of squared norms ``values``.
+    values : ndarray of shape (rank,)
+        The eigenvalues of ``G G^T``, descending.
+    total_variance : float
+        ``trace(A C)`` of the whole data, not only of the part kept.
+    left_out : float
+        An estimate of the largest eigenvalue of ``A^(1/2) C A^(1/2)`` left
+        out of ``G G^T``; 0 when ``G G^T`` is exact.
+    method : str
+        ``"gram"`` or ``"range"``.
+    passes : int
+        Passes over ``X``, the mean's included.
+    """
+
+    mean: np.ndarray
+    G: np.ndarray
+    values: np.ndarray
+    total_variance: float
+    left_out: float
+    method: str
+    passes: int
+
+
+def _check_finite(*arrays):
+    if not all(np.all(np.isfinite(array)) for array in arrays):
+        raise ValueError("Input X contains NaN or infinity; expected finite values.")
+
+
+def _factor(values, vectors, n_rows, n_features):
+    """``vectors * sqrt(values)`` of the numerically nonzero eigenvalues, descending."""
+    order = np.argsort(values)[::-1]
+    values, vectors = values[order], vectors[:, order]
+    if values.size == 0 or values[0] <= 0:
+        return np.zeros(0), vectors[:, :0]
+    keep = values > values[0] * max(n_rows, n_features) * np.finfo(float).eps
+    return values[keep], vectors[:, keep] * np.sqrt(values[keep])
+
+
+def reduce_rows(rows, mass, center, n_components, random_state, method=None):
+    """The data term of ``X`` (a :class:`RowBlocks`) for ``n_components`` components.
+
+    Parameters
+    ----------
+    rows : RowBlocks
+    mass : ndarray of shape (n_features,)
+    center : bool
+    n_components : int
+        The components the fit asks for; the range finder keeps
+        ``rank = 2 n_components + 10`` directions of the covariance (at most
+        the rank of ``X``), and ``G G^T`` is exact when ``X - mean`` has at
+        most that rank.
+    random_state : RandomState
+        Draws the range finder's start block.
+    method : {"gram", "range"} or None
+        ``None`` chooses by cost (:func:`choose_reduction`).
+
+    Returns
+    -------
+    DataTerm
+    """
+    n_samples, n_features = rows.shape
+    weights = np.sqrt(mass) / np.sqrt(max(n_samples - 1, 1))
+    if center:
+        (total,) = rows.reduce(_block_sum)
+        _check_finite(total)
+        mean = total / n_samples
+    else:
+        mean = np.zeros(n_features)
+    rank, width = sketch_sizes(n_samples, n_features, n_components)
+    if method is None:
+        method = choose_reduction(n_samples, n_features, width)
+    if method == "gram":
+        gram, total_variance = rows.reduce(_block_gram, mean, weights)
+        _check_finite(gram)
+        values, G = _factor(*np.linalg.eigh(gram), n_samples, n_features)
+        return DataTerm(mean, np.asfortranarray(G), values, float(total_variance), 0.0,
+                        method, rows.passes)
+    Q = np.linalg.qr(random_state.standard_normal((n_features, width)))[0]
+    for step in range(RANGE_PASSES):
+        # C Q, with C = Y^T Y summed over the blocks of Y = (X - mean) A^(1/2) / sqrt(n - 1)
+        CQ, total_variance = rows.reduce(_block_products, mean, weights, Q)
+        if step == 0:
+            _check_finite(CQ)
+        if step + 1 < RANGE_PASSES:
+            Q = np.linalg.qr(CQ)[0]
+    # Rayleigh-Ritz on span Q: the compressed covariance is Q Q^T C Q Q^T.
+    ritz, rotation = np.linalg.eigh(Q.T @ CQ)
+    ritz, rotation = ritz[::-1], rotation[:, ::-1]
+    left_out = float(max(ritz[rank], 0.0)) if rank < width else 0.0
+    values, G = _factor(ritz[:rank], Q @ rotation[:, :rank], n_samples, n_features)
+    if rank == min(n_samples, n_features):
+        left_out = 0.0  # the sketch spans the rows: nothing is left out
+    return DataTerm(mean, np.asfortranarray(G), values, float(total_variance), left_out,
+                    method, rows.passes)
+
+
+# --- methods applied by blocks of rows ---------------------------------------------------
+
+def _call(estimator, name, block, arguments, keywords):
+    return getattr(estimator, name)(block, *arguments, **keywords)
+
+
+def by_row_blocks(method):
+    """Apply an estimator's method ``method(self, X, ...)`` to ``X`` by blocks of rows
+    when ``X`` is a Dask array or a memory map.
+
+    A Dask array gives Dask arrays, lazy, one block per block of rows of
+    ``X`` (chunks along the columns are merged first); a memory map gives
+    ndarrays, computed one block of rows at a time. Anything else goes to
+    ``method`` as it is.
+    """
+    name = method.__name__
+
+    @functools.wraps(method)
+    def wrapper(self, X, *arguments, **keywords):
+        if is_dask(X) and X.ndim == 2:
+            return _lazy_rows(self, name, X, arguments, keywords)
+        if isinstance(X, np.memmap) and X.ndim == 2 and X.shape[0] > 0:
+            blocks = RowBlocks(X)
+            parts = [method(self, np.asarray(X[rows]), *arguments, **keywords)
+                     for rows in blocks._slices()]
+            if isinstance(parts[0], tuple):
+                return tuple(np.concatenate(group) for group in zip(*parts))
+            return np.concatenate(parts)
+        return method(self, X, *arguments, **keywords)
+
+    return wrapper
+
+
+def _lazy_rows(estimator, name, X, arguments, keywords):
+    import dask
+    import dask.array as da
+
+    if X.numblocks[1] > 1:
+        X = X.rechunk({1: -1})
+    # The shapes and dtypes of the outputs, from one row of zeros (this also checks
+    # that the model is fitted and that X has the columns it expects).
+    probe = getattr(estimator, name)(np.zeros((1, X.shape[1]), dtype=X.dtype),
+                                     *arguments, **keywords)
+    several = isinstance(probe, tuple)
+    probes = probe if several else (probe,)
+    shared = dask.delayed(estimator)
+    parts = [dask.delayed(_call)(shared, name, block, arguments, keywords)
+             for block in X.to_delayed().ravel()]
+    outputs = []
+    for k, out in enumerate(probes):
+        out = np.asarray(out)
+        pieces = [da.from_delayed(part[k] if several else part,
+                                  shape=(n_rows, *out.shape[1:]), dtype=out.dtype)
+                  for part, n_rows in zip(parts, X.chunks[0])]
+        outputs.append(da.concatenate(pieces, axis=0))
+    return tuple(outputs) if several else outputs[0]
