@@ -413,14 +413,14 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         rng = check_random_state(self.random_state)
         if not _data.is_out_of_core(X) and _data.holds_rows(n_samples, n_features):
             mean, G, total_variance, scale = _prepare(X, laplacian, self.center)
-            self.left_out_variance_ = 0.0
+            left_out = 0.0
         else:
             with log.stage(lambda: f"data term ({term.method}, {term.passes} passes)"):
                 term = _data.reduce_rows(_data.RowBlocks(X), laplacian.mass, self.center,
                                          n_wanted, rng)
             mean, G, total_variance = term.mean, term.G, term.total_variance
             scale = _prior_scale(term.values[0] if term.values.size else 0.0, laplacian)
-            self.left_out_variance_ = term.left_out
+            left_out = term.left_out
         t = self.mu * scale
         eig = _single_fit_eig(laplacian, G, self.tol, rng, self.keep_constants,
                               verbose=self.verbose)
@@ -448,6 +448,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]
         _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used,
                     total_variance)
+        self.left_out_variance_ = left_out
         return X
 
     def _check_n_components(self, n_samples, n_features):
@@ -868,6 +869,7 @@ def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, 
     estimator.n_constants_ = min(components.shape[0], laplacian.n_connected_components) if (
         kept) else 0
     estimator._total_variance = float(total_variance)
+    estimator.left_out_variance_ = 0.0
     estimator.__dict__.pop("_noise_variance", None)
 
 
