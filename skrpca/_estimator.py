@@ -413,14 +413,14 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         rng = check_random_state(self.random_state)
         if not _data.is_out_of_core(X) and _data.holds_rows(n_samples, n_features):
             mean, G, total_variance, scale = _prepare(X, laplacian, self.center)
-            left_out = 0.0
+            left_out, passes = 0.0, 1
         else:
             with log.stage(lambda: f"data term ({term.method}, {term.passes} passes)"):
                 term = _data.reduce_rows(_data.RowBlocks(X), laplacian.mass, self.center,
                                          n_wanted, rng)
             mean, G, total_variance = term.mean, term.G, term.total_variance
             scale = _prior_scale(term.values[0] if term.values.size else 0.0, laplacian)
-            left_out = term.left_out
+            left_out, passes = term.left_out, term.passes
         t = self.mu * scale
         eig = _single_fit_eig(laplacian, G, self.tol, rng, self.keep_constants,
                               verbose=self.verbose)
@@ -449,6 +449,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used,
                     total_variance)
         self.left_out_variance_ = left_out
+        self._data_passes = passes
         return X
 
     def _check_n_components(self, n_samples, n_features):
