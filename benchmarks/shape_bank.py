@@ -2,7 +2,8 @@
 
 The bank is synthetic: ``--rows`` smooth radial deformations of an icosphere
 of ``10 * 4**level + 2`` vertices, each row ``1 + sum_k z_k phi_k + noise``
-with ``--rank`` Gaussian bumps ``phi_k`` (widths 0.6), ``z_k ~ N(0, s_k^2)``
+with ``--rank`` Gaussian bumps (widths 0.6) made orthonormal in the ``A``
+inner product as ``phi_k``, ``z_k ~ N(0, s_k^2)``
 with ``s_k`` from 1 down to 0.1, and white noise of standard deviation
 ``--noise``. It is written block by block to an ``.npy`` file in float32 and
 never held whole in memory (except for the in-memory float64 reference,
@@ -50,13 +51,16 @@ from skrpca import RegularizedPCA, cotangent_laplacian
 from skrpca.datasets import make_icosphere
 
 
-def write_bank(path, n_rows, vertices, rank, noise, seed=0, block=1000):
+def write_bank(path, n_rows, vertices, mass, rank, noise, seed=0, block=1000):
     """The synthetic bank as a float32 ``.npy``, written by blocks of rows."""
     rng = np.random.default_rng(seed)
     centers = rng.normal(size=(rank, 3))
     centers /= np.linalg.norm(centers, axis=1, keepdims=True)
     distance2 = ((vertices[None] - centers[:, None]) ** 2).sum(axis=2)
     bumps = np.exp(-distance2 / (2 * 0.6**2))  # (rank, n_vertices), smooth
+    # Orthonormal in the A inner product, so that the spectrum is scales**2 plus noise
+    sqrt_mass = np.sqrt(mass)
+    bumps = np.linalg.qr((bumps * sqrt_mass).T)[0].T / sqrt_mass
     scales = np.geomspace(1.0, 0.1, rank)
     out = np.lib.format.open_memmap(path, mode="w+", dtype=np.float32,
                                     shape=(n_rows, len(vertices)))
@@ -179,6 +183,7 @@ def main():
     parser.add_argument("--dir", default=None, help="where the .npy goes (a temporary dir)")
     parser.add_argument("--skip-in-process", action="store_true")
     parser.add_argument("--skip-cluster", action="store_true")
+    parser.add_argument("--skip-incremental", action="store_true")
     args = parser.parse_args()
 
     vertices, faces = make_icosphere(args.level)
@@ -189,7 +194,7 @@ def main():
     path = os.path.join(directory, f"bank_{args.rows}x{n_features}.npy")
     if not os.path.exists(path):
         tic = time.perf_counter()
-        write_bank(path, args.rows, vertices, args.rank, args.noise)
+        write_bank(path, args.rows, vertices, laplacian.mass, args.rank, args.noise)
         print(f"wrote {path} in {time.perf_counter() - tic:.1f} s")
     size = os.path.getsize(path)
     print(f"bank: {args.rows} rows x {n_features} vertices, float32, {size / 1e9:.2f} GB; "
@@ -234,6 +239,7 @@ def main():
                                atol=1e-5 * float(np.abs(Z[:10].compute()).max()))
             print(f"transform of the Dask array: {type(Z).__module__}.{type(Z).__name__}, "
                   f"equal to numpy's: {same}")
+    if not (args.skip_in_process or args.skip_incremental):
         fitted, seconds, peak = traced(
             lambda: incremental_pca(mapped, sqrt_mass, args.components, args.chunk_rows))
         table.append(("IncrementalPCA, memmap", 0.0, 1, seconds, peak,
