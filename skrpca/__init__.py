@@ -15,7 +15,7 @@ from ._io import write_mesh
 from ._knn import knn_laplacian
 from ._laplacian import Laplacian, path_laplacian
 from ._scoring import explained_variance_score, generalization_score, specificity_score
-from ._operators import ConvergenceError
+from ._operators import ConvergenceError, set_num_threads
 from ._plotting import plot_mesh
 from ._shapes import (
     patch_around,
@@ -53,5 +53,6 @@ __all__ = [
     "generalization_score",
     "explained_variance_score",
     "specificity_score",
+    "set_num_threads",
     "__version__",
 ]

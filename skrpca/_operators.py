@@ -23,6 +23,8 @@ Nothing here keeps state beyond what it is built from.
 
 import contextlib
 import functools
+import numbers
+import os
 import threading
 
 import numpy as np
@@ -41,6 +43,7 @@ __all__ = [
     "project_out",
     "regularized_operator",
     "remove_span",
+    "set_num_threads",
 ]
 
 # Up to this many vertices dense linear algebra (O(n^3) time, O(n^2) memory) is
@@ -102,13 +105,14 @@ class PinnedFactor:
             col = np.concatenate([coo.col[inside], pinned])
             data = np.concatenate([coo.data[inside], np.ones(len(pinned))])
             try:
-                self._solver = CholeskySolverD(
-                    n_vertices,
-                    np.ascontiguousarray(row, dtype=np.int32),
-                    np.ascontiguousarray(col, dtype=np.int32),
-                    np.ascontiguousarray(data, dtype=np.float64),
-                    MatrixType.COO,
-                )
+                with one_blas_pool("numpy"):  # CHOLMOD's OpenMP pool at one thread
+                    self._solver = CholeskySolverD(
+                        n_vertices,
+                        np.ascontiguousarray(row, dtype=np.int32),
+                        np.ascontiguousarray(col, dtype=np.int32),
+                        np.ascontiguousarray(data, dtype=np.float64),
+                        MatrixType.COO,
+                    )
             except ValueError:
                 raise ValueError(NOT_PSD) from None
         # CHOLMOD's factor is not visible to Python; count the matrix twice.
@@ -249,9 +253,68 @@ def _blas_pools():
 
 
 # Concurrent fits (threads) share one setting: the first to enter sets it, the last
-# to leave restores it.
+# to leave restores it. "threads" is what set_num_threads chose.
 _POOL_LOCK = threading.Lock()
-_POOL_STATE = {"depth": 0, "saved": []}
+_POOL_STATE = {"depth": 0, "saved": [], "threads": 1}
+
+
+def set_num_threads(n_threads):
+    """Set how many threads skrpca's linear algebra runs on; return the previous setting.
+
+    During a fit, a search or a completion, skrpca sizes the thread pools
+    of the BLAS libraries numpy and scipy bundle, and of OpenMP, with
+    `threadpoolctl <https://github.com/joblib/threadpoolctl>`_: one pool
+    works at a time and the others are held at one thread, and the working
+    pool gets ``n_threads``. The pools go back to their own sizes after each
+    call, so code outside skrpca is not affected.
+
+    The default, 1, is the fastest measured on two cores, quiet or loaded:
+    the products skrpca calls are small or bound by memory, and idle
+    OpenBLAS threads spin, so that beside other busy processes a pool of
+    several threads is much slower than one (see the user guide).
+
+    Parameters
+    ----------
+    n_threads : int or None
+        Threads of the working pool: a positive int; ``-1`` for one per
+        processor (``os.cpu_count()``); ``None`` to leave its size to the
+        library (for OpenBLAS, ``OPENBLAS_NUM_THREADS`` or one per
+        processor).
+
+    Returns
+    -------
+    previous : int or None
+        The setting before the call, to restore it.
+
+    Examples
+    --------
+    >>> import skrpca
+    >>> previous = skrpca.set_num_threads(2)
+    >>> previous
+    1
+    >>> skrpca.set_num_threads(previous)
+    2
+    """
+    if n_threads is not None and (
+            isinstance(n_threads, bool) or not isinstance(n_threads, numbers.Integral)
+            or not (n_threads == -1 or n_threads >= 1)):
+        raise ValueError(
+            f"n_threads must be a positive int, -1 (one per processor) or None (the "
+            f"libraries' own sizes), got {n_threads!r}.")
+    with _POOL_LOCK:
+        previous = _POOL_STATE["threads"]
+        _POOL_STATE["threads"] = None if n_threads is None else int(n_threads)
+    return previous
+
+
+def _working_threads(own):
+    """Threads of the working pool, whose own size is ``own``."""
+    threads = _POOL_STATE["threads"]
+    if threads is None:
+        return own
+    if threads == -1:
+        return os.cpu_count() or 1
+    return threads
 
 
 @contextlib.contextmanager
@@ -266,11 +329,12 @@ def one_blas_pool(keep):
     for the duration, and so are the OpenMP pools: cholespy's CHOLMOD loads
     one whose threads spin after each solve, while its solves and
     factorizations run no faster with them (block Lanczos on 1,271 vertices
-    took 1.96 s with them spinning, 0.03 s without).
+    took 1.96 s with them spinning, 0.03 s without). The kept pool runs on
+    the threads :func:`set_num_threads` chose (one by default).
     """
     with _POOL_LOCK:
         if _POOL_STATE["depth"] == 0:
-            wanted = [(lib, threads if owner == keep else 1)
+            wanted = [(lib, _working_threads(threads) if owner == keep else 1)
                       for owner, libs in _blas_pools().items() for lib, threads in libs]
             _POOL_STATE["saved"] = [(lib, lib.num_threads) for lib, _ in wanted]
             for lib, threads in wanted:

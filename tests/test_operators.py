@@ -1,5 +1,7 @@
 """The pseudo-inverse, its factorization and the BLAS pool guard, against dense algebra."""
 
+import os
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -89,14 +91,30 @@ def test_flip_signs_makes_the_largest_entry_positive():
     np.testing.assert_array_equal(flipped, [[-0.1, 0.9, -0.2], [0, 0, 0], [0.5, 0.1, -0.2]])
 
 
-def test_one_blas_pool_runs_at_a_time_and_restores():
+@pytest.mark.parametrize("setting", [None, 1, 2, -1])
+def test_one_blas_pool_runs_at_a_time_and_restores(setting):
     pools = _operators._blas_pools()
     if not pools:
         pytest.skip("numpy and scipy share one BLAS here: nothing to balance")
     before = {owner: [lib.num_threads for lib, _ in libs] for owner, libs in pools.items()}
-    with _operators.one_blas_pool("scipy"):
-        assert all(lib.num_threads == 1 for lib, _ in pools["numpy"])
-        assert [lib.num_threads for lib, _ in pools["scipy"]] == [
-            threads for _, threads in pools["scipy"]]
+    own = [threads for _, threads in pools["scipy"]]
+    wanted = {None: own, 1: [1] * len(own), 2: [2] * len(own),
+              -1: [os.cpu_count()] * len(own)}[setting]
+    previous = _operators.set_num_threads(setting)
+    try:
+        with _operators.one_blas_pool("scipy"):
+            assert all(lib.num_threads == 1 for lib, _ in pools["numpy"])
+            assert all(lib.num_threads == 1 for lib, _ in pools.get("openmp", []))
+            assert [lib.num_threads for lib, _ in pools["scipy"]] == wanted
+    finally:
+        assert _operators.set_num_threads(previous) == setting
     after = {owner: [lib.num_threads for lib, _ in libs] for owner, libs in pools.items()}
     assert after == before
+
+
+def test_set_num_threads_defaults_to_one_and_refuses_bad_values():
+    assert _operators._POOL_STATE["threads"] == 1
+    for bad in (0, -2, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="n_threads must be a positive int, -1"):
+            _operators.set_num_threads(bad)
+    assert _operators._POOL_STATE["threads"] == 1

@@ -3,7 +3,7 @@
 
 import numpy as np
 
-from .._operators import prefers_dense
+from .._operators import one_blas_pool, prefers_dense
 
 
 def choose_solver(n_features, n_components, solver):
@@ -43,6 +43,13 @@ def solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, la
         The label of the solver that ran (``"svd"`` and ``"svd+..."`` at
         ``mu = 0``).
     """
+    # The pools sized for the whole problem; ARPACK's iteration runs in scipy's.
+    with one_blas_pool("scipy" if label == "arpack" else "numpy"):
+        return _solve_problem(laplacian, G, t, n_wanted, mu_zero=mu_zero,
+                              keep_constants=keep_constants, eig=eig, label=label)
+
+
+def _solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, label):
     null = laplacian._null_basis()
     n_vertices = laplacian.n_vertices
     if not mu_zero:
