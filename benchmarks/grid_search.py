@@ -10,13 +10,14 @@ the wall time of:
   of the table: it includes the factorization and ``lambda_1``);
 - ``RegularizedPCACV`` over the grid, on a new Laplacian: one factorization,
   one Krylov basis for every fold and ``mu``, each problem solved once for
-  the largest ``n_components``, and the refit;
+  the largest ``n_components``, and the refit; with the default scoring and
+  with ``scoring=generalization_score``, side by side;
 - ``GridSearchCV(RegularizedPCA(...))`` over the same grid on a new
   Laplacian: 100 independent fits and the refit, sharing only the
   operator's factorization (skipped with ``--skip-gridsearch``);
 
 and checks that both give the same ``mean_test_score`` (1e-6 relative) and
-the same choice.
+the same choice, for both scorings.
 
 Usage::
 
@@ -36,6 +37,7 @@ from skrpca import (
     RegularizedPCA,
     RegularizedPCACV,
     cotangent_laplacian,
+    generalization_score,
     pose_groups,
     poses_to_samples,
 )
@@ -80,6 +82,11 @@ def main():
             random_state=0).fit(X, groups=groups))
         print(f"{'RegularizedPCACV (' + search.solver_ + ')':<40} | {fast:8.2f} | "
               f"{fast / one:9.2f}", flush=True)
+        gen, search_gen = timed(lambda: RegularizedPCACV(
+            N_COMPONENTS, MUS, laplacian=fresh(), center=False, cv=GroupKFold(4),
+            scoring=generalization_score, random_state=0).fit(X, groups=groups))
+        print(f"{'  scoring=generalization_score':<40} | {gen:8.2f} | {gen / one:9.2f}",
+              flush=True)
     print(f"RegularizedPCACV choice: {search.best_params_}")
     if not args.skip_gridsearch:
         jobs = f", n_jobs={args.n_jobs}" if args.n_jobs else ""
@@ -93,6 +100,17 @@ def main():
         print(f"GridSearchCV choice: {grid.best_params_}; largest relative difference "
               f"of mean_test_score: {mismatch:.1e}")
         assert mismatch < 1e-6 and grid.best_index_ == search.best_index_
+        slow_gen, grid_gen = timed(lambda: GridSearchCV(
+            RegularizedPCA(laplacian=fresh(), center=False, random_state=0),
+            {"mu": MUS, "n_components": N_COMPONENTS}, cv=GroupKFold(4),
+            scoring=generalization_score, n_jobs=args.n_jobs).fit(X, groups=groups))
+        print(f"{'  scoring=generalization_score' + jobs:<40} | {slow_gen:8.2f} | "
+              f"{slow_gen / one:9.2f}")
+        mismatch = np.max(np.abs(search_gen.cv_results_["mean_test_score"]
+                                 / grid_gen.cv_results_["mean_test_score"] - 1))
+        print(f"GridSearchCV choice (generalization_score): {grid_gen.best_params_}; largest "
+              f"relative difference of mean_test_score: {mismatch:.1e}")
+        assert mismatch < 1e-6 and grid_gen.best_index_ == search_gen.best_index_
 
 
 if __name__ == "__main__":

@@ -17,6 +17,8 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from . import _solvers
+from ._operators import one_blas_pool
+from ._scoring import generalization_score
 from ._estimator import (
     RegularizedPCA,
     _Log,
@@ -441,6 +443,11 @@ class _Grid:
     """The solver of a grid: every fold and ``mu`` of one ``RegularizedPCACV`` fit."""
 
     def __init__(self, search, laplacian, X, n_max):
+        # Its stages run in the pools set_num_threads sizes, as a solve does.
+        with one_blas_pool("numpy"):
+            self._set_up(search, laplacian, X, n_max)
+
+    def _set_up(self, search, laplacian, X, n_max):
         self.search = search
         self.laplacian = laplacian
         self.rng = check_random_state(search.random_state)
@@ -484,25 +491,35 @@ class _Grid:
 
     def scores(self, solution, prepared, X, train, test, mu, ns, scorer):
         """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
+        with one_blas_pool("numpy"):
+            return self._scores(solution, prepared, X, train, test, mu, ns, scorer)
+
+    def _coordinates(self, solution, mean, X, train, test):
+        """``||A^(1/2)(x - mean)||^2`` of the held-out rows and their coordinates along
+        the components, from the coordinates in the basis where it has them."""
+        Y = ((X[test].astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
+        squared = np.einsum("ij,ij->j", Y, Y)
+        blocks = []
+        for part in solution[1]:
+            if isinstance(part, _solvers.InBasis):
+                # B^T Y from the basis' coordinates of every row of X: no product
+                # with B (the mean is that of the training rows).
+                coordinates = self.basis.row_coordinates()
+                BtY = coordinates[:, test]
+                if self.search.center:
+                    BtY = BtY - coordinates[:, train].mean(axis=1, keepdims=True)
+                blocks.append(part.project(BtY))
+            elif part.shape[1]:
+                blocks.append(part.T @ Y)
+        Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
+        return squared, Z
+
+    def _scores(self, solution, prepared, X, train, test, mu, ns, scorer):
         X_train, X_test = X[train], X[test]
         mean = prepared[0]
         if scorer is None:
-            # The mean log-likelihood, from the coordinates in the basis.
-            Y = ((X_test.astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
-            squared = np.einsum("ij,ij->j", Y, Y)
-            blocks = []
-            for part in solution[1]:
-                if isinstance(part, _solvers.InBasis):
-                    # B^T Y from the basis' coordinates of every row of X: no product
-                    # with B (the mean is that of the training rows).
-                    coordinates = self.basis.row_coordinates()
-                    BtY = coordinates[:, test]
-                    if self.search.center:
-                        BtY = BtY - coordinates[:, train].mean(axis=1, keepdims=True)
-                    blocks.append(part.project(BtY))
-                elif part.shape[1]:
-                    blocks.append(part.T @ Y)
-            Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
+            # The mean log-likelihood, from the coordinates along the components.
+            squared, Z = self._coordinates(solution, mean, X, train, test)
             values = np.maximum(solution[0], 0.0)
             _, _, total, scale = prepared
             scores = []
@@ -512,6 +529,14 @@ class _Grid:
                 scores.append(float(np.mean(_log_likelihood(
                     squared, Z[:, :n], variances, noise, self.laplacian))))
             return {"score": scores}
+        if scorer is generalization_score:
+            # The A-weighted residual of orthonormal components is what they leave
+            # of ||A^(1/2)(x - mean)||^2: no components formed.
+            squared, Z = self._coordinates(solution, mean, X, train, test)
+            captured = np.cumsum(Z**2, axis=1)
+            area = self.laplacian.mass.sum()
+            return {"score": [float(-np.mean(np.sqrt(
+                np.maximum(squared - captured[:, n - 1], 0.0) / area))) for n in ns]}
         values, Q, used = _dense_parts(solution)
         _, G, total, scale = prepared
         ratio = _variance_ratio(Q, G, total)

@@ -66,7 +66,8 @@ def mirrored_mesh(nx=41, ny=31):
     return V, np.array(faces), mirror
 
 
-def test_matches_grid_search_with_mirror_symmetric_data():
+@pytest.mark.parametrize("scoring", [None, generalization_score])
+def test_matches_grid_search_with_mirror_symmetric_data(scoring):
     V, F, mirror = mirrored_mesh()
     laplacian = cotangent_laplacian((V, F))
     np.testing.assert_allclose(laplacian.mass, laplacian.mass[mirror])
@@ -76,10 +77,13 @@ def test_matches_grid_search_with_mirror_symmetric_data():
                   for k in rng.uniform(1, 8, size=9)])
     np.testing.assert_allclose(X, X[:, mirror])  # every sample symmetric
     mus, ns = (1e-3, 1.0, 100.0), (5, 15)
-    fast = RegularizedPCACV(ns, mus, laplacian=laplacian, cv=KFold(3), random_state=0).fit(X)
-    slow = grid_search(laplacian, mus, ns, KFold(3), X)
+    fast = RegularizedPCACV(ns, mus, laplacian=laplacian, cv=KFold(3), scoring=scoring,
+                            random_state=0).fit(X)
+    slow = grid_search(laplacian, mus, ns, KFold(3), X, scoring=scoring)
     assert fast.solver_ == "krylov"
     assert_same_search(fast, slow)
+    if scoring is not None:
+        return
     # At large mu the basis holds antisymmetric modes no symmetric sample has.
     model = RegularizedPCACV((15,), (100.0,), laplacian=laplacian, cv=KFold(3),
                              random_state=0).fit(X)

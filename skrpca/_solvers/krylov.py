@@ -230,9 +230,10 @@ class KrylovBasis:
         m = H.shape[0]
         if m < n_components + 1:
             return None
-        # numpy's LAPACK runs in the BLAS pool this method holds (see solve).
-        theta, Y = np.linalg.eigh(0.5 * (H + H.T))
-        theta, Y = theta[::-1][:n_components], Y[:, ::-1][:, :n_components]
+        # Only the leading pairs: the MRRR driver computes no other vectors.
+        theta, Y = scipy.linalg.eigh(0.5 * (H + H.T), subset_by_index=[m - n_components, m - 1],
+                                     driver="evr", check_finite=False)
+        theta, Y = theta[::-1], Y[:, ::-1]
         coefficients = Y if Z is None else Z @ Y
         bound = np.linalg.norm(H @ Y - Y * theta, axis=0)
         start, stop = self.blocks[-1]
