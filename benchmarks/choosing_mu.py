@@ -20,10 +20,29 @@ The two rules: ``RegularizedPCACV`` with leave-one-pose-out (or 3-fold for
 the fields) and the default score (the held-out log-likelihood), and with
 ``generalization_score`` (the held-out reconstruction error).
 
+With ``--few-poses``, it measures instead how the choice by
+cross-validation compares with the default ``mu = 0.01`` over many sets of
+training poses of the shipped horses: every pair of the TOSCA horse's 8
+poses, 28 seeded pairs of the Sumner horse's 35, and 10 seeded sets of 4
+(both horses) and of 8 (Sumner). For each set, 100 components,
+``center=False`` and ``mu`` in {1e-3, 1e-2, ..., 1e3}: the error of the
+other poses (``-generalization_score``; of 8 of them drawn with a seed on
+the Sumner horse) at each ``mu``, and the ``mu`` that
+``RegularizedPCACV`` over the training poses alone (leave-one-pose-out)
+picks by its default score and by ``generalization_score``, each with the
+best mean score and with the one-standard-error rule. It prints, per rule,
+the mean and the largest ratio of the error at its pick to the error at the
+default, and to the error at the best ``mu`` of the grid.
+
 Usage::
 
     python benchmarks/choosing_mu.py
+    python benchmarks/choosing_mu.py --few-poses
+    python benchmarks/choosing_mu.py --few-poses --cases 1 3   # some of the five cases
 """
+
+import argparse
+import itertools
 
 import numpy as np
 from sklearn.model_selection import KFold, LeaveOneGroupOut
@@ -87,7 +106,131 @@ def noisy_fields(n_components=50, seed=0):
     return np.array(errors), picks
 
 
+FEW_MUS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3)
+DEFAULT = FEW_MUS.index(1e-2)
+
+
+def _likelihood(estimator, X, y=None):
+    return estimator.score(X)
+
+
+def _rows(poses):
+    return np.concatenate([np.arange(3 * p, 3 * p + 3) for p in poses])
+
+
+def _pose_sets(n_poses, size, count, seed):
+    """Every set of ``size`` poses if there are at most ``count``, else ``count``
+    distinct sets drawn with ``seed``."""
+    every = list(itertools.combinations(range(n_poses), size))
+    if len(every) <= count:
+        return every
+    rng = np.random.default_rng(seed)
+    return [every[i] for i in sorted(rng.choice(len(every), count, replace=False))]
+
+
+def one_se(scores):
+    """Index of the largest ``mu`` whose mean score is within one standard error (over
+    the folds, of the best candidate) of the best; ``scores`` is (folds, mus)."""
+    mean = scores.mean(axis=0)
+    best = int(np.argmax(mean))
+    error = scores[:, best].std(ddof=1) / np.sqrt(scores.shape[0])
+    return int(np.flatnonzero(mean >= mean[best] - error)[-1])
+
+
+def _search(X, laplacian, splits):
+    return RegularizedPCACV((100,), FEW_MUS, laplacian=laplacian, center=False, cv=splits,
+                            scoring={"gen": generalization_score, "like": _likelihood},
+                            refit=False, random_state=0).fit(X).cv_results_
+
+
+def few_pose_table(data, size, count, seed=0, max_test=8):
+    """Per rule, the ratios of the error at its pick to the default's and the best's.
+
+    The test poses of a set are the other poses, ``max_test`` of them drawn with
+    ``seed`` where there are more.
+    """
+    n_poses = data.vertices.shape[0]
+    laplacian = cotangent_laplacian((data.vertices[0], data.faces))
+    rng = np.random.default_rng(seed + 1)
+    ratios = {}
+    tables = []
+    for chosen in _pose_sets(n_poses, size, count, seed):
+        others = [p for p in range(n_poses) if p not in chosen]
+        if len(others) > max_test:
+            others = sorted(rng.choice(others, max_test, replace=False).tolist())
+        # Training on the set and testing on the others, then its leave-one-pose-out
+        # folds, on the rows of these poses alone.
+        used = list(chosen) + others
+        local = {p: i for i, p in enumerate(used)}
+        splits = [(_rows([local[p] for p in chosen]), _rows([local[p] for p in others]))]
+        splits += [(_rows([local[q] for q in chosen if q != p]), _rows([local[p]]))
+                   for p in chosen]
+        tables.append((used, splits))
+    # Sets on the same poses share one search (and one Krylov basis).
+    searches = {}
+    for used, splits in tables:
+        searches.setdefault(tuple(sorted(used)), []).append((used, splits))
+    results = []
+    for key, members in searches.items():
+        X = poses_to_samples(data.vertices[list(key)])
+        position = {p: i for i, p in enumerate(key)}
+        remapped = []
+        for used, splits in members:
+            back = np.concatenate([np.arange(3 * position[p], 3 * position[p] + 3)
+                                   for p in used])
+            remapped.append([(back[train], back[test]) for train, test in splits])
+        cv_results = _search(X, laplacian, [split for member in remapped for split in member])
+        first = 0
+        for member in remapped:
+            results.append((cv_results, first))
+            first += len(member)
+    for cv_results, first in results:
+        error = -cv_results[f"split{first}_test_gen"]
+        folds = range(first + 1, first + 1 + size)
+        picks = {"default mu = 0.01": DEFAULT, "best mu of the grid": int(np.argmin(error))}
+        for key, name in (("like", "likelihood"), ("gen", "generalization_score")):
+            scores = np.array([cv_results[f"split{k}_test_{key}"] for k in folds])
+            picks[f"CV, {name}, best"] = int(np.argmax(scores.mean(axis=0)))
+            picks[f"CV, {name}, one-SE"] = one_se(scores)
+        for rule, pick in picks.items():
+            ratios.setdefault(rule, []).append(
+                (error[pick] / error[DEFAULT], error[pick] / error.min(), FEW_MUS[pick]))
+    return len(results), {rule: np.array(value) for rule, value in ratios.items()}
+
+
+FEW_POSE_CASES = [("TOSCA horse", load_tosca_horse, 2, 28),
+                  ("Sumner horse", load_sumner_horse, 2, 28),
+                  ("TOSCA horse", load_tosca_horse, 4, 10),
+                  ("Sumner horse", load_sumner_horse, 4, 10),
+                  ("Sumner horse", load_sumner_horse, 8, 10)]
+
+
+def few_poses(cases):
+    cases = [FEW_POSE_CASES[i] for i in cases]
+    print("error of the other poses at each rule's mu, over sets of training poses")
+    print(f"{'data':<13} | {'poses':>5} | {'sets':>4} | {'rule':<34} | {'/ default':>9} | "
+          f"{'max':>6} | {'> 1%':>4} | {'/ best':>6} | {'max':>6} | mu picked (count)")
+    for name, load, size, count in cases:
+        n_sets, ratios = few_pose_table(load(), size, count)
+        for rule, value in ratios.items():
+            mus, counts = np.unique(value[:, 2], return_counts=True)
+            print(f"{name:<13} | {size:>5} | {n_sets:>4} | {rule:<34} | "
+                  f"{value[:, 0].mean():9.4f} | {value[:, 0].max():6.4f} | "
+                  f"{np.sum(value[:, 0] > 1.01):>4} | {value[:, 1].mean():6.4f} | "
+                  f"{value[:, 1].max():6.4f} | "
+                  + " ".join(f"{m:g} ({c})" for m, c in zip(mus, counts)), flush=True)
+
+
 def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--few-poses", action="store_true",
+                        help="compare the choice by cross-validation with the default")
+    parser.add_argument("--cases", type=int, nargs="*", default=range(len(FEW_POSE_CASES)),
+                        help="with --few-poses, which cases (0 to 4) to run")
+    args = parser.parse_args()
+    if args.few_poses:
+        few_poses(args.cases)
+        return
     sets = {"TOSCA horse": lambda: pose_set(load_tosca_horse()),
             "Sumner horse": lambda: pose_set(load_sumner_horse()),
             "synthetic shape": lambda: pose_set(make_articulated(n_poses=8, random_state=0)),
