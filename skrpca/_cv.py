@@ -57,8 +57,9 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     - each problem is solved once, for the largest ``n_components``: the
       leading components of a solution are the solution for fewer;
     - with the default ``scoring`` (the log-likelihood of
-      :meth:`RegularizedPCA.score`) the held-out scores are computed in the
-      coordinates of the Krylov basis, without forming the components.
+      :meth:`RegularizedPCA.score`) and with ``generalization_score`` the
+      held-out scores are computed in the coordinates of the Krylov basis,
+      without forming the components.
 
     Read more in the :doc:`user guide </guide>`.
 
@@ -84,9 +85,12 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         ``groups=pose_groups(n_poses)`` to ``fit``.
     scoring : str, callable, list, tuple, dict or None, default=None
         As in :class:`~sklearn.model_selection.GridSearchCV`; ``None`` is
-        :meth:`RegularizedPCA.score`. Other scorers are called on a fitted
+        :meth:`RegularizedPCA.score`, the held-out log-likelihood, which is
+        also the score to choose ``mu`` with few samples (see the user
+        guide). ``generalization_score`` is computed like it, from the
+        coordinates in the basis. Other scorers are called on a fitted
         :class:`RegularizedPCA` per candidate and fold, which forms its
-        components: slower than the default.
+        components: slower.
     refit : bool or str, default=True
         Refit the best candidate on all of ``X``. With several metrics, the
         name of the one that chooses.
