@@ -17,7 +17,7 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from . import _solvers
-from ._operators import one_blas_pool
+from ._operators import in_sized_pools
 from ._scoring import generalization_score
 from ._estimator import (
     RegularizedPCA,
@@ -246,6 +246,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         return ns, [float(mu) for mu in mus]
 
     @_fit_context(prefer_skip_nested_validation=True)
+    @in_sized_pools
     def fit(self, X, y=None, groups=None):
         """Evaluate the grid on every fold, choose, and refit.
 
@@ -447,11 +448,6 @@ class _Grid:
     """The solver of a grid: every fold and ``mu`` of one ``RegularizedPCACV`` fit."""
 
     def __init__(self, search, laplacian, X, n_max):
-        # Its stages run in the pools set_num_threads sizes, as a solve does.
-        with one_blas_pool("numpy"):
-            self._set_up(search, laplacian, X, n_max)
-
-    def _set_up(self, search, laplacian, X, n_max):
         self.search = search
         self.laplacian = laplacian
         self.rng = check_random_state(search.random_state)
@@ -493,11 +489,6 @@ class _Grid:
             self.laplacian, G, mu * scale, n, mu_zero=mu == 0,
             keep_constants=self.search.keep_constants, eig=self._eig, label=self.solver)
 
-    def scores(self, solution, prepared, X, train, test, mu, ns, scorer):
-        """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
-        with one_blas_pool("numpy"):
-            return self._scores(solution, prepared, X, train, test, mu, ns, scorer)
-
     def _coordinates(self, solution, mean, X, train, test):
         """``||A^(1/2)(x - mean)||^2`` of the held-out rows and their coordinates along
         the components, from the coordinates in the basis where it has them."""
@@ -518,7 +509,8 @@ class _Grid:
         Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
         return squared, Z
 
-    def _scores(self, solution, prepared, X, train, test, mu, ns, scorer):
+    def scores(self, solution, prepared, X, train, test, mu, ns, scorer):
+        """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
         X_train, X_test = X[train], X[test]
         mean = prepared[0]
         if scorer is None:

@@ -334,6 +334,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
     # --- fitting -----------------------------------------------------------------
     @_fit_context(prefer_skip_nested_validation=True)
+    @_operators.in_sized_pools
     def fit(self, X, y=None):
         """Fit the basis to the samples in ``X``.
 
@@ -353,6 +354,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         return self
 
     @_fit_context(prefer_skip_nested_validation=True)
+    @_operators.in_sized_pools
     def fit_transform(self, X, y=None):
         """Fit to ``X`` and return its coordinates in the basis.
 

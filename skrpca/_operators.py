@@ -38,6 +38,7 @@ __all__ = [
     "apply_pinv_into",
     "dense_pinv",
     "flip_signs",
+    "in_sized_pools",
     "one_blas_pool",
     "prefers_dense",
     "project_out",
@@ -348,6 +349,18 @@ def one_blas_pool(keep):
             if _POOL_STATE["depth"] == 0:
                 for lib, threads in _POOL_STATE["saved"]:
                     lib.set_num_threads(threads)
+
+
+def in_sized_pools(method):
+    """Run an estimator's ``method`` in :func:`one_blas_pool`: scipy's pool for
+    ``solver="arpack"`` (its iteration), numpy's otherwise."""
+
+    @functools.wraps(method)
+    def sized(self, *args, **kwargs):
+        with one_blas_pool("scipy" if getattr(self, "solver", None) == "arpack" else "numpy"):
+            return method(self, *args, **kwargs)
+
+    return sized
 
 
 # Entries within this fraction of a row's largest magnitude count as tied for it.
