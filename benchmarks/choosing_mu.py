@@ -143,6 +143,16 @@ def _search(X, laplacian, splits):
                             refit=False, random_state=0).fit(X).cv_results_
 
 
+def default_unless_beaten(scores, reference=DEFAULT):
+    """Index of the best mean score if it beats ``reference`` by more than the standard
+    error of their difference over the folds, else ``reference``."""
+    mean = scores.mean(axis=0)
+    best = int(np.argmax(mean))
+    difference = scores[:, best] - scores[:, reference]
+    error = difference.std(ddof=1) / np.sqrt(scores.shape[0])
+    return best if difference.mean() > error else reference
+
+
 def few_pose_table(data, size, count, seed=0, max_test=8):
     """Per rule, the ratios of the error at its pick to the default's and the best's.
 
@@ -192,6 +202,7 @@ def few_pose_table(data, size, count, seed=0, max_test=8):
             scores = np.array([cv_results[f"split{k}_test_{key}"] for k in folds])
             picks[f"CV, {name}, best"] = int(np.argmax(scores.mean(axis=0)))
             picks[f"CV, {name}, one-SE"] = one_se(scores)
+            picks[f"CV, {name}, default unless beaten"] = default_unless_beaten(scores)
         for rule, pick in picks.items():
             ratios.setdefault(rule, []).append(
                 (error[pick] / error[DEFAULT], error[pick] / error.min(), FEW_MUS[pick]))
@@ -205,16 +216,18 @@ FEW_POSE_CASES = [("TOSCA horse", load_tosca_horse, 2, 28),
                   ("Sumner horse", load_sumner_horse, 8, 10)]
 
 
-def few_poses(cases):
+def few_poses(cases, save=None):
     cases = [FEW_POSE_CASES[i] for i in cases]
     print("error of the other poses at each rule's mu, over sets of training poses")
-    print(f"{'data':<13} | {'poses':>5} | {'sets':>4} | {'rule':<34} | {'/ default':>9} | "
+    print(f"{'data':<13} | {'poses':>5} | {'sets':>4} | {'rule':<44} | {'/ default':>9} | "
           f"{'max':>6} | {'> 1%':>4} | {'/ best':>6} | {'max':>6} | mu picked (count)")
     for name, load, size, count in cases:
         n_sets, ratios = few_pose_table(load(), size, count)
+        if save:
+            np.savez(f"{save}-{name.split()[0]}-{size}.npz", **ratios)
         for rule, value in ratios.items():
             mus, counts = np.unique(value[:, 2], return_counts=True)
-            print(f"{name:<13} | {size:>5} | {n_sets:>4} | {rule:<34} | "
+            print(f"{name:<13} | {size:>5} | {n_sets:>4} | {rule:<44} | "
                   f"{value[:, 0].mean():9.4f} | {value[:, 0].max():6.4f} | "
                   f"{np.sum(value[:, 0] > 1.01):>4} | {value[:, 1].mean():6.4f} | "
                   f"{value[:, 1].max():6.4f} | "
@@ -227,9 +240,11 @@ def main():
                         help="compare the choice by cross-validation with the default")
     parser.add_argument("--cases", type=int, nargs="*", default=range(len(FEW_POSE_CASES)),
                         help="with --few-poses, which cases (0 to 4) to run")
+    parser.add_argument("--save", help="with --few-poses, save each case's ratios to "
+                                       "SAVE-<data>-<poses>.npz")
     args = parser.parse_args()
     if args.few_poses:
-        few_poses(args.cases)
+        few_poses(args.cases, args.save)
         return
     sets = {"TOSCA horse": lambda: pose_set(load_tosca_horse()),
             "Sumner horse": lambda: pose_set(load_sumner_horse()),
