@@ -262,14 +262,15 @@ _POOL_STATE = {"depth": 0, "saved": [], "threads": 1}
 def set_num_threads(n_threads):
     """Set how many threads skrpca's linear algebra runs on; return the previous setting.
 
-    During a fit, a search or a completion, skrpca sizes the thread pools
+    During a fit or a search (and the factorization), skrpca sizes the pools
     of the BLAS libraries numpy and scipy bundle, and of OpenMP, with
     `threadpoolctl <https://github.com/joblib/threadpoolctl>`_: one pool
     works at a time and the others are held at one thread, and the working
     pool gets ``n_threads``. The pools go back to their own sizes after each
     call, so code outside skrpca is not affected.
 
-    The default, 1, is the fastest measured on two cores, quiet or loaded:
+    The default, 1, is the fastest measured on two cores, alone or beside
+    busy processes:
     the products skrpca calls are small or bound by memory, and idle
     OpenBLAS threads spin, so that beside other busy processes a pool of
     several threads is much slower than one (see the user guide).
