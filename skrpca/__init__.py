@@ -21,7 +21,7 @@ from ._scoring import (
     generalization_score,
     specificity_score,
 )
-from ._operators import ConvergenceError
+from ._operators import ConvergenceError, set_num_threads
 from ._plotting import plot_mesh
 from ._shapes import (
     patch_around,
@@ -61,5 +61,6 @@ __all__ = [
     "specificity_score",
     "completion_score",
     "completion_mask",
+    "set_num_threads",
     "__version__",
 ]

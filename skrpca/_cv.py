@@ -20,6 +20,8 @@ from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from . import _solvers
+from ._operators import in_sized_pools
+from ._scoring import generalization_score
 from ._estimator import (
     RegularizedPCA,
     _Log,
@@ -58,8 +60,9 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     - each problem is solved once, for the largest ``n_components``: the
       leading components of a solution are the solution for fewer;
     - with the default ``scoring`` (the log-likelihood of
-      :meth:`RegularizedPCA.score`) the held-out scores are computed in the
-      coordinates of the Krylov basis, without forming the components.
+      :meth:`RegularizedPCA.score`) and with ``generalization_score`` the
+      held-out scores are computed in the coordinates of the Krylov basis,
+      without forming the components.
 
     Read more in the :doc:`user guide </guide>`.
 
@@ -88,14 +91,16 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         (``fit`` warns when the rows look like poses of the ``laplacian``'s
         surface).
     scoring : callable, dict or None, default=None
-        ``None`` is :meth:`RegularizedPCA.score`; otherwise a
-        ``callable(estimator, X)`` such as
+        ``None`` is :meth:`RegularizedPCA.score`, the held-out log-likelihood,
+        which is also the score to choose ``mu`` with few samples (see the
+        user guide); otherwise a ``callable(estimator, X)`` such as
         :func:`~skrpca.generalization_score`, or a dict of them, as in
-        :class:`~sklearn.model_selection.GridSearchCV`.
-        The scorers scikit-learn names by strings need targets ``y`` and are
-        refused. Scorers are called on a fitted :class:`RegularizedPCA` per
-        candidate and fold, which forms its components: slower than the
-        default.
+        :class:`~sklearn.model_selection.GridSearchCV`. The scorers
+        scikit-learn names by strings need targets ``y`` and are refused.
+        ``generalization_score`` is computed like the default, from the
+        coordinates in the basis; other scorers are called on a fitted
+        :class:`RegularizedPCA` per candidate and fold, which forms its
+        components: slower.
     refit : bool or str, default=True
         Refit the best candidate on all of ``X``. With several metrics, the
         name of the one that chooses.
@@ -254,6 +259,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         return ns, [float(mu) for mu in mus]
 
     @_fit_context(prefer_skip_nested_validation=True)
+    @in_sized_pools
     def fit(self, X, y=None, groups=None):
         """Evaluate the grid on every fold, choose, and refit.
 
@@ -511,27 +517,33 @@ class _Grid:
             self.laplacian, G, mu * scale, n, mu_zero=mu == 0,
             keep_constants=self.search.keep_constants, eig=self._eig, label=self.solver)
 
+    def _coordinates(self, solution, mean, X, train, test):
+        """``||A^(1/2)(x - mean)||^2`` of the held-out rows and their coordinates along
+        the components, from the coordinates in the basis where it has them."""
+        Y = ((X[test].astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
+        squared = np.einsum("ij,ij->j", Y, Y)
+        blocks = []
+        for part in solution[1]:
+            if isinstance(part, _solvers.InBasis):
+                # B^T Y from the basis' coordinates of every row of X: no product
+                # with B (the mean is that of the training rows).
+                coordinates = self.basis.row_coordinates()
+                BtY = coordinates[:, test]
+                if self.search.center:
+                    BtY = BtY - coordinates[:, train].mean(axis=1, keepdims=True)
+                blocks.append(part.project(BtY))
+            elif part.shape[1]:
+                blocks.append(part.T @ Y)
+        Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
+        return squared, Z
+
     def scores(self, solution, prepared, X, train, test, mu, ns, scorer):
         """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
         X_train, X_test = X[train], X[test]
         mean = prepared[0]
         if scorer is None:
-            # The mean log-likelihood, from the coordinates in the basis.
-            Y = ((X_test.astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
-            squared = np.einsum("ij,ij->j", Y, Y)
-            blocks = []
-            for part in solution[1]:
-                if isinstance(part, _solvers.InBasis):
-                    # B^T Y from the basis' coordinates of every row of X: no product
-                    # with B (the mean is that of the training rows).
-                    coordinates = self.basis.row_coordinates()
-                    BtY = coordinates[:, test]
-                    if self.search.center:
-                        BtY = BtY - coordinates[:, train].mean(axis=1, keepdims=True)
-                    blocks.append(part.project(BtY))
-                elif part.shape[1]:
-                    blocks.append(part.T @ Y)
-            Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
+            # The mean log-likelihood, from the coordinates along the components.
+            squared, Z = self._coordinates(solution, mean, X, train, test)
             values = np.maximum(solution[0], 0.0)
             _, _, total, scale = prepared
             scores = []
@@ -541,6 +553,14 @@ class _Grid:
                 scores.append(float(np.mean(_log_likelihood(
                     squared, Z[:, :n], variances, noise, self.laplacian))))
             return {"score": scores}
+        if scorer is generalization_score:
+            # The A-weighted residual of orthonormal components is what they leave
+            # of ||A^(1/2)(x - mean)||^2: no components formed.
+            squared, Z = self._coordinates(solution, mean, X, train, test)
+            captured = np.cumsum(Z**2, axis=1)
+            area = self.laplacian.mass.sum()
+            return {"score": [float(-np.mean(np.sqrt(
+                np.maximum(squared - captured[:, n - 1], 0.0) / area))) for n in ns]}
         values, Q, used = _dense_parts(solution)
         _, G, total, scale = prepared
         ratio = _variance_ratio(Q, G, total)

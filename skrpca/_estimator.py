@@ -64,8 +64,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         strongest data direction. On pose sets the error of new shapes is
         flat for ``mu <= 0.01`` and rises past ``0.1``, hence the default;
         noisy samples of smooth fields want more (the prior denoises them).
-        Choose it by cross-validation (:class:`RegularizedPCACV` with
-        ``scoring=generalization_score``); see the user guide.
+        Choose it by cross-validation: :class:`RegularizedPCACV` with its
+        default score, the poses as groups; see the user guide.
 
     laplacian : Laplacian or None, default=None
         The operator of the surface the rows of ``X`` live on, with
@@ -381,6 +381,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
 
     # --- fitting -----------------------------------------------------------------
     @_fit_context(prefer_skip_nested_validation=True)
+    @_operators.in_sized_pools
     def fit(self, X, y=None):
         """Fit the basis to the samples in ``X``.
 
@@ -402,6 +403,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         return self
 
     @_fit_context(prefer_skip_nested_validation=True)
+    @_operators.in_sized_pools
     def fit_transform(self, X, y=None):
         """Fit to ``X`` and return its coordinates in the basis.
 
