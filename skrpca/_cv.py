@@ -549,6 +549,15 @@ class _Grid:
             scores = []
             for n in ns:
                 noise = _noise_variance(self.laplacian, mu * scale, total, values[:n])
+                if noise == 0 and not np.any(values[:n] > 0):
+                    # A point mass (no variance, no prior) has no likelihood: the
+                    # fitted model's score raises, and GridSearchCV scores it NaN.
+                    warnings.warn(
+                        f"mu={mu}, n_components={n}: the training rows of a fold have no "
+                        "variance and mu=0 gives no prior, so the model has no likelihood; "
+                        "its score is NaN.", UserWarning, stacklevel=4)
+                    scores.append(np.nan)
+                    continue
                 variances, noise = _model_variances(values[:n], noise)
                 scores.append(float(np.mean(_log_likelihood(
                     squared, Z[:, :n], variances, noise, self.laplacian))))

@@ -330,17 +330,21 @@ def test_without_refit_the_error_says_so():
         RegularizedPCACV().transform(X)
 
 
-@pytest.mark.xfail(strict=True, reason="RegularizedPCA's score of a one-row fit at mu = 0 "
-                   "(zero variance, no remainder) is -inf: the variance floor of the "
-                   "estimator does not hold there yet")
-def test_one_row_training_folds_give_finite_scores():
+def test_one_row_training_folds_score_a_point_mass_nan_as_grid_search_cv():
+    # One centred row has no variance: at mu = 0 the model is a point mass, whose
+    # score raises (GridSearchCV then scores NaN); mu > 0 has the prior's density.
     X = np.random.default_rng(16).normal(size=(4, 30))
     cv = [(np.array([k]), np.delete(np.arange(4), k)) for k in range(4)]
-    fast = RegularizedPCACV((2,), (0.0, 0.1), cv=cv).fit(X)
-    slow = grid_search(None, (0.0, 0.1), (2,), cv, X)
-    np.testing.assert_allclose(fast.cv_results_["mean_test_score"],
-                               slow.cv_results_["mean_test_score"], rtol=1e-6)
-    assert np.isfinite(fast.cv_results_["mean_test_score"]).all()
+    with pytest.warns(UserWarning, match="has no likelihood"):
+        fast = RegularizedPCACV((2,), (0.0, 0.1), cv=cv).fit(X)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        slow = grid_search(None, (0.0, 0.1), (2,), cv, X)
+    for key in ("mean_test_score", "rank_test_score"):
+        np.testing.assert_allclose(fast.cv_results_[key], slow.cv_results_[key], rtol=1e-6)
+    assert np.isnan(fast.cv_results_["mean_test_score"][0])
+    assert np.isfinite(fast.cv_results_["mean_test_score"][1])
+    assert fast.best_params_ == {"mu": 0.1, "n_components": 2}
 
 
 def bent_sheets(n_poses, nx=13, ny=7, seed=0):
