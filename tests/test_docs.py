@@ -47,12 +47,13 @@ def test_guide_snippets_run_as_scripts(tmp_path, monkeypatch):
     pose to complete) comes from a small synthetic pose set, so that the grids
     run in seconds.
     """
-    monkeypatch.chdir(tmp_path)  # the joblib snippet writes a file
+    monkeypatch.chdir(tmp_path)  # the joblib snippet writes a file, the bank's reads one
     V, F = make_icosphere(2, bumps=0.1, random_state=0)  # 162 vertices
     rng = np.random.default_rng(0)
     vertices = np.stack([V * (1 + 0.2 * rng.normal(size=3)) + 0.05 * np.sin(3 * V[:, [1]])
                          for _ in range(8)])
     X = poses_to_samples(vertices)
+    np.save(tmp_path / "bank.npy", X.astype(np.float32))  # the shape bank's file
     namespace = {"__name__": "__main__", "np": np, "laplacian": cotangent_laplacian((V, F)),
                  "X": X, "X_train": X[:6], "pose": vertices[7], "vertex": 0}
     ran = 0
