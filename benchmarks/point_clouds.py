@@ -289,7 +289,7 @@ def spectrum_table():
     except ImportError:
         robust_laplacian = None
     header = ["cloud", "points", "knn_laplacian %", "mass / area", "robust_laplacian %",
-              "mass / area", "ratio", "goal (<= 0.5x)", "knn s", "robust s"]
+              "mass / area", "ratio", "<= 0.5x", "knn s", "robust s"]
     rows = []
     for name, P, mesh in spectrum_clouds():
         reference = spectrum(mesh.stiffness, mesh.mass)
