@@ -757,8 +757,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         instead, ``P diag(v) P^T + noise (A^-1 - P P^T)``: outside the
         ``n_components_`` components a function is white noise, so nothing
         ties a missing value to its neighbours. A model that holds no
-        training data (the ``best_estimator_`` of :class:`RegularizedPCACV`)
-        uses it, with a warning.
+        training data factor (one not fitted by ``fit``) uses it, with a
+        warning.
 
         Parameters
         ----------
@@ -917,12 +917,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             if not live.any():
                 continue
             residuals = X64[np.ix_(rows, observed)] - self.mean_[observed]
+            pieces = np.flatnonzero(np.bincount(labels[observed], minlength=labels.max() + 1))
             if (noise == 0 and not return_std and not n_draws
                     and np.count_nonzero(observed) <= _gaussian.GREEN_MAX_OBSERVED):
                 # Few observed vertices: extend from them with the operator's own
                 # factorization of W, instead of factoring the missing block.
-                pieces = np.flatnonzero(np.bincount(labels[observed],
-                                                    minlength=labels.max() + 1))
                 posterior = _gaussian.condition(
                     stiffness, U, t, observed, residuals, pinned=laplacian._factor(),
                     indicators=laplacian.constant_functions()[:, pieces])
@@ -936,8 +935,6 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                     sub_stiffness, sub_U = stiffness, U
                 else:
                     sub_stiffness, sub_U = stiffness[index][:, index], U[index]
-                pieces = np.flatnonzero(np.bincount(labels[observed],
-                                                    minlength=labels.max() + 1))
                 posterior = _gaussian.condition(
                     sub_stiffness, sub_U, t, observed[index], residuals,
                     noise=np.full(residuals.shape[1], noise) if noise > 0 else None,
@@ -1045,14 +1042,14 @@ def _check_laplacian(laplacian, n_features):
 _ROUNDING = 64 * np.finfo(float).eps
 
 
-def _power_of_two(X):
-    """The ``k`` that brings ``2**k * max |X|`` into ``[0.5, 1)`` (0 for a zero ``X``).
+def _power_of_two(largest):
+    """The ``k`` that brings ``2**k * largest`` (``max |X|``) into ``[0.5, 1)`` (0 for
+    0).
 
     Multiplying by a power of two is exact, so a fit in these units gives the
     same basis bit for bit, and products of entries neither underflow nor
     overflow.
     """
-    largest = max(float(X.max()), -float(X.min())) if X.size else 0.0
     return -int(np.frexp(largest)[1]) if largest > 0 else 0
 
 
@@ -1068,7 +1065,8 @@ def _prepare_scaled(X, laplacian, center):
     the range of float64 numbers.
     """
     n_samples, n_features = X.shape
-    k = _power_of_two(X)
+    largest = max(float(X.max()), -float(X.min())) if X.size else 0.0
+    k = _power_of_two(largest)
     # Scaled before anything is summed or subtracted; exact, so the mean is X's to the bit.
     scaled = np.ldexp(X.astype(np.float64, copy=False), k)
     mean = scaled.mean(axis=0) if center else np.zeros(n_features)
@@ -1082,8 +1080,7 @@ def _prepare_scaled(X, laplacian, center):
     total_variance = float(data_values.sum())
     if center and sigma_1 > 0:
         # Rows equal to the mean leave at most an ulp or two of max |X| an entry.
-        largest = np.ldexp(max(float(X.max()), -float(X.min())), k)
-        rounding = (_ROUNDING * largest) ** 2 * float(laplacian.mass.sum()) * (
+        rounding = (_ROUNDING * np.ldexp(largest, k)) ** 2 * float(laplacian.mass.sum()) * (
             n_samples / max(n_samples - 1, 1))
         if sigma_1 <= rounding:
             G[...] = 0.0
@@ -1097,12 +1094,7 @@ def _prepare_scaled(X, laplacian, center):
                 "range of float64 numbers, so explained_variance_ and the model cannot "
                 "hold it; multiply X by a constant (the basis does not depend on it)."
             )
-    lambda_1 = laplacian._lambda_1()
-    if lambda_1 is None:
-        scale = 0.0
-    else:
-        scale = (sigma_1 if sigma_1 > 0 else 1.0) * lambda_1
-    return np.ldexp(mean, -k), G, total_variance, float(scale), k
+    return np.ldexp(mean, -k), G, total_variance, _prior_scale(sigma_1, laplacian), k
 
 
 def _prepare(X, laplacian, center):
@@ -1126,8 +1118,9 @@ def _in_units(values, total_variance, scale, k):
 
 
 def _prior_scale(sigma_1, laplacian):
-    """``sigma_1 * lambda_1`` of a data term whose ``G G^T`` has largest eigenvalue
-    ``sigma_1``, by the rule of :func:`_prepare`."""
+    """``prior_scale_``: ``sigma_1 * lambda_1`` of a data term whose ``G G^T`` has
+    largest eigenvalue ``sigma_1``; ``lambda_1`` alone where there is no variance,
+    and 0 for a Laplacian with no ``lambda_1`` (no edges)."""
     lambda_1 = laplacian._lambda_1()
     if lambda_1 is None:
         return 0.0
