@@ -302,7 +302,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             if not test.size:
                 continue  # its scores stay NaN
             prepared = _prepare(X[train], laplacian, self.center)
-            for i, mu in enumerate(mus):
+            # The largest mu first: its problem needs the most of the shared basis,
+            # which then serves the others at one size.
+            for i in sorted(range(len(mus)), key=lambda i: -mus[i]):
+                mu = mus[i]
                 tic = time.perf_counter()
                 solution = grid.solve(prepared, train, mu, n_max)
                 elapsed = time.perf_counter() - tic

@@ -9,6 +9,7 @@ from ._blocks import (
     _DROP_RTOL,
     LANCZOS_BLOCK,
     _allowed_residuals,
+    _cholesky_qr,
     _complement_top,
     _orthogonalize,
     _passes_last,
@@ -90,7 +91,9 @@ class KrylovBasis:
         # np.zeros, not np.empty: its pages come zeroed from the system, four times
         # faster to touch first here.
         self.B = np.zeros((n_vertices, self.capacity), order="F")
-        self.LB = np.zeros((n_vertices, self.capacity), order="F")
+        # L^+ of each block, as the solves return it (C order): only ever used a block
+        # at a time, and a copy into the column-major B's shape was a transposition.
+        self.LB = []
         self.HL = np.zeros((0, 0))
         self.blocks = []  # (start, stop) of each block
         self.block_errors = []  # ||E_i||_F of each block but the last
@@ -101,7 +104,7 @@ class KrylovBasis:
             laplacian._factor()
         with one_blas_pool("numpy"):
             # A copy: the orthogonalization works in place.
-            self._append(project_out(self.null, np.array(start, dtype=np.float64)))
+            self._append(project_out(self.null, np.array(start, dtype=np.float64, order="F")))
         self.rows = rows
         if rows is not None:
             self._row_coordinates = self.B[:, :self.size].T @ rows
@@ -133,8 +136,7 @@ class KrylovBasis:
             # Rounding would otherwise carry the constants into the basis, where the
             # solves (which take it to be orthogonal to them) magnify them.
             remove_span(self.null, W, scratch)
-        Q, R, _ = scipy.linalg.qr(W, mode="economic", pivoting=True)
-        Q = Q[:, np.abs(np.diag(R)) > _DROP_RTOL * scale]
+        Q = _orthonormal_columns(W, scale, scratch)
         width = Q.shape[1]
         if width == 0 or p + width > self.capacity:
             self.exhausted = True
@@ -144,11 +146,12 @@ class KrylovBasis:
         # B^T L^+ Q = (L^+ B)^T Q couples only with the last block, in exact
         # arithmetic; what it leaves elsewhere enters the last block's E below.
         cross = np.zeros((p, width))
-        cross[last[0]:last[1]] = self.LB[:, last[0]:last[1]].T @ Q
+        if self.LB:
+            cross[last[0]:last[1]] = self.LB[-1].T @ Q
         corner = Q.T @ LQ
         self.HL = np.block([[self.HL, cross], [cross.T, 0.5 * (corner + corner.T)]])
         self.B[:, p:p + width] = Q
-        self.LB[:, p:p + width] = LQ
+        self.LB.append(LQ)
         if self.blocks:
             # The last block's column of H_L is complete: its E, exactly.
             E = self._recurrence_error(len(self.blocks) - 1, p + width)
@@ -162,15 +165,19 @@ class KrylovBasis:
             for _ in range(steps):
                 if self.exhausted:
                     return
-                start, stop = self.blocks[-1]
-                self._append(self.LB[:, start:stop].copy())
+                # Column-major, as B: BLAS's products into it are faster (25 ms against
+                # 46 ms for B[:, :588] C at 19k vertices, 28 columns).
+                self._append(np.array(self.LB[-1], order="F"))
 
     def _recurrence_error(self, k, stop):
         """``E`` on block ``k``: ``L^+ B_k`` less its coefficients in ``H_L`` on the
         blocks from ``k - 1`` to column ``stop`` (where the recurrence puts them)."""
         start, end = self.blocks[k]
         lo = self.blocks[k - 1][0] if k > 0 else start
-        return self.LB[:, start:end] - self.B[:, lo:stop] @ self.HL[lo:stop, start:end]
+        # Into a column-major array, like B: twice as fast a product.
+        E = np.empty(self.LB[k].shape, order="F")
+        np.matmul(self.B[:, lo:stop], self.HL[lo:stop, start:end], out=E)
+        return np.subtract(self.LB[k], E, out=E)
 
     def _last_block_error(self):
         """``R`` of the QR of ``E`` on the last block: ``||E c|| = ||R c||`` there."""
@@ -219,11 +226,16 @@ class KrylovBasis:
         Z = None
         if forced is not None:
             F = project_out(self.null, forced)
-            Fc = B.T @ F
-            if np.linalg.norm(F - B @ Fc) > _INSIDE_RTOL * max(1.0, np.linalg.norm(F)):
-                return None
-            U, singular, _ = np.linalg.svd(Fc, full_matrices=False)
-            U = U[:, singular > 1e-10 * max(1.0, singular.max(initial=0.0))]
+            size = np.linalg.norm(F)
+            # Forced columns inside the constants (which the basis lies beside) leave
+            # rounding here: no product with B, whose columns it could not pass.
+            U = np.zeros((p, 0))
+            if size > _INSIDE_RTOL:
+                Fc = B.T @ F
+                if np.linalg.norm(F - B @ Fc) > _INSIDE_RTOL * max(1.0, size):
+                    return None
+                U, singular, _ = np.linalg.svd(Fc, full_matrices=False)
+                U = U[:, singular > 1e-10 * max(1.0, singular.max(initial=0.0))]
             if U.shape[1]:
                 Z = scipy.linalg.qr(U, mode="full")[0][:, U.shape[1]:]
                 H = Z.T @ H @ Z
@@ -292,6 +304,24 @@ class KrylovBasis:
             if self.exhausted:
                 return None
             self.extend(step)
+
+
+def _orthonormal_columns(W, scale, scratch):
+    """An orthonormal basis of the columns of ``W`` (column-major) less those a
+    pivoted QR finds below ``_DROP_RTOL * scale``.
+
+    Cholesky QR twice where the block's smallest singular value is above that
+    (every diagonal entry of a triangular ``R`` is at least it, so the pivoted QR
+    would keep every column): two products, where Householder QR works column by
+    column. The pivoted QR otherwise.
+    """
+    out = np.empty(W.shape, order="F")
+    R = _cholesky_qr(W, out, scratch)
+    if R is not None and np.linalg.svd(R, compute_uv=False)[-1] > _DROP_RTOL * scale:
+        return out
+    Q, R, _ = scipy.linalg.qr(W, mode="economic", pivoting=True)
+    # The pivoted diagonal does not grow: the kept columns lead (a view, column-major).
+    return Q[:, :np.count_nonzero(np.abs(np.diag(R)) > _DROP_RTOL * scale)]
 
 
 class RowSelection:
