@@ -30,12 +30,16 @@ def _passes_last(quotient, theta):
     return quotient > theta[-1] + _allowed_residuals(theta, 1e-10)[-1]
 
 
-def _complement_top(laplacian, G, t, forced, deflate, block, rng):
+def _complement_top(laplacian, G, t, forced, deflate, block, rng, *, coupled=0):
     """The largest Rayleigh quotient of ``M`` found on the complement of the
     orthonormal columns ``deflate`` (and of ``forced``) by ``_PROBE_STEPS``
     steps of block Lanczos (``block`` columns, at least 4) from a random
     block: a lower bound of the largest eigenvalue of ``M`` there, and near it
     where that eigenvalue stands apart; 0 if the complement is empty.
+
+    ``coupled`` trailing columns of ``deflate`` are where ``M`` maps the
+    complement into its span, up to rounding (the last block of a Krylov
+    basis of ``M``): removed first, they leave one pass over the rest.
     """
     n_vertices = deflate.shape[0]
     n_forced = 0 if forced is None else forced.shape[1]
@@ -58,7 +62,8 @@ def _complement_top(laplacian, G, t, forced, deflate, block, rng):
             # The last block's remainder is not used, and its coefficients on V, which
             # is orthogonal to deflate, are the same without the projection.
             if stop < V.shape[1]:
-                _orthogonalize(W, deflate, deflate.shape[1], deflate.shape[1], scratch)
+                _orthogonalize(W, deflate, deflate.shape[1] - coupled, deflate.shape[1],
+                               scratch)
             coefficients = _orthogonalize(W, V, previous, stop, scratch)
             T[:stop, start:stop] = coefficients
             scale = max(scale, np.abs(coefficients).max())

@@ -98,6 +98,7 @@ class KrylovBasis:
         self.blocks = []  # (start, stop) of each block
         self.block_errors = []  # ||E_i||_F of each block but the last
         self.exhausted = False
+        self.last_shortfall = np.inf
         self._last_error = None
         self._complement = None  # (basis size, what misses_pair found beside it)
         if laplacian._lambda_1() is not None:
@@ -210,6 +211,7 @@ class KrylovBasis:
             The Ritz vectors are ``B[:, :size] @ coefficients``.
         """
         tol = 1e-10 if tol == 0 else tol
+        self.last_shortfall = np.inf  # the largest bound / what it may be, once known
         p = self.size
         B = self.B[:, :p]
         H = t * self.HL
@@ -256,10 +258,11 @@ class KrylovBasis:
         if outside:
             bound += outside * np.linalg.norm(C.T @ coefficients, axis=0)
         allowed = _allowed_residuals(theta, tol)
+        self.last_shortfall = float(np.max(bound / allowed))
         if self.verbose >= 2:
             print(f"[Krylov] {p} vectors, {n_components} pairs: largest residual bound "
-                  f"{np.max(bound / allowed):.2g} x the tolerance", flush=True)
-        if np.all(bound <= allowed):
+                  f"{self.last_shortfall:.2g} x the tolerance", flush=True)
+        if self.last_shortfall <= 1.0:
             return theta, coefficients
         return None
 
@@ -276,9 +279,10 @@ class KrylovBasis:
         if t <= 0:
             return False
         if self._complement is None or self._complement[0] != self.size:
+            start, stop = self.blocks[-1]
             top = _complement_top(self.laplacian, None, 1.0, self.null,
                                   self.B[:, :self.size], LANCZOS_BLOCK,
-                                  np.random.default_rng(self.size))
+                                  np.random.default_rng(self.size), coupled=stop - start)
             self._complement = (self.size, top)
         return _passes_last(t * self._complement[1], theta)
 
@@ -291,6 +295,7 @@ class KrylovBasis:
         width = max(self.blocks[-1][1] - self.blocks[-1][0], 1)
         self.extend(max(0, int(np.ceil((3 * n_components - self.size) / width))))
         step = max(1, int(np.ceil(n_components / width / 3)))
+        tried = []  # (size, how far the residual bounds were from the tolerance)
         while True:
             # One BLAS pool: scipy's eigh on one thread beats both pools contending.
             with one_blas_pool("numpy"):
@@ -303,7 +308,21 @@ class KrylovBasis:
                 return values, (vectors.dense() if dense else vectors)
             if self.exhausted:
                 return None
-            self.extend(step)
+            tried.append((self.size, self.last_shortfall))
+            self.extend(max(step, _blocks_to_converge(tried, width)))
+
+
+def _blocks_to_converge(tried, width):
+    """Half the blocks that would bring the last shortfall to 1 at the rate of the last
+    two tries (0 before two): the bounds fall faster than geometrically as a Krylov
+    space grows, so half of it does not overshoot, and it saves the tries between."""
+    if len(tried) < 2:
+        return 0
+    (size_0, shortfall_0), (size_1, shortfall_1) = tried[-2:]
+    if not 1.0 < shortfall_1 < shortfall_0:
+        return 0
+    rate = np.log(shortfall_0 / shortfall_1) / (size_1 - size_0)  # per vector
+    return int(np.ceil(0.5 * np.log(shortfall_1) / rate / width))
 
 
 def _orthonormal_columns(W, scale, scratch):
