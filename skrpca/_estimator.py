@@ -442,6 +442,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             # units below.
             mean, G, total_variance, scale, k = _prepare_scaled(X, laplacian, self.center)
             left_out, passes = 0.0, 1
+            orthogonal = n_samples > n_features  # G is then a factor of G G^T
         else:
             with log.stage(lambda: f"data term ({term.method}, {term.passes} passes)"):
                 term = _data.reduce_rows(_data.RowBlocks(X), laplacian.mass, self.center,
@@ -449,6 +450,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             mean, G, total_variance = term.mean, term.G, term.total_variance
             scale = _prior_scale(term.values[0] if term.values.size else 0.0, laplacian)
             left_out, passes, k = term.left_out, term.passes, 0
+            orthogonal = True
         t = self.mu * scale
         eig = _single_fit_eig(laplacian, G, self.tol, rng, self.keep_constants,
                               verbose=self.verbose)
@@ -458,7 +460,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             return _solvers.solve_problem(
                 laplacian, G, t, n, mu_zero=self.mu == 0,
                 keep_constants=self.keep_constants, eig=lambda *a: eig(solver, *a),
-                label=solver)
+                label=solver, orthogonal=orthogonal)
 
         with log.stage(lambda: f"eigen solve, {n_wanted} components ({used})"):
             values, Q, used = _dense_parts(solve(n_wanted))
@@ -1075,7 +1077,13 @@ def _prepare_scaled(X, laplacian, center):
     # Column-major (a transposed view where X is row-major): the solvers' products
     # G^T V read it in the order BLAS wants, 2.5 times as fast at 655k vertices.
     G = np.asfortranarray(scaled.T)
-    data_values = _gram_eigenvalues(G)
+    if G.shape[1] > G.shape[0]:
+        # More rows than columns: a fit uses G only through G G^T, whose factor from
+        # its eigendecomposition has at most n_features columns (where the thin SVD of
+        # 20,000 rows of 2,562 took six times as long as this at mu = 0).
+        data_values, G = _gram_factor(G)
+    else:
+        data_values = _gram_eigenvalues(G)
     sigma_1 = float(data_values[0]) if data_values.size else 0.0
     total_variance = float(data_values.sum())
     if center and sigma_1 > 0:
@@ -1288,6 +1296,16 @@ def _reconstruction_residual(estimator, X):
     components = estimator.components_
     coordinates = (Xc * estimator.laplacian_.mass) @ components.T
     return Xc - coordinates @ components
+
+
+def _gram_factor(G):
+    """``(values, F)``: the eigenvalues of ``G G^T`` (descending, clipped at 0) and a
+    factor ``F`` with ``F F^T = G G^T`` of its numerically nonzero part, orthogonal
+    columns (column-major), for ``G`` with more columns than rows."""
+    values, vectors = np.linalg.eigh(G @ G.T)
+    values = np.clip(values[::-1], 0.0, None)
+    kept, factor = _data._factor(values, vectors[:, ::-1], G.shape[1], G.shape[0])
+    return values, np.asfortranarray(factor)
 
 
 def _gram_eigenvalues(G):

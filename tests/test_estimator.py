@@ -97,6 +97,34 @@ def test_matches_dense_reference(mesh_problem, center, keep_constants, mu, solve
             (mass * q) @ C @ (mass * q), rel=1e-10, abs=1e-14)
 
 
+@pytest.mark.parametrize("mu", [0.0, 0.01, 1.0])
+@pytest.mark.parametrize("solver", ["dense", "lanczos"])
+def test_more_rows_than_vertices_matches_dense_reference(mesh_problem, mu, solver):
+    # Past n_features rows the fit works on a factor of G G^T from its eigendecomposition:
+    # the same model as the dense definition, and at mu = 0 the A-weighted PCA.
+    laplacian, X = mesh_problem
+    n_vertices = laplacian.n_vertices
+    rng = np.random.default_rng(7)
+    X_tall = rng.normal(size=(n_vertices + 40, len(X))) @ X
+    X_tall += 1e-3 * rng.normal(size=X_tall.shape)
+    n_components = 20
+    model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, keep_constants=False,
+                           solver=solver, random_state=0).fit(X_tall)
+    sigma, P_ref, s, _ = reference(laplacian, X_tall, mu, n_components, center=True,
+                                   keep_constants=False)
+    mass = laplacian.mass
+    P = model.components_.T
+    assert model.prior_scale_ == pytest.approx(s, rel=1e-10)
+    np.testing.assert_allclose(P.T @ (mass[:, None] * P), np.eye(n_components), atol=1e-10)
+    np.testing.assert_allclose(model.explained_variance_, sigma, rtol=1e-8)
+    overlap = P_ref.T @ (mass[:, None] * P)
+    assert np.linalg.svd(overlap, compute_uv=False).min() > 1 - 1e-7
+    if mu == 0:
+        weighted = PCA(n_components).fit(X_tall * np.sqrt(mass))
+        np.testing.assert_allclose(model.explained_variance_, weighted.explained_variance_,
+                                   rtol=1e-8)
+
+
 def test_several_components_keep_one_constant_each(two_spheres):
     V, F = two_spheres
     laplacian = igl_laplacian(V, F)

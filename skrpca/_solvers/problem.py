@@ -25,13 +25,16 @@ def _orthonormal_columns(matrix, rtol=1e-10):
     return U[:, singular > rtol * max(1.0, singular[0])]
 
 
-def solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, label):
+def solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, label,
+                  orthogonal=False):
     """The leading ``n_wanted`` components of a fit, in the symmetric frame.
 
     Places the forced functions first (the constants for ``keep_constants``;
     at ``mu = 0`` the data span) and asks ``eig(G, t, n, forced)`` for the
     rest: a callable returning ``(values, vectors, label)``, the vectors an
-    array or an :class:`InBasis`.
+    array or an :class:`InBasis`. ``orthogonal`` says that the columns of
+    ``G`` are orthogonal and in descending norm (a factor from an
+    eigendecomposition of ``G G^T``): at ``mu = 0`` they are their own SVD.
 
     Returns
     -------
@@ -46,10 +49,12 @@ def solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, la
     # The pools sized for the whole problem; ARPACK's iteration runs in scipy's.
     with one_blas_pool("scipy" if label == "arpack" else "numpy"):
         return _solve_problem(laplacian, G, t, n_wanted, mu_zero=mu_zero,
-                              keep_constants=keep_constants, eig=eig, label=label)
+                              keep_constants=keep_constants, eig=eig, label=label,
+                              orthogonal=orthogonal)
 
 
-def _solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, label):
+def _solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, label,
+                   orthogonal=False):
     null = laplacian._null_basis()
     n_vertices = laplacian.n_vertices
     if not mu_zero:
@@ -69,7 +74,12 @@ def _solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, l
         return np.concatenate([kept_values, values]), [kept, vectors], used
 
     # mu = 0: A-weighted PCA from the thin SVD of G, then the mu -> 0+ limit.
-    U, singular, _ = np.linalg.svd(G, full_matrices=False)
+    if orthogonal:
+        # A factor of orthogonal columns in descending norm: its own thin SVD.
+        singular = np.linalg.norm(G, axis=0)
+        U = G / np.where(singular > 0, singular, 1.0)
+    else:
+        U, singular, _ = np.linalg.svd(G, full_matrices=False)
     rank = int(np.sum(singular > singular[0] * max(G.shape) * np.finfo(float).eps)) if (
         singular.size and singular[0] > 0) else 0
     n_data = min(rank, n_wanted)
