@@ -36,6 +36,10 @@ __all__ = [
 # Rows of an in-memory array or a memory map read at a time: this many bytes in float64.
 ROW_BLOCK_BYTES = 1 << 25
 
+# Methods that go row by row read an in-memory array past this size by blocks of rows,
+# as they read a memory map: a float32 array is then never copied to float64 whole.
+IN_MEMORY_BLOCKS_BYTES = 4 * ROW_BLOCK_BYTES
+
 # The Gram of the columns is formed only up to this many bytes.
 GRAM_MAX_BYTES = KRYLOV_MAX_BYTES // 2
 
@@ -297,22 +301,28 @@ def _call(estimator, name, block, arguments, keywords):
     return getattr(estimator, name)(block, *arguments, **keywords)
 
 
-def by_row_blocks(method):
+def by_row_blocks(method=None, *, in_memory=True):
     """Apply an estimator's method ``method(self, X, ...)`` to ``X`` by blocks of rows
-    when ``X`` is a Dask array or a memory map.
+    when ``X`` is a Dask array or a memory map, or (with ``in_memory``) an
+    in-memory array of more than ``IN_MEMORY_BLOCKS_BYTES``.
 
     A Dask array gives Dask arrays, lazy, one block per block of rows of
-    ``X`` (chunks along the columns are merged first); a memory map gives
-    ndarrays, computed one block of rows at a time. Anything else goes to
-    ``method`` as it is.
+    ``X`` (chunks along the columns are merged first); a memory map or a
+    large array gives ndarrays, computed one block of rows at a time. Anything
+    else goes to ``method`` as it is. Used as ``@by_row_blocks`` or
+    ``@by_row_blocks(in_memory=False)``.
     """
+    if method is None:
+        return functools.partial(by_row_blocks, in_memory=in_memory)
     name = method.__name__
 
     @functools.wraps(method)
     def wrapper(self, X, *arguments, **keywords):
         if is_dask(X) and X.ndim == 2:
             return _lazy_rows(self, name, X, arguments, keywords)
-        if isinstance(X, np.memmap) and X.ndim == 2 and X.shape[0] > 0:
+        if (isinstance(X, np.ndarray) and X.ndim == 2 and X.shape[0] > 0
+                and (isinstance(X, np.memmap)
+                     or (in_memory and X.nbytes > IN_MEMORY_BLOCKS_BYTES))):
             blocks = RowBlocks(X)
             parts = [method(self, np.asarray(X[rows]), *arguments, **keywords)
                      for rows in blocks._slices()]

@@ -727,7 +727,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         rest = E / sqrt_mass - ((E * sqrt_mass) @ P) @ P.T
         return self.mean_ + Z @ P.T + np.sqrt(noise) * rest
 
-    @_data.by_row_blocks
+    # In memory, the rows that share a missing pattern share one factorization.
+    @_data.by_row_blocks(in_memory=False)
     def complete(self, X, *, return_std=False, covariance="exact", noise_variance=0.0):
         """Posterior mean of every entry of ``X`` given its observed entries.
 

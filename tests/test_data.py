@@ -168,6 +168,25 @@ def test_memory_map_float32_is_read_by_blocks(tmp_path, monkeypatch):
     np.testing.assert_allclose(Z, model.transform(X), rtol=1e-5, atol=1e-4)
 
 
+def test_large_in_memory_arrays_are_read_by_blocks(monkeypatch):
+    X = low_rank(4000, 300, rank=12).astype(np.float32)
+    model = RegularizedPCA(10, mu=0.01, random_state=0).fit(X)
+    whole = (model.transform(X), model.score_samples(X))
+    monkeypatch.setattr(_data, "ROW_BLOCK_BYTES", 1 << 18)  # blocks of 256 KiB
+    monkeypatch.setattr(_data, "IN_MEMORY_BLOCKS_BYTES", 1 << 20)  # past 1 MiB
+    tracemalloc.start()
+    Z = model.transform(X)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    # X is 4.8 MB: a float64 copy of it alone would take 9.6 MB.
+    assert peak < X.nbytes
+    assert Z.dtype == np.float32
+    np.testing.assert_allclose(Z, whole[0], rtol=1e-6, atol=1e-6 * np.abs(whole[0]).max())
+    np.testing.assert_allclose(model.score_samples(X), whole[1], rtol=1e-10)
+    np.testing.assert_allclose(model.inverse_transform(Z), model.inverse_transform(whole[0]),
+                               rtol=1e-6, atol=1e-6)
+
+
 def test_in_memory_rows_past_the_rule_are_reduced(monkeypatch):
     X = low_rank(1500, 300)
     reference = RegularizedPCA(6, mu=0.02, random_state=0).fit(X)
