@@ -219,12 +219,12 @@ class KrylovBasis:
         outside = 0.0
         if isinstance(G, RowSelection):
             C, outside = G.coordinates(self)
-            H = H + C @ C.T
+            H += C @ C.T
         elif G is not None:
             G = project_out(self.null, G)
             C = B.T @ G
             outside = float(np.linalg.norm(G - B @ C))
-            H = H + C @ C.T
+            H += C @ C.T
         Z = None
         if forced is not None:
             F = project_out(self.null, forced)
@@ -245,7 +245,8 @@ class KrylovBasis:
         if m < n_components + 1:
             return None
         # Only the leading pairs: the MRRR driver computes no other vectors.
-        theta, Y = scipy.linalg.eigh(0.5 * (H + H.T), subset_by_index=[m - n_components, m - 1],
+        # H is symmetric up to rounding (H_L is built so); eigh reads its lower half.
+        theta, Y = scipy.linalg.eigh(H, subset_by_index=[m - n_components, m - 1],
                                      driver="evr", check_finite=False)
         theta, Y = theta[::-1], Y[:, ::-1]
         coefficients = Y if Z is None else Z @ Y
