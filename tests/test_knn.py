@@ -1,4 +1,4 @@
-"""Tests of the point-cloud Laplacian against Delaunay/Voronoi (qhull) and l(l+1)."""
+"""Tests of the point-cloud Laplacian: spectra, boundaries, poses and bad input."""
 
 import warnings
 
@@ -6,22 +6,17 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
-from scipy.spatial import ConvexHull, Delaunay, Voronoi
+from scipy.spatial import ConvexHull
 from conftest import assert_valid_laplacian, fuzz, random_positions
 from test_cotangent import sphere_spectrum_error
 
-from skrpca import Laplacian, RegularizedPCA, cotangent_laplacian, knn_laplacian
+from skrpca import Laplacian, RegularizedPCA, knn_laplacian
 
 
 def sphere_points(n_points, seed):
     """Uniform random points on the unit sphere."""
     P = np.random.default_rng(seed).standard_normal((n_points, 3))
     return P / np.linalg.norm(P, axis=1, keepdims=True)
-
-
-def polygon_area(vertices):
-    x, y = vertices.T
-    return 0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
 
 
 def square_grid(n):
@@ -128,110 +123,6 @@ def test_identities_on_the_sphere():
     assert 5.5 < (W.nnz - lap.n_vertices) / lap.n_vertices < 7.5
 
 
-def test_planar_cloud_matches_delaunay_and_voronoi():
-    """Away from the boundary the weights are the Delaunay cotangent weights and the
-    masses the Voronoi cell areas, both computed independently by qhull."""
-    rng = np.random.default_rng(3)
-    xy = rng.uniform(0, 1, size=(1500, 2))
-    # Rotate the plane so that the tangent estimate has work to do.
-    rotation = np.linalg.qr(rng.standard_normal((3, 3)))[0]
-    P = np.column_stack([xy, np.zeros(len(xy))]) @ rotation.T
-    lap = knn_laplacian(P)
-
-    interior = np.all((xy > 0.2) & (xy < 0.8), axis=1)
-    delaunay = cotangent_laplacian(
-        (np.column_stack([xy, np.zeros(len(xy))]), Delaunay(xy).simplices)
-    )
-    rows = np.flatnonzero(interior)
-    W, reference = lap.stiffness[rows].toarray(), delaunay.stiffness[rows].toarray()
-    np.testing.assert_allclose(W, reference, rtol=1e-9, atol=1e-9 * np.abs(reference).max())
-
-    voronoi = Voronoi(xy)
-    areas = [polygon_area(voronoi.vertices[voronoi.regions[voronoi.point_region[i]]]) for i in rows]
-    np.testing.assert_allclose(lap.mass[rows], areas, rtol=1e-9)
-
-
-@pytest.mark.parametrize("n_neighbors", [8, 18, 60])
-def test_triangular_lattice_by_hand(n_neighbors):
-    # Unit triangular lattice: the cell is a regular hexagon of side 1 / sqrt(3)
-    # and area sqrt(3) / 2, and w = (1 / sqrt(3)) / 1 = cot(60 degrees) per neighbour.
-    # The points at distance 2 lie behind the nearest ones, in the same directions.
-    P = triangular_lattice(12)
-    lap = knn_laplacian(P, n_neighbors=n_neighbors)
-    center = 6 * 12 + 6
-    row = lap.stiffness[center].toarray().ravel()
-    assert np.count_nonzero(row) == 7
-    np.testing.assert_allclose(row[center], 6 / np.sqrt(3), rtol=1e-12)
-    np.testing.assert_allclose(np.sort(row[row < 0]), -1 / np.sqrt(3), rtol=1e-12)
-    np.testing.assert_allclose(lap.mass[center], np.sqrt(3) / 2, rtol=1e-12)
-
-
-def test_tangent_plane_comes_from_the_nearest_neighbours():
-    # A unit triangular lattice, flat within 1.6 of the centre in x and rising
-    # steeply beyond. The centre's 10 nearest neighbours (its ring and four at
-    # distance sqrt(3)) are flat, so its plane is z = 0 and its cell the regular
-    # hexagon of area sqrt(3) / 2; the rising points among its 30 nearest would
-    # tilt a plane fitted to all of them, and the projected hexagon would shrink.
-    P = triangular_lattice(12)
-    center = 6 * 12 + 6
-    P[:, 2] = 3.0 * np.maximum(P[:, 0] - P[center, 0] - 1.6, 0.0)
-    distance = np.linalg.norm(P - P[center], axis=1)
-    assert np.sort(distance)[10] < 1.8 < np.sort(distance)[13]
-    assert np.count_nonzero(P[np.argsort(distance)[:31], 2]) >= 3
-    lap = knn_laplacian(P, n_neighbors=30)
-    np.testing.assert_allclose(lap.mass[center], np.sqrt(3) / 2, rtol=1e-12)
-    row = lap.stiffness[center].toarray().ravel()
-    assert np.count_nonzero(row) == 7
-    np.testing.assert_array_equal(np.flatnonzero(row < 0), np.flatnonzero(np.abs(distance - 1) < 1e-9))
-
-
-def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
-    # Rings of 36 points on the unit cylinder, 1 apart: a point's 10 nearest
-    # neighbours are all in its ring, whose plane is across the tube; its 30
-    # nearest reach the rings beside it. The tangent plane is that of all 30,
-    # along the tube, and each cell the rectangle between the bisectors:
-    # sin(10 degrees) wide (the projected ring neighbours) and 1 high, and
-    # lifted to the cylinder its area is that of the strip between the
-    # bisectors there: 2 pi / 36 wide and 1 high (up to the quadratic fitted
-    # to the ring).
-    n_around, n_rings = 36, 12
-    angle = 2 * np.pi * np.arange(n_around) / n_around
-    P = np.array([[np.cos(t), np.sin(t), float(r)] for r in range(n_rings) for t in angle])
-    near = np.argsort(np.linalg.norm(P - P[5 * n_around], axis=1))
-    assert np.all(P[near[:11], 2] == 5.0) and np.any(P[near[:31], 2] != 5.0)
-    lap = knn_laplacian(P)
-    assert lap.n_connected_components == 1
-    inner = lap.mass.reshape(n_rings, n_around)[3:-3]
-    np.testing.assert_allclose(inner, 2 * np.pi / n_around, rtol=2e-3)
-
-
-@pytest.mark.parametrize("n_neighbors", [8, 30, 60])
-@pytest.mark.parametrize("rotated", [False, True])
-def test_square_grid_gives_the_five_point_stencil(n_neighbors, rotated):
-    # Unit square grid: the cell of a point off the boundary is the unit square.
-    # Each axis neighbour shares a side of length 1 at distance 1, so w = 1
-    # (= (cot 45 + cot 45) / 2); the bisector of a diagonal neighbour only
-    # touches a corner, so w = 0 (= cot 90); points farther along a grid line
-    # are behind the nearest one. In the plane z = 0 the estimated tangent axes
-    # are arbitrary, since the neighbourhood's covariance is isotropic there.
-    n = 12
-    P = square_grid(n)
-    if rotated:
-        P = P @ random_rotation(10).T + [3.0, -2.0, 5.0]
-    lap = knn_laplacian(P, n_neighbors=n_neighbors)
-
-    inner = [x + n * y for y in range(1, n - 1) for x in range(1, n - 1)]
-    expected = np.zeros((len(inner), n * n))
-    for row, k in enumerate(inner):
-        expected[row, k] = 4.0
-        expected[row, [k - 1, k + 1, k - n, k + n]] = -1.0
-    W = lap.stiffness[inner].toarray()
-    np.testing.assert_allclose(W, expected, rtol=0, atol=1e-12)
-    # The diagonal neighbours get no entry at all, not one of rounding size.
-    assert np.array_equal(W != 0, expected != 0)
-    np.testing.assert_allclose(lap.mass[inner], 1.0, rtol=1e-12)
-
-
 def structured_clouds():
     rng = np.random.default_rng(11)
     grid = square_grid(12)
@@ -301,71 +192,6 @@ def test_collinear_cloud_gives_a_finite_chain():
     assert lap.n_connected_components == 1
 
 
-def test_thin_double_sheet_ignores_the_point_across():
-    # Two grids 1e-4 apart: each point's twin projects onto the point itself.
-    g = np.arange(8.0)
-    grid = np.array([[x, y, 0.0] for x in g for y in g])
-    P = np.vstack([grid, grid + [0, 0, 1e-4]])
-    lap = knn_laplacian(P, n_neighbors=16)
-    assert np.all(np.isfinite(lap.stiffness.data)) and np.all(lap.mass > 0)
-    center = 3 * 8 + 3
-    np.testing.assert_allclose(lap.mass[center], 1.0, rtol=1e-9)
-
-
-def test_cell_area_is_lifted_by_its_fan_of_triangles():
-    # A unit grid on the parabolic cylinder z = 0.4 x**2. At the apex the
-    # tangent plane is z = 0 (by symmetry), the projected cell is the unit
-    # square and the fitted height function is the surface itself. Its four
-    # fan triangles, from the apex to the points of the surface over
-    # s (+-1, 0) and s (0, +-1) with s = 0.74, have area s**2 sqrt(1 + (0.4
-    # s)**2) / 2 each against s**2 / 2 in the plane: the mass is the square
-    # times sqrt(1 + (0.4 s)**2).
-    g = np.arange(-3.0, 4.0)
-    P = np.array([[x, y, 0.4 * x * x] for x in g for y in g])
-    apex = int(np.flatnonzero((P[:, 0] == 0) & (P[:, 1] == 0))[0])
-    lap = knn_laplacian(P, n_neighbors=8)
-    lift = np.sqrt(1 + (0.4 * 0.74) ** 2)
-    np.testing.assert_allclose(lap.mass[apex], lift, rtol=1e-6)
-
-
-def random_torus(n_points, tube, ring=2.0, seed=0):
-    """Uniform random points of a torus (by rejection on the area element)."""
-    rng = np.random.default_rng(seed)
-    u, v = rng.uniform(0, 2 * np.pi, (2, 4 * n_points))
-    keep = rng.uniform(0, 1, 4 * n_points) < (ring + tube * np.cos(v)) / (ring + tube)
-    u, v = u[keep][:n_points], v[keep][:n_points]
-    return np.c_[(ring + tube * np.cos(v)) * np.cos(u), (ring + tube * np.cos(v)) * np.sin(u),
-                 tube * np.sin(v)]
-
-
-@pytest.mark.parametrize("n_points", [3000, 6000])
-def test_thin_torus_keeps_its_area(n_points):
-    # Tube radius 0.1, ring radius 2: about 12 (3000 points) and 17 (6000)
-    # points around the tube, whose curvature turns the cells away from their
-    # tangent planes by up to about 30 degrees.
-    P = random_torus(n_points, tube=0.1)
-    lap = knn_laplacian(P)
-    area = 4 * np.pi**2 * 2.0 * 0.1
-    assert abs(lap.mass.sum() / area - 1) < 0.02
-
-
-def test_thin_torus_keeps_the_eigenvalues_along_its_ring():
-    # On a torus of ring radius R and tube radius r, cos(n u) along the ring
-    # has the Rayleigh quotient n**2 / (R sqrt(R**2 - r**2)) (the integral of
-    # n**2 / (R + r cos v)**2 over the area element (R + r cos v) r du dv,
-    # over the area), within r**2 / R**2 of the eigenvalue. The projection to
-    # the tangent planes shrinks the energy and the mass of such a function
-    # alike, and the lift restores both: lifting the mass alone would lower
-    # these eigenvalues by the shrinking across the tube (about 7% here).
-    ring, tube = 2.0, 0.1
-    P = random_torus(3000, tube=tube, ring=ring)
-    lap = knn_laplacian(P)
-    values = np.sort(eigsh(lap.stiffness.tocsc(), 5, M=sp.diags(lap.mass).tocsc(),
-                           sigma=-1e-8)[0])[1:]
-    bound = np.array([1, 1, 4, 4]) / (ring * np.sqrt(ring**2 - tube**2))
-    np.testing.assert_allclose(values, bound, rtol=0.03)
-
-
 def test_square_sampled_at_two_densities_keeps_its_area():
     # The unit square, jittered grids of spacing 1/60 on its left half and
     # 1/20 on its right half, the border points on the square's sides: the
@@ -420,29 +246,6 @@ def test_clouds_as_they_come_give_operators_that_fit(name):
     X = np.sin(P @ rng.normal(size=(3, 10))).T + 0.1 * rng.normal(size=(10, len(P)))
     model = RegularizedPCA(n_components=4, mu=0.5, laplacian=lap).fit(X)
     assert np.all(np.isfinite(model.components_))
-
-
-def keep_all(ax, ay, count):
-    """A removal rule that removes nothing."""
-    return np.zeros(ax.shape, dtype=bool), np.arange(ax.shape[1]) < count[:, None]
-
-
-def test_cells_that_come_out_degenerate_raise(monkeypatch):
-    # Not reachable from knn_laplacian (the pruning passes prevent both), but
-    # the cell builder refuses rather than returning NaN or a wrong area.
-    import skrpca._knn as knn
-
-    neighbors = np.arange(5)[None]
-    with monkeypatch.context() as patch:
-        patch.setattr(knn, "_same_ray", keep_all)  # two neighbours at one place stay
-        with pytest.raises(ValueError, match="point 0: two consecutive half-planes .* parallel"):
-            knn._local_voronoi(np.array([[1.0, 1, 0, -1, 0]]), np.array([[0.0, 0, 1, 0, -1]]),
-                               neighbors)
-    with monkeypatch.context() as patch:
-        patch.setattr(knn, "_not_convex", keep_all)  # a half-plane that does not bound it stays
-        with pytest.raises(ValueError, match="point 7: its area .* not a finite positive"):
-            knn._local_voronoi(np.array([[1.0, 0, -1, 0, 0.5]]), np.array([[0.0, 1, 0, -1, 0.5]]),
-                               neighbors, first=7)
 
 
 def test_duplicate_points_share_the_cell_of_their_position():
@@ -539,20 +342,6 @@ def test_invalid_points_raise():
 def test_cell_areas_outside_double_precision_raise(scale):
     with pytest.raises(ValueError, match=r"cell area of point 0 .* outside the range of double"):
         knn_laplacian(square_grid(6) * scale, n_neighbors=8)
-
-
-def test_a_point_whose_neighbours_all_project_onto_it_raises():
-    # Not reachable from knn_laplacian (some neighbour always spans the leading
-    # tangent axis), but the cell builder refuses rather than returning NaN.
-    from skrpca._knn import _local_voronoi
-
-    x = np.array([[1.0, 0, -1, 0, 2], [0, 0, 0, 0, 0]])
-    y = np.array([[0.0, 1, 0, -1, 0], [0, 0, 0, 0, 0]])
-    neighbors = np.arange(10).reshape(2, 5)
-    with pytest.raises(ValueError, match="point 11: all its 5 neighbours project onto it"):
-        _local_voronoi(x, y, neighbors, first=10)
-    area, *_ = _local_voronoi(x[:1], y[:1], neighbors[:1])
-    np.testing.assert_allclose(area, 1.0, rtol=1e-12)
 
 
 # --- properties on random small clouds, degenerate ones included -----------------

@@ -1,0 +1,411 @@
+"""Voronoi cells of points among their neighbours in a plane, all points at once."""
+
+import numpy as np
+
+# A neighbour whose projection onto the tangent plane lies closer than this
+# fraction of the neighbourhood radius to the point (it sits on the normal
+# line, e.g. across a thin sheet) is ignored when building the cell.
+_MIN_PROJECTED = 1e-8
+
+# Two dual points whose directions from the origin differ by less than this
+# angle (radians) are on one ray: of neighbours in one direction only the
+# nearest bounds the cell. Rounding puts the duals of collinear neighbours
+# (a grid row) about 1e-16 apart; distinct directions this close are so rare
+# that merging them changes nothing measurable.
+_SAME_RAY = 1e-8
+
+# A dual point whose turn between its row neighbours is below this fraction
+# of both the product of the two edge lengths (the sine of the turn) and of
+# the chord length times its norm (its distance beyond the chord) lies on the
+# chord up to rounding: its cell edge has length zero, and it is removed.
+_FLAT_TURN = 1e-12
+
+# Consecutive cell half-planes are at least _SAME_RAY apart in direction, so
+# the sine of the angle between them is never below this.
+_MIN_SINE = 1e-12
+
+# A neighbourhood whose convex hull has an area below this fraction of its
+# squared radius is collinear up to rounding: its cell is not clipped to it.
+_SOLID = 1e-9
+
+# The number of angular sectors of the quick test for a cell inside the hull
+# of its neighbourhood (see _inside_neighbourhood_hull).
+_SECTORS = 6
+
+# A regrown cell (see _GROWTH) that reaches past its _REACH-th neighbour is
+# clipped to the hull of its nearest n_neighbors neighbours, not of all: the
+# hull of all reaches across the holes of an open surface. (A cell on the
+# straight side of an open cloud reaches about as far as its 3rd neighbour.)
+_REACH = 8
+
+
+def _shift(a, count, step):
+    """``a[:, (j + step) % count]`` for the first ``count[r]`` entries of each row.
+
+    The entries past ``count[r]`` are copies of entries of ``a`` (never
+    uninitialized memory), so arithmetic on them cannot overflow.
+    """
+    rows = np.arange(a.shape[0])
+    b = np.empty_like(a)
+    if step == 1:
+        b[:, :-1] = a[:, 1:]
+        b[:, -1] = a[:, -1]
+        b[rows, count - 1] = a[:, 0]
+    else:
+        b[:, 1:] = a[:, :-1]
+        b[:, 0] = a[rows, count - 1]
+    return b
+
+
+def _compact(arrays, keep):
+    """Move the kept entries of each row to its front; return the arrays and counts."""
+    count = keep.sum(axis=1)
+    rows = np.nonzero(keep)[0]
+    columns = (np.cumsum(keep, axis=1) - 1)[keep]
+    width = int(count.max())
+    out = []
+    for a in arrays:
+        b = np.zeros((keep.shape[0], width), dtype=a.dtype)
+        b[rows, columns] = a[keep]
+        out.append(b)
+    return out, count
+
+
+def _prune(arrays, count, removable):
+    """Remove entries from every row, pass after pass, until none is removable.
+
+    ``arrays`` are (n_rows, width) arrays whose first two are the x and y of
+    2-D points sorted by angle around the origin; only the first ``count[r]``
+    entries of row ``r`` are points. ``removable(ax, ay, count)`` returns the
+    entries to remove and the valid ones; each pass removes them all at once
+    and compacts the rows, and later passes only look at the rows that
+    changed. Returns the arrays, trimmed to the widest row, and the counts.
+    """
+    arrays, count = list(arrays), count.copy()
+    drop, valid = removable(arrays[0], arrays[1], count)
+    active = np.flatnonzero(drop.any(axis=1))
+    if active.size:
+        arrays, count = _compact(arrays, valid & ~drop)
+    while active.size:
+        sub = [a[active] for a in arrays]
+        drop, valid = removable(sub[0], sub[1], count[active])
+        changed = drop.any(axis=1)
+        active = active[changed]
+        if not active.size:
+            break
+        sub, sub_count = _compact([s[changed] for s in sub], (valid & ~drop)[changed])
+        width = sub[0].shape[1]
+        for a, s in zip(arrays, sub):
+            a[active, :width] = s
+        count[active] = sub_count
+    width = int(count.max())
+    return [a[:, :width] for a in arrays], count
+
+
+def _same_ray(ax, ay, count):
+    """Entries on one ray from the origin with a row neighbour and not the farthest.
+
+    Of a run of consecutive points within ``_SAME_RAY`` of one direction the
+    farthest (the nearest neighbour, whose half-plane implies the others) is
+    kept, and of equal ones the first.
+    """
+    norm2 = ax * ax + ay * ay
+    nx, ny, next_norm2 = (_shift(a, count, 1) for a in (ax, ay, norm2))
+    cross = ax * ny - ay * nx
+    valid = np.arange(ax.shape[1]) < count[:, None]
+    same = valid & (ax * nx + ay * ny > 0) & (cross * cross <= _SAME_RAY**2 * norm2 * next_norm2)
+    same_as_previous = _shift(same, count, -1)
+    previous_norm2 = _shift(norm2, count, -1)
+    drop = (same & (norm2 < next_norm2)) | (same_as_previous & (norm2 <= previous_norm2))
+    return valid & drop, valid
+
+
+def _not_convex(ax, ay, count):
+    """Entries that make no left turn between their row neighbours, up to rounding.
+
+    The turn counts as none if it is not positive, or if it is below
+    ``_FLAT_TURN`` times both the product of the two edge lengths and the
+    chord length times the point's norm (so the point lies on the chord).
+    """
+    px, py = _shift(ax, count, -1), _shift(ay, count, -1)
+    qx, qy = _shift(ax, count, 1), _shift(ay, count, 1)
+    ux, uy, vx, vy = ax - px, ay - py, qx - ax, qy - ay
+    turn = ux * vy - uy * vx
+    wx, wy = qx - px, qy - py
+    scale2 = np.minimum(
+        (ux * ux + uy * uy) * (vx * vx + vy * vy), (wx * wx + wy * wy) * (ax * ax + ay * ay)
+    )
+    valid = np.arange(ax.shape[1]) < count[:, None]
+    flat = (turn <= 0) | (turn * turn <= _FLAT_TURN**2 * scale2)
+    return valid & flat, valid
+
+
+def _cell_error(first, row, problem):
+    """The error for the cell of row ``row``; ``first`` is row 0's point index, or all rows'."""
+    i = int(first[row]) if np.ndim(first) else first + int(row)
+    return ValueError(
+        f"cannot build the tangent-plane Voronoi cell of point {i}: {problem}. A point cloud "
+        "Laplacian needs a neighbourhood that spans a plane around each point."
+    )
+
+
+def _at_least_three(removable):
+    """``removable``, but never leaving a row with fewer than three entries."""
+
+    def guarded(ax, ay, count):
+        drop, valid = removable(ax, ay, count)
+        drop &= (count - drop.sum(axis=1) >= 3)[:, None]
+        return drop, valid
+
+    return guarded
+
+
+def _sort_by_angle(ax, ay, kept, others):
+    """Sort each row by angle around the origin (entries not kept last), ties by norm."""
+    angle = np.where(kept, np.arctan2(ay, ax), 4.0)
+    order = np.lexsort((ax * ax + ay * ay, angle), axis=1)
+    return [np.take_along_axis(a, order, axis=1) for a in (ax, ay, *others)]
+
+
+def _local_hulls(x, y):
+    """Convex hull of the origin and its neighbours ``(x, y)``, row by row.
+
+    The hull is found like the cell in :func:`_local_voronoi`: the points
+    are sorted by angle around their centroid, which is inside the hull, and
+    the points that make no left turn are removed. Returns the centroid
+    ``(gx, gy)`` (n_rows,), the half-planes ``nx * zx + ny * zy <= h`` of the
+    hull edges (outward normals, not normalized) as (n_rows, width) arrays
+    with their ``count`` per row, and ``solid``: the rows whose hull has an
+    area above ``_SOLID`` times the squared neighbourhood radius. The hull of
+    a collinear neighbourhood is not solid.
+    """
+    n_rows = x.shape[0]
+    px = np.concatenate([np.zeros((n_rows, 1)), x], axis=1)
+    py = np.concatenate([np.zeros((n_rows, 1)), y], axis=1)
+    gx, gy = px.mean(axis=1), py.mean(axis=1)
+    rx, ry = _sort_by_angle(px - gx[:, None], py - gy[:, None], np.ones(px.shape, bool), ())
+    count = np.full(n_rows, px.shape[1])
+    (rx, ry), count = _prune((rx, ry), count, _at_least_three(_same_ray))
+    (rx, ry), count = _prune((rx, ry), count, _at_least_three(_not_convex))
+    valid = np.arange(rx.shape[1]) < count[:, None]
+    sx, sy = _shift(rx, count, 1), _shift(ry, count, 1)
+    # Counterclockwise edge from (rx, ry) to (sx, sy): its outward normal is (ey, -ex).
+    nx, ny = np.where(valid, sy - ry, 0.0), np.where(valid, rx - sx, 0.0)
+    h = nx * (rx + gx[:, None]) + ny * (ry + gy[:, None])
+    area = 0.5 * np.sum(np.where(valid, rx * sy - ry * sx, 0.0), axis=1)
+    radius2 = np.max(x * x + y * y, axis=1)
+    solid = area > _SOLID * radius2
+    return gx, gy, nx, ny, h, count, solid
+
+
+def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None):
+    """Voronoi cell of the origin among the projected neighbours, row by row.
+
+    The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
+    over the neighbours ``q = (x, y)``, clipped to the convex hull of the
+    origin and its neighbours (which only changes the cells of points on or
+    near the boundary of an open cloud) and to a square at the neighbourhood
+    radius (which only bounds the cells of collinear neighbourhoods, whose
+    hull has no area). Around a point ``c`` inside the cell every half-plane
+    ``n . z <= h`` reads ``a . (z - c) <= 1`` with the polar-dual point
+    ``a = n / (h - n . c)``; the cell's edges belong to the vertices of the
+    convex hull of the dual points. ``c`` is the origin unless it is within a
+    quarter of the nearest neighbour's distance of the hull's boundary; then
+    it is moved towards the centroid of the neighbourhood by at most that
+    much. Of dual points on one ray only the farthest is kept, and hull points
+    on a chord (zero-length edges) are removed, so consecutive cell
+    half-planes are never parallel. The cells are built without the hull
+    first; those that :func:`_inside_neighbourhood_hull` cannot place inside
+    it are built again with it; with ``n_near`` (the neighbours are more
+    than the cell needs, to bound it where the cloud is sparse), a clipped
+    cell that reaches past the ``_REACH``-th neighbour is clipped to the hull
+    of the nearest ``n_near`` instead. Neighbours marked ``ignored`` bound no
+    cell. ``first`` is the point index of row 0, or of every row, for
+    messages.
+
+    Returns the cell areas (n_points,); for every cell edge shared with a
+    neighbour, the triplets ``(row, neighbour, weight)`` with weight
+    ``edge length / distance``; and the rows whose cell has an edge on the
+    hull of the neighbourhood (n_points,).
+    """
+    n_points, n_neighbors = x.shape
+    squared = x * x + y * y
+    radius2 = squared.max(axis=1, keepdims=True)
+    usable = squared > (_MIN_PROJECTED**2) * radius2
+    if ignored is not None:
+        usable &= ~ignored
+    if not np.all(usable.any(axis=1)):
+        raise _cell_error(
+            first, np.flatnonzero(~usable.any(axis=1))[0], f"all its {n_neighbors} neighbours project onto it in the estimated tangent plane"
+        )
+    first = np.asarray(first) if np.ndim(first) else first + np.arange(n_points)
+    # The plain cells first; only those that may reach outside the hull of
+    # their neighbourhood are built again, clipped to it.
+    no_hull = np.zeros((n_points, 0))
+    area, rows, cols, weight, reach2 = _cells_from_half_planes(
+        x, y, neighbors, usable, squared, radius2, (no_hull,) * 3 + (no_hull > 0,),
+        np.zeros((n_points, 1)), np.zeros((n_points, 1)), first,
+    )
+    clipped = np.zeros(n_points, dtype=bool)
+    redo = np.flatnonzero(~_inside_neighbourhood_hull(x, y, usable, squared, reach2))
+    if redo.size:
+        cells = _hull_clipped_cells(x[redo], y[redo], neighbors[redo], usable[redo],
+                                    squared[redo], radius2[redo], first[redo], None)
+        area, rows, cols, weight, clipped = _replace_rows(
+            (area, rows, cols, weight, clipped), redo, cells)
+        if n_near is not None:
+            # A clipped cell reaching past the _REACH-th neighbour reaches into
+            # a hole that the hull spans: it is clipped to the hull of the
+            # nearest n_near neighbours instead. The margin keeps a cell whose
+            # vertex is that neighbour (a hull vertex) from flipping on rounding.
+            far = redo[cells[4] > (1 + 1e-6) * squared[redo, min(_REACH, n_near) - 1]]
+            if far.size:
+                cells = _hull_clipped_cells(x[far], y[far], neighbors[far], usable[far],
+                                            squared[far], radius2[far], first[far],
+                                            n_near)
+                area, rows, cols, weight, clipped = _replace_rows(
+                    (area, rows, cols, weight, clipped), far, cells)
+    return area, rows, cols, weight, clipped
+
+
+def _replace_rows(cells, redo, new):
+    """``cells`` (areas, rows, columns, weights, clipped) with rows ``redo`` from ``new``.
+
+    ``new`` holds the areas, rows (numbered within ``redo``), columns,
+    weights, squared reaches and clipped flags of the rows ``redo``.
+    """
+    area, rows, cols, weight, clipped = cells
+    new_area, new_rows, new_cols, new_weight, _, new_clipped = new
+    area, clipped = area.copy(), clipped.copy()
+    area[redo], clipped[redo] = new_area, new_clipped
+    keep = np.ones(area.size, dtype=bool)
+    keep[redo] = False
+    keep = keep[rows]
+    return (area, np.concatenate([rows[keep], redo[new_rows]]),
+            np.concatenate([cols[keep], new_cols]),
+            np.concatenate([weight[keep], new_weight]), clipped)
+
+
+def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull):
+    """The cells of :func:`_local_voronoi` clipped to the hull of the first ``n_hull`` neighbours.
+
+    Returns the areas, the weight triplets (rows numbered from 0), the
+    squared distance of the farthest cell vertex from the origin and the
+    rows whose cell has an edge on the hull.
+    """
+    # Neighbours off the sheet (see _off_surface) tell nothing of where it ends.
+    gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(
+        np.where(usable, x, 0.0)[:, :n_hull], np.where(usable, y, 0.0)[:, :n_hull])
+    in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
+    # Distance of the origin from the hull's boundary, and of the nearest neighbour.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
+    nearest = np.sqrt(np.min(np.where(usable, squared, np.inf), axis=1))
+    step = 0.25 * nearest
+    moved = solid & (margin < step)
+    towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)), 0.0)
+    return _cells_from_half_planes(
+        x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
+        (towards * gx)[:, None], (towards * gy)[:, None], first, clipped=True,
+    )
+
+
+def _inside_neighbourhood_hull(x, y, usable, squared, reach2):
+    """Rows whose cell, within ``sqrt(reach2)`` of the origin, is surely inside the hull.
+
+    A sufficient test: of the usable neighbours in each of ``_SECTORS`` equal
+    angular sectors take the farthest; if these surround the origin (every
+    angle between consecutive ones below pi), the fan of triangles they form
+    with it lies in the hull, and so does the disk around the origin out to
+    the nearest line through two consecutive ones.
+    """
+    n_rows = x.shape[0]
+    rows = np.arange(n_rows)
+    sector = np.floor((np.arctan2(y, x) + np.pi) * (_SECTORS / (2 * np.pi))).astype(np.intp)
+    sector = np.minimum(sector, _SECTORS - 1)
+    px, py = np.empty((n_rows, _SECTORS)), np.empty((n_rows, _SECTORS))
+    found = np.empty((n_rows, _SECTORS), dtype=bool)
+    for s in range(_SECTORS):
+        masked = np.where(usable & (sector == s), squared, -1.0)
+        j = masked.argmax(axis=1)
+        found[:, s] = masked[rows, j] > 0
+        px[:, s], py[:, s] = x[rows, j], y[rows, j]
+    (px, py), count = _compact((px, py), found)
+    qx, qy = _shift(px, count, 1), _shift(py, count, 1)
+    valid = np.arange(px.shape[1]) < count[:, None]
+    cross = px * qy - py * qx
+    surrounded = (count >= 3) & np.all(~valid | (cross > 0), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        distance2 = cross * cross / ((qx - px) ** 2 + (qy - py) ** 2)
+    reach = np.min(np.where(valid, distance2, np.inf), axis=1)
+    return surrounded & (reach2 < (1 - 1e-9) * reach)
+
+
+def _cells_from_half_planes(x, y, neighbors, usable, squared, radius2, hull, cx, cy, first,
+                            clipped=False):
+    """The cells of :func:`_local_voronoi`, with the hull half-planes given.
+
+    ``hull`` is ``(hx, hy, hh, in_hull)``, the half-planes ``hx * zx + hy *
+    zy <= hh`` where ``in_hull``; ``(cx, cy)`` (n_rows, 1) the points the
+    duals are taken around. Returns the areas, the weight triplets, the
+    squared distance of the farthest cell vertex from the origin and, with
+    ``clipped``, the rows whose cell has an edge on the hull.
+    """
+    n_points, n_neighbors = x.shape
+    hx, hy, hh, in_hull = hull
+    radius = np.sqrt(radius2)
+    zero, one = np.zeros_like(radius), np.ones_like(radius)
+    nx = np.concatenate([x, hx, one, zero, -one, zero], axis=1)
+    ny = np.concatenate([y, hy, zero, one, zero, -one], axis=1)
+    h = np.concatenate([0.5 * squared, hh, radius, radius, radius, radius], axis=1)
+    kept = np.concatenate([usable, in_hull, np.ones((n_points, 4), dtype=bool)], axis=1)
+    inverse_distance = np.concatenate(
+        [np.where(usable, 1.0 / np.sqrt(np.where(usable, squared, 1.0)), 0.0),
+         np.zeros(hx.shape), np.zeros((n_points, 4))], axis=1)
+    label = np.concatenate([neighbors, np.full(hx.shape, -1), np.full((n_points, 4), -2)], axis=1)
+    offset = h - (nx * cx + ny * cy)
+    outside = np.flatnonzero(np.any(kept & ~(offset > 0), axis=1))
+    if outside.size:
+        # The moved point is not strictly inside a (very thin) hull, up to
+        # rounding: such a cell is bounded by the square instead of the hull.
+        kept[outside, n_neighbors : n_neighbors + hx.shape[1]] = False
+        cx[outside], cy[outside] = 0.0, 0.0
+        offset[outside] = h[outside]
+    with np.errstate(divide="ignore"):
+        scale = np.where(kept, 1.0 / np.where(kept, offset, 1.0), 0.0)
+    ax, ay, label, inverse_distance = _sort_by_angle(
+        scale * nx, scale * ny, kept, (label, inverse_distance)
+    )
+    count = kept.sum(axis=1)
+    arrays = (ax, ay, label, inverse_distance)
+    arrays, count = _prune(arrays, count, _same_ray)
+    (ax, ay, label, inverse_distance), count = _prune(arrays, count, _not_convex)
+
+    # Vertex k of the cell is where the lines of hull points k and k + 1 meet.
+    valid = np.arange(ax.shape[1]) < count[:, None]
+    bx, by = _shift(ax, count, 1), _shift(ay, count, 1)
+    det = ax * by - ay * bx
+    sine2 = _MIN_SINE**2 * (ax * ax + ay * ay) * (bx * bx + by * by)
+    degenerate = valid & ~((det > 0) & (det * det > sine2))
+    if degenerate.any():
+        row = np.flatnonzero(degenerate.any(axis=1))[0]
+        raise _cell_error(first, row, "two consecutive half-planes of its cell are parallel")
+    det = np.where(valid, det, 1.0)
+    vx = np.where(valid, (by - ay) / det, 0.0)
+    vy = np.where(valid, (ax - bx) / det, 0.0)
+    ux, uy = _shift(vx, count, -1), _shift(vy, count, -1)
+    area = 0.5 * np.sum(np.where(valid, ux * vy - uy * vx, 0.0), axis=1)
+    shared = valid & (label >= 0)
+    # Edge of hull point k runs from vertex k - 1 to vertex k.
+    weight = np.hypot(vx - ux, vy - uy)[shared] * inverse_distance[shared]
+    rows = np.nonzero(shared)[0]
+    bad = ~(np.isfinite(area) & (area > 0))
+    if bad.any() or not np.all(np.isfinite(weight)):
+        row = np.flatnonzero(bad)[0] if bad.any() else rows[~np.isfinite(weight)][0]
+        raise _cell_error(first, row, "its area or an edge length is not a finite positive number")
+    # Cell vertices relative to the origin of the tangent plane.
+    reach2 = np.max(np.where(valid, (vx + cx) ** 2 + (vy + cy) ** 2, 0.0), axis=1)
+    if not clipped:
+        return area, rows, label[shared], weight, reach2
+    return area, rows, label[shared], weight, reach2, np.any(valid & (label == -1), axis=1)
+

@@ -1,0 +1,252 @@
+"""Tangent planes of a point cloud: frames, the neighbours on a point's sheet, and the lift of
+its cell from the plane to a fitted height function."""
+
+import numpy as np
+
+# Points are processed in blocks of this many, which bounds the memory of the
+# (block, n_neighbors) work arrays without costing speed.
+_BLOCK = 32768
+
+# A neighbour that rises above the point's tangent plane by more than this
+# times its distance in the plane (45 degrees), or sees the point so from its
+# own plane, is across a thin gap or around a thin part: it is ignored, unless
+# fewer than _MIN_KEPT neighbours would be left.
+_STEEP = 1.0
+_MIN_KEPT = 6
+
+# The tangent plane of a point is that of its nearest this many neighbours
+# (about six bound its cell, so they hold its ring and a few more): a wider
+# neighbourhood reaches where the surface has turned away from the plane, as
+# around a leg or an ear. Where that plane is more than 45 degrees (_STEEP)
+# from the plane of all n_neighbors, the nearest lie along a curve rather than
+# on a sheet (one ring of a tube sampled in rings much farther apart than the
+# points of a ring), and the plane of all is taken.
+_FRAME_NEIGHBORS = 10
+
+# A cell's area and its weights are those of its projection to the tangent
+# plane times the ratio of its local Delaunay triangles' areas on the fitted
+# surface and in the plane (see _lift), at most this: beyond it the
+# triangles span a fold or a gap.
+_MAX_LIFT = 1.2
+
+# The fan triangles of _lift reach this fraction of the way to the
+# neighbours. A triangle to points at s times the distance d of the
+# neighbours tilts by about k s d / 2 on a surface of curvature k; the mean
+# squared tilt over a disk of the area of a regular hexagonal cell,
+# (sqrt(3) / 2) d**2, is k**2 d**2 sqrt(3) / (4 pi); they match at s = 0.74.
+_REACH_OF_FAN = 0.74
+
+# The height function of a tangent plane is fitted to this many neighbours.
+_FIT_NEIGHBORS = 20
+
+# A neighbour is on the other side of a thin part (see _other_sheet) if a gap
+# in height above or below the tangent plane wider than this fraction of the
+# distance of the point's _GAP_NEIGHBOR-th neighbour separates it from the
+# point.
+_GAP = 0.5
+_GAP_NEIGHBOR = 6
+
+
+def _scaled_offsets(P, centers, neighbors):
+    """Offsets of the neighbours ``P[neighbors]`` from ``centers``, scaled row by row.
+
+    Each neighbourhood is scaled by a power of two (exactly) to a largest
+    offset coordinate in [0.5, 1), so that no square of an offset under- or
+    overflows. Returns the offsets (n_centers, n_neighbors, 3) in these units
+    and the exponents ``e`` (n_centers,): true lengths are ``2**e`` times as
+    large.
+    """
+    offsets = P[neighbors] - centers[:, None, :]
+    _, exponent = np.frexp(np.abs(offsets).max(axis=(1, 2)))
+    return np.ldexp(offsets, -exponent[:, None, None]), exponent
+
+
+def _tangent_coordinates(P, centers, neighbors, frames):
+    """Coordinates of each point's neighbours in its tangent frame.
+
+    ``centers`` are the points, ``P[neighbors]`` their neighbours and
+    ``frames`` (n_centers, 3, 3) the points' frames from :func:`_frames`;
+    coordinates are taken relative to the point, in the scaled units of
+    :func:`_scaled_offsets`. Returns ``x, y`` (in the tangent plane) and
+    ``z`` (along the normal) of shape (n_centers, n_neighbors) and the
+    exponents of the scaling.
+    """
+    offsets, exponent = _scaled_offsets(P, centers, neighbors)
+    planar = np.matmul(offsets, frames[:, :, [2, 1, 0]])
+    return planar[:, :, 0], planar[:, :, 1], planar[:, :, 2], exponent
+
+
+def _frames(Q, neighbors):
+    """The principal axes of each site's neighbourhood, the normal first.
+
+    The axes (columns of each (3, 3) frame) of the covariance of the site
+    and its neighbours, by ascending variance: the last two span the
+    estimated tangent plane and the first is its (unoriented) normal.
+    """
+    frames = np.empty((Q.shape[0], 3, 3))
+    for start in range(0, Q.shape[0], _BLOCK):
+        offsets, _ = _scaled_offsets(Q, Q[start : start + _BLOCK], neighbors[start : start + _BLOCK])
+        centered = offsets - offsets.sum(axis=1, keepdims=True) / (offsets.shape[1] + 1)
+        covariance = np.matmul(centered.transpose(0, 2, 1), centered)
+        frames[start : start + _BLOCK] = np.linalg.eigh(covariance)[1]
+    return frames
+
+
+def _tangent_frames(Q, neighbors):
+    """The frame of each site from its nearest ``_FRAME_NEIGHBORS`` neighbours, or from all.
+
+    The nearest give the frame unless their normal makes an angle above
+    ``arctan(_STEEP)`` with the normal of all the ``neighbors``; then (and
+    where there are no more neighbours than the nearest) all of them do.
+    """
+    wide = _frames(Q, neighbors)
+    if neighbors.shape[1] <= _FRAME_NEIGHBORS:
+        return wide
+    near = _frames(Q, neighbors[:, :_FRAME_NEIGHBORS])
+    cosine = np.abs(np.sum(near[:, :, 0] * wide[:, :, 0], axis=1))
+    curve = cosine < 1.0 / np.sqrt(1.0 + _STEEP**2)
+    near[curve] = wide[curve]
+    return near
+
+
+def _other_sheet(x, y, z):
+    """Neighbours beyond a gap in height above or below the point's tangent plane.
+
+    Going away from the plane on either side, the heights ``z`` of the
+    neighbours of a point on a smooth sheet follow each other closely; on a
+    thin part the other side begins after a gap of about its thickness. The
+    neighbours past the first gap wider than ``_GAP`` times the distance of
+    the point's ``_GAP_NEIGHBOR``-th neighbour are marked.
+    """
+    distance = np.sqrt(x * x + y * y + z * z)
+    j = min(_GAP_NEIGHBOR, x.shape[1]) - 1
+    threshold = _GAP * np.partition(distance, j, axis=1)[:, j : j + 1]
+    other = np.zeros(z.shape, dtype=bool)
+    for side in (1.0, -1.0):
+        height = side * z
+        beyond = height > 0
+        ordered = np.sort(np.where(beyond, height, np.inf), axis=1)
+        with np.errstate(invalid="ignore"):
+            steps = np.diff(np.concatenate([np.zeros((z.shape[0], 1)), ordered], axis=1), axis=1)
+        wide = np.isfinite(steps) & (steps > threshold)
+        first = np.where(wide.any(axis=1), wide.argmax(axis=1), z.shape[1])
+        cut = np.take_along_axis(np.concatenate([ordered, np.full((z.shape[0], 1), np.inf)],
+                                                axis=1), first[:, None], axis=1)
+        other |= beyond & (height >= cut)
+    return other
+
+
+def _off_surface(x, y, z, offsets, normals, stretched):
+    """Neighbours that are not on the point's sheet of the surface.
+
+    ``x, y, z`` are the neighbours' coordinates in the point's frame (z along
+    its normal), ``offsets`` (n_rows, n_neighbors, 3) their offsets from it,
+    ``normals`` their own normals and ``stretched`` the neighbours whose
+    distance changes too much between the poses. A neighbour is off the
+    sheet if it rises more than ``_STEEP`` times its distance in the tangent
+    plane above the point's plane, or the point above its plane (a point
+    across a thin gap or around a thin part), or if it is stretched.
+    """
+    steep = (np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z)
+    across = np.abs(np.sum(offsets * normals, axis=2))
+    along2 = np.maximum(np.sum(offsets * offsets, axis=2) - across * across, 0.0)
+    off = steep | stretched | (across * across > _STEEP**2 * along2)
+    # A neighbourhood too curved for the tests (the tip of a thin part) keeps
+    # what its own plane accepts, or else every neighbour.
+    for fallback in (steep | stretched, np.zeros_like(off)):
+        few = (x.shape[1] - off.sum(axis=1)) < _MIN_KEPT
+        off[few] = fallback[few]
+    return off
+
+
+def _height_fits(Q, neighbors, frames):
+    """Quadratic height functions over the sites' tangent planes.
+
+    ``z = c0 + u x + v y + a x**2 + b x y + c y**2`` fitted (least squares)
+    to the site and its nearest ``_FIT_NEIGHBORS`` neighbours on its sheet (see
+    :func:`_off_surface`: not steep, not past a gap in height), in the units
+    of ``Q``. Returns the coefficients (n_sites, 6), NaN where fewer than 8
+    neighbours are left for the fit.
+    """
+    n_sites = Q.shape[0]
+    fits = np.full((n_sites, 6), np.nan)
+    for start in range(0, n_sites, _BLOCK):
+        block = slice(start, start + _BLOCK)
+        nb = neighbors[block]
+        offsets = Q[nb] - Q[block, None, :]
+        f = frames[block]
+        x = np.sum(offsets * f[:, None, :, 2], axis=2)
+        y = np.sum(offsets * f[:, None, :, 1], axis=2)
+        z = np.sum(offsets * f[:, None, :, 0], axis=2)
+        use = ~((np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z))
+        use &= np.cumsum(use, axis=1) <= _FIT_NEIGHBORS
+        ones = np.ones_like(x)
+        design = np.stack([ones, x, y, x * x, x * y, y * y], axis=2) * use[:, :, None]
+        # The site itself, at height 0.
+        site = np.zeros((x.shape[0], 1, 6))
+        site[:, 0, 0] = 1.0
+        design = np.concatenate([site, design], axis=1)
+        target = np.concatenate([np.zeros((x.shape[0], 1)), z * use], axis=1)
+        # Scale the columns so that the normal equations are well conditioned.
+        r = np.sqrt(np.max(np.where(use, x * x + y * y, 0.0), axis=1))
+        r = np.where(r > 0, r, 1.0)
+        unit = np.stack([np.ones_like(r), r, r, r * r, r * r, r * r], axis=1)
+        scaled = design / unit[:, None, :]
+        normal = np.matmul(scaled.transpose(0, 2, 1), scaled)
+        rhs = np.matmul(scaled.transpose(0, 2, 1), target[:, :, None])[:, :, 0]
+        enough = use.sum(axis=1) >= 8
+        normal[~enough] = np.eye(6)
+        coef = np.linalg.solve(normal + 1e-9 * np.eye(6), rhs[:, :, None])[:, :, 0] / unit
+        coef[~enough] = np.nan
+        fits[block] = coef
+    return fits
+
+
+def _lift(Q, frames, rows, cols, fits):
+    """How much more area each cell's fan of triangles has on the surface than in its plane.
+
+    ``rows`` and ``cols`` are the weight triplets' sites and neighbours: the
+    neighbours that bound each cell. Taken in order of angle around the site,
+    consecutive ones (less than pi apart) form with it the triangles of its
+    local Delaunay triangulation. Projected to the tangent plane they shrink
+    where the surface curves away from the plane or the plane is tilted
+    against the surface. The triangles are lifted to the site's height
+    function ``fits`` (from :func:`_height_fits`; where it is undetermined, to
+    the points themselves), and the ratio of their areas there and in the
+    plane, within ``[1, _MAX_LIFT]``, is returned for each site (1 without a
+    triangle). The cell's mass and its weights are both multiplied by it: a
+    function that varies only along a thin tube has the same energy and mass
+    in the projected cells up to one factor, the shrinking across the tube,
+    and lifting the mass alone would change its eigenvalue by that factor.
+    """
+    offsets = Q[cols] - Q[rows]
+    x = np.sum(offsets * frames[rows, :, 2], axis=1)
+    y = np.sum(offsets * frames[rows, :, 1], axis=1)
+    angle = np.arctan2(y, x)
+    order = np.lexsort((angle, rows))
+    rows, offsets, x, y, angle = rows[order], offsets[order], x[order], y[order], angle[order]
+    # The points at _REACH_OF_FAN of the way to the neighbours on the fitted
+    # surface, relative to the site on it: the triangles' planes then turn
+    # away from the tangent plane as much as the surface does on average over
+    # the cell.
+    _, u, v, a, b, c = fits[rows].T
+    x, y = _REACH_OF_FAN * x, _REACH_OF_FAN * y
+    z = u * x + v * y + a * x * x + b * x * y + c * y * y
+    fitted = np.isfinite(z)
+    offsets = np.where(fitted[:, None], np.stack([x, y, np.where(fitted, z, 0.0)], axis=1),
+                       _REACH_OF_FAN * offsets)
+    # The next neighbour around the same site, the last one followed by the first.
+    following = np.arange(1, rows.size + 1)
+    end = np.searchsorted(rows, rows, side="right")
+    following = np.where(following == end, np.searchsorted(rows, rows, side="left"), following)
+    gap = np.mod(angle[following] - angle, 2 * np.pi)
+    fan = (gap > 0) & (gap < np.pi)
+    planar = np.where(fan, np.abs(x * y[following] - y * x[following]), 0.0)
+    spatial = np.where(fan, np.linalg.norm(np.cross(offsets, offsets[following]), axis=1), 0.0)
+    n_sites = Q.shape[0]
+    planar = np.bincount(rows, weights=planar, minlength=n_sites)
+    spatial = np.bincount(rows, weights=spatial, minlength=n_sites)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = spatial / planar
+    return np.where((planar > 0) & np.isfinite(ratio), np.clip(ratio, 1.0, _MAX_LIFT), 1.0)
+

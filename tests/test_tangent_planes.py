@@ -1,0 +1,114 @@
+"""Tests of the tangent planes, the neighbours on a point's sheet and the lift of the cells."""
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.sparse.linalg import eigsh
+from test_knn import triangular_lattice
+
+from skrpca import knn_laplacian
+
+
+def test_tangent_plane_comes_from_the_nearest_neighbours():
+    # A unit triangular lattice, flat within 1.6 of the centre in x and rising
+    # steeply beyond. The centre's 10 nearest neighbours (its ring and four at
+    # distance sqrt(3)) are flat, so its plane is z = 0 and its cell the regular
+    # hexagon of area sqrt(3) / 2; the rising points among its 30 nearest would
+    # tilt a plane fitted to all of them, and the projected hexagon would shrink.
+    P = triangular_lattice(12)
+    center = 6 * 12 + 6
+    P[:, 2] = 3.0 * np.maximum(P[:, 0] - P[center, 0] - 1.6, 0.0)
+    distance = np.linalg.norm(P - P[center], axis=1)
+    assert np.sort(distance)[10] < 1.8 < np.sort(distance)[13]
+    assert np.count_nonzero(P[np.argsort(distance)[:31], 2]) >= 3
+    lap = knn_laplacian(P, n_neighbors=30)
+    np.testing.assert_allclose(lap.mass[center], np.sqrt(3) / 2, rtol=1e-12)
+    row = lap.stiffness[center].toarray().ravel()
+    assert np.count_nonzero(row) == 7
+    np.testing.assert_array_equal(np.flatnonzero(row < 0), np.flatnonzero(np.abs(distance - 1) < 1e-9))
+
+
+def test_tube_sampled_in_rings_far_apart_keeps_its_plane():
+    # Rings of 36 points on the unit cylinder, 1 apart: a point's 10 nearest
+    # neighbours are all in its ring, whose plane is across the tube; its 30
+    # nearest reach the rings beside it. The tangent plane is that of all 30,
+    # along the tube, and each cell the rectangle between the bisectors:
+    # sin(10 degrees) wide (the projected ring neighbours) and 1 high, and
+    # lifted to the cylinder its area is that of the strip between the
+    # bisectors there: 2 pi / 36 wide and 1 high (up to the quadratic fitted
+    # to the ring).
+    n_around, n_rings = 36, 12
+    angle = 2 * np.pi * np.arange(n_around) / n_around
+    P = np.array([[np.cos(t), np.sin(t), float(r)] for r in range(n_rings) for t in angle])
+    near = np.argsort(np.linalg.norm(P - P[5 * n_around], axis=1))
+    assert np.all(P[near[:11], 2] == 5.0) and np.any(P[near[:31], 2] != 5.0)
+    lap = knn_laplacian(P)
+    assert lap.n_connected_components == 1
+    inner = lap.mass.reshape(n_rings, n_around)[3:-3]
+    np.testing.assert_allclose(inner, 2 * np.pi / n_around, rtol=2e-3)
+
+
+def test_thin_double_sheet_ignores_the_point_across():
+    # Two grids 1e-4 apart: each point's twin projects onto the point itself.
+    g = np.arange(8.0)
+    grid = np.array([[x, y, 0.0] for x in g for y in g])
+    P = np.vstack([grid, grid + [0, 0, 1e-4]])
+    lap = knn_laplacian(P, n_neighbors=16)
+    assert np.all(np.isfinite(lap.stiffness.data)) and np.all(lap.mass > 0)
+    center = 3 * 8 + 3
+    np.testing.assert_allclose(lap.mass[center], 1.0, rtol=1e-9)
+
+
+def test_cell_area_is_lifted_by_its_fan_of_triangles():
+    # A unit grid on the parabolic cylinder z = 0.4 x**2. At the apex the
+    # tangent plane is z = 0 (by symmetry), the projected cell is the unit
+    # square and the fitted height function is the surface itself. Its four
+    # fan triangles, from the apex to the points of the surface over
+    # s (+-1, 0) and s (0, +-1) with s = 0.74, have area s**2 sqrt(1 + (0.4
+    # s)**2) / 2 each against s**2 / 2 in the plane: the mass is the square
+    # times sqrt(1 + (0.4 s)**2).
+    g = np.arange(-3.0, 4.0)
+    P = np.array([[x, y, 0.4 * x * x] for x in g for y in g])
+    apex = int(np.flatnonzero((P[:, 0] == 0) & (P[:, 1] == 0))[0])
+    lap = knn_laplacian(P, n_neighbors=8)
+    lift = np.sqrt(1 + (0.4 * 0.74) ** 2)
+    np.testing.assert_allclose(lap.mass[apex], lift, rtol=1e-6)
+
+
+def random_torus(n_points, tube, ring=2.0, seed=0):
+    """Uniform random points of a torus (by rejection on the area element)."""
+    rng = np.random.default_rng(seed)
+    u, v = rng.uniform(0, 2 * np.pi, (2, 4 * n_points))
+    keep = rng.uniform(0, 1, 4 * n_points) < (ring + tube * np.cos(v)) / (ring + tube)
+    u, v = u[keep][:n_points], v[keep][:n_points]
+    return np.c_[(ring + tube * np.cos(v)) * np.cos(u), (ring + tube * np.cos(v)) * np.sin(u),
+                 tube * np.sin(v)]
+
+
+@pytest.mark.parametrize("n_points", [3000, 6000])
+def test_thin_torus_keeps_its_area(n_points):
+    # Tube radius 0.1, ring radius 2: about 12 (3000 points) and 17 (6000)
+    # points around the tube, whose curvature turns the cells away from their
+    # tangent planes by up to about 30 degrees.
+    P = random_torus(n_points, tube=0.1)
+    lap = knn_laplacian(P)
+    area = 4 * np.pi**2 * 2.0 * 0.1
+    assert abs(lap.mass.sum() / area - 1) < 0.02
+
+
+def test_thin_torus_keeps_the_eigenvalues_along_its_ring():
+    # On a torus of ring radius R and tube radius r, cos(n u) along the ring
+    # has the Rayleigh quotient n**2 / (R sqrt(R**2 - r**2)) (the integral of
+    # n**2 / (R + r cos v)**2 over the area element (R + r cos v) r du dv,
+    # over the area), within r**2 / R**2 of the eigenvalue. The projection to
+    # the tangent planes shrinks the energy and the mass of such a function
+    # alike, and the lift restores both: lifting the mass alone would lower
+    # these eigenvalues by the shrinking across the tube (about 7% here).
+    ring, tube = 2.0, 0.1
+    P = random_torus(3000, tube=tube, ring=ring)
+    lap = knn_laplacian(P)
+    values = np.sort(eigsh(lap.stiffness.tocsc(), 5, M=sp.diags(lap.mass).tocsc(),
+                           sigma=-1e-8)[0])[1:]
+    bound = np.array([1, 1, 4, 4]) / (ring * np.sqrt(ring**2 - tube**2))
+    np.testing.assert_allclose(values, bound, rtol=0.03)
+
