@@ -12,6 +12,7 @@ from ._laplacian import Laplacian
 from ._planar_cells import _local_voronoi
 from ._tangent_planes import (
     _BLOCK,
+    _MIN_KEPT,
     _height_fits,
     _lift,
     _off_surface,
@@ -127,7 +128,15 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        wider than half the distance of the 6th neighbour (the other side
        of a thin part). Where this would leave fewer than 6 neighbours (the
        tip of a thin part), only the tests in the plane of ``p_i`` apply,
-       or none.
+       or none. Where the nearest 10 are thick against their width (half of
+       them on the other side of a part about one spacing thin, which tilts
+       their plane so that the other side is neither steep nor past a
+       gap), the plane is fitted again through ``p_i``, to its nearest 20
+       neighbours weighted by their closeness to it; it is taken if it
+       puts neighbours past a gap in height on a sheet parallel to it. A
+       neighbour is also ignored if ``p_i`` is past the gap in height over
+       the neighbour's own plane, so that no cell of either side bounds
+       the other's.
     2. The cell of ``p_i`` is its Voronoi cell among the ``q_j``, the
        intersection of the half-planes ``2 q_j . z <= |q_j|^2``. It is found
        for all points at once: the polar-dual points ``2 q_j / |q_j|^2`` are
@@ -406,7 +415,9 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     centers = np.arange(n_sites)
     frames = [_tangent_frames(Q[p], neighbors) for p in range(n_poses)]
     stretched = _stretched(Q, centers, neighbors)
-    built = [_cells(Q[p], centers, neighbors, names, frames[p], stretched)
+    fits = [_height_fits(Q[p], neighbors, frames[p]) for p in range(n_poses)]
+    ignored = [_ignored(Q[p], centers, neighbors, frames[p], stretched) for p in range(n_poses)]
+    built = [_cells(Q[p], centers, neighbors, names, frames[p], ignored[p][0])
              for p in range(n_poses)]
     clipped = np.any([cells[-1] for cells in built], axis=0)
     grown = min(_GROWTH * k, n_sites - 1)
@@ -418,14 +429,16 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     rows, cols, weights = [], [], []
     for p, (area, scale, r, c, w, _) in enumerate(built):
         if redo.size:
+            more_ignored, _ = _ignored(Q[p], redo, more, frames[p], more_stretched, n_near=k,
+                                       middles=ignored[p][1])
             redo_area, redo_scale, redo_r, redo_c, redo_w, _ = _cells(
-                Q[p], redo, more, names, frames[p], more_stretched, n_near=k
+                Q[p], redo, more, names, frames[p], more_ignored, n_near=k
             )
             area[redo], scale[redo] = redo_area, redo_scale
             keep = ~clipped[r]
             r, c, w = (np.concatenate([a[keep], b]) for a, b in
                        ((r, redo_r), (c, redo_c), (w, redo_w)))
-        lift = _lift(Q[p], frames[p], r, c, _height_fits(Q[p], neighbors, frames[p]))
+        lift = _lift(Q[p], frames[p], r, c, fits[p])
         area = area * lift
         w = w * lift[r]
         with np.errstate(over="ignore"):
@@ -436,15 +449,51 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     return mass, *(np.concatenate(a) for a in (rows, cols, weights))
 
 
-def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):
+def _ignored(Q, centers, neighbors, frames, stretched, n_near=None, middles=None):
+    """The neighbours that bound no cell of ``centers``, and the middles of their gaps.
+
+    A neighbour is ignored if it is off the sheet of the site (see
+    :func:`_off_surface`, with ``n_near`` passed on), or if the site is past
+    the gap in height over the neighbour's own tangent plane (see
+    :func:`_other_sheet`), whether or not the site is among the neighbour's
+    neighbours: a site that one tangent plane puts on another sheet is not
+    joined to it from the other side either. ``middles`` (n_sites, 2) are
+    the heights of the middles of the gaps of all sites, in the units of
+    ``Q``; without it, ``centers`` must be all the sites and they are
+    computed. The test from the neighbour's side is left out of a row where
+    it would leave fewer than ``_MIN_KEPT`` neighbours. Returns the ignored
+    neighbours and the middles.
+    """
+    ignored = np.empty(neighbors.shape, dtype=bool)
+    own_middles = np.empty((centers.size, 2))
+    for start in range(0, centers.size, _BLOCK):
+        block = neighbors[start : start + _BLOCK]
+        own = centers[start : start + _BLOCK]
+        x, y, z, scale = _tangent_coordinates(Q, Q[own], block, frames[own])
+        ignored[start : start + _BLOCK], middle = _off_surface(
+            x, y, z, Q[block] - Q[own, None, :], frames[block, :, 0],
+            stretched[start : start + _BLOCK], n_near)
+        own_middles[start : start + _BLOCK] = np.ldexp(middle, scale[:, None])
+    if middles is None:
+        middles = own_middles
+    # The site's height over each neighbour's plane, against that neighbour's gaps.
+    height = np.sum((Q[centers, None, :] - Q[neighbors]) * frames[neighbors, :, 0], axis=2)
+    beyond = (height >= middles[neighbors, 0]) | (-height >= middles[neighbors, 1])
+    either = ignored | beyond
+    enough = (neighbors.shape[1] - either.sum(axis=1)) >= _MIN_KEPT
+    ignored[enough] = either[enough]
+    return ignored, middles
+
+
+def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None):
     """Cell areas, weight triplets and clipped rows of ``centers``.
 
     ``frames`` are the tangent frames of all sites (from
-    :func:`_tangent_frames`) and ``stretched`` the neighbours to ignore
-    for the poses' sake; ``n_near`` is passed on to :func:`_local_voronoi`.
-    The areas are returned as ``area * 2**(2 * scale)`` in the units of
-    ``Q``, so that none under- or overflows. ``names`` are the point indices
-    of the sites, for messages.
+    :func:`_tangent_frames`) and ``ignored`` the neighbours that bound no
+    cell (from :func:`_ignored`); ``n_near`` is passed on to
+    :func:`_local_voronoi`. The areas are returned as ``area * 2**(2 *
+    scale)`` in the units of ``Q``, so that none under- or overflows.
+    ``names`` are the point indices of the sites, for messages.
     """
     n_centers = centers.size
     mass = np.empty(n_centers)
@@ -454,11 +503,10 @@ def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):
     for start in range(0, n_centers, _BLOCK):
         block = neighbors[start : start + _BLOCK]
         own = centers[start : start + _BLOCK]
-        x, y, z, scale = _tangent_coordinates(Q, Q[own], block, frames[own])
-        ignored = _off_surface(x, y, z, Q[block] - Q[own, None, :], frames[block, :, 0],
-                               stretched[start : start + _BLOCK])
+        x, y, _, scale = _tangent_coordinates(Q, Q[own], block, frames[own])
         area, r, c, w, cut = _local_voronoi(
-            x, y, block, first=names[own], ignored=ignored, n_near=n_near
+            x, y, block, first=names[own], ignored=ignored[start : start + _BLOCK],
+            n_near=n_near
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut
@@ -466,4 +514,3 @@ def _cells(Q, centers, neighbors, names, frames, stretched, n_near=None):
         cols.append(c)
         weights.append(w)
     return mass, exponent, *(np.concatenate(a) for a in (rows, cols, weights)), clipped
-

@@ -46,6 +46,33 @@ _FIT_NEIGHBORS = 20
 _GAP = 0.5
 _GAP_NEIGHBOR = 6
 
+# Where half of a point's nearest neighbours are on the other side of a part
+# about as thin as the spacing, their principal axes are tilted, and the other
+# side is neither steep nor past a gap over the tilted plane. Where the
+# neighbourhood is thick (its least variance above _SHEET_THICK times the
+# middle one; a smooth sheet sampled finely has about 1e-3), the plane is
+# fitted again through the point itself, to its nearest _SHEET_NEIGHBORS
+# neighbours weighted by exp(-(height / width)**2), the width _SHEET_WIDTH
+# times the distance of its _GAP_NEIGHBOR-th neighbour, in _SHEET_ROUNDS
+# rounds, from the principal normal and from the mean of the neighbours'
+# normals (which tilt every way, so that their mean tilts less); of the two
+# the plane with the larger total weight is kept. It replaces the principal
+# plane where it puts at least _SHEET_OTHER of the nearest _SHEET_NEIGHBORS
+# past a gap in height (see _other_sheet), if these lie on a sheet parallel
+# to it (the spread of their heights at most _SHEET_PARALLEL times the least)
+# and it is within _SHEET_TURN degrees of the plane of all the neighbours
+# (the plane of one ring of a coarse tube puts the next rings past a gap,
+# parallel to it). This is done _SHEET_PASSES times, the second from the
+# planes of the first.
+_SHEET_NEIGHBORS = 20
+_SHEET_WIDTH = 0.15
+_SHEET_ROUNDS = 3
+_SHEET_OTHER = 2
+_SHEET_PASSES = 2
+_SHEET_THICK = 0.03
+_SHEET_TURN = 45.0
+_SHEET_PARALLEL = 0.5
+
 
 def _scaled_offsets(P, centers, neighbors):
     """Offsets of the neighbours ``P[neighbors]`` from ``centers``, scaled row by row.
@@ -82,14 +109,16 @@ def _frames(Q, neighbors):
     The axes (columns of each (3, 3) frame) of the covariance of the site
     and its neighbours, by ascending variance: the last two span the
     estimated tangent plane and the first is its (unoriented) normal.
+    Returns the frames and the variances (n_sites, 3).
     """
     frames = np.empty((Q.shape[0], 3, 3))
+    variances = np.empty((Q.shape[0], 3))
     for start in range(0, Q.shape[0], _BLOCK):
         offsets, _ = _scaled_offsets(Q, Q[start : start + _BLOCK], neighbors[start : start + _BLOCK])
         centered = offsets - offsets.sum(axis=1, keepdims=True) / (offsets.shape[1] + 1)
         covariance = np.matmul(centered.transpose(0, 2, 1), centered)
-        frames[start : start + _BLOCK] = np.linalg.eigh(covariance)[1]
-    return frames
+        variances[start : start + _BLOCK], frames[start : start + _BLOCK] = np.linalg.eigh(covariance)
+    return frames, variances
 
 
 def _tangent_frames(Q, neighbors):
@@ -98,45 +127,138 @@ def _tangent_frames(Q, neighbors):
     The nearest give the frame unless their normal makes an angle above
     ``arctan(_STEEP)`` with the normal of all the ``neighbors``; then (and
     where there are no more neighbours than the nearest) all of them do.
+    Where the neighbourhood of the nearest is thick, a plane fitted to the
+    site's own sheet (see :func:`_sheet_frames`) is taken if it puts
+    ``_SHEET_OTHER`` or more of the nearest ``_SHEET_NEIGHBORS`` neighbours
+    past a gap in height, on a parallel sheet, and is within
+    ``_SHEET_TURN`` degrees of the plane of all the ``neighbors``.
     """
-    wide = _frames(Q, neighbors)
+    wide, wide_variances = _frames(Q, neighbors)
     if neighbors.shape[1] <= _FRAME_NEIGHBORS:
         return wide
-    near = _frames(Q, neighbors[:, :_FRAME_NEIGHBORS])
+    near, variances = _frames(Q, neighbors[:, :_FRAME_NEIGHBORS])
     cosine = np.abs(np.sum(near[:, :, 0] * wide[:, :, 0], axis=1))
     curve = cosine < 1.0 / np.sqrt(1.0 + _STEEP**2)
-    near[curve] = wide[curve]
+    near[curve], variances[curve] = wide[curve], wide_variances[curve]
+    # Only a neighbourhood that is thick against its width can hold two sheets.
+    rows = np.flatnonzero(variances[:, 0] > _SHEET_THICK * variances[:, 1])
+    count = min(_SHEET_NEIGHBORS, neighbors.shape[1])
+    for _ in range(_SHEET_PASSES):
+        if not rows.size:
+            break
+        sheet = _sheet_frames(Q, neighbors, near, rows)
+        after, parallel = _count_other_sheet(Q[rows], neighbors[rows, :count], sheet, Q)
+        turned = np.abs(np.sum(sheet[:, :, 0] * wide[rows, :, 0], axis=1))
+        better = (after >= _SHEET_OTHER) & parallel & (turned >= np.cos(np.radians(_SHEET_TURN)))
+        near[rows[better]] = sheet[better]
     return near
 
 
-def _other_sheet(x, y, z):
+def _count_other_sheet(centers, neighbors, frames, Q):
+    """How many of the ``neighbors`` (sites of ``Q``) of ``centers`` :func:`_other_sheet` marks.
+
+    Also returns whether the marked ones lie on a sheet parallel to the
+    plane: the spread of their distances from the plane is at most
+    ``_SHEET_PARALLEL`` times the least of them.
+    """
+    count = np.empty(centers.shape[0], dtype=np.intp)
+    parallel = np.empty(centers.shape[0], dtype=bool)
+    for start in range(0, centers.shape[0], _BLOCK):
+        block = slice(start, start + _BLOCK)
+        x, y, z, _ = _tangent_coordinates(Q, centers[block], neighbors[block], frames[block])
+        other = _other_sheet(x, y, z)[0]
+        count[block] = other.sum(axis=1)
+        height = np.abs(z)
+        low = np.min(np.where(other, height, np.inf), axis=1)
+        high = np.max(np.where(other, height, 0.0), axis=1)
+        parallel[block] = high - low <= _SHEET_PARALLEL * low
+    return count, parallel
+
+
+def _sheet_frames(Q, neighbors, frames, rows):
+    """Frames of planes through each site fitted to the neighbours near them.
+
+    From a starting normal ``n``, each round weighs the nearest
+    ``_SHEET_NEIGHBORS`` neighbours by ``exp(-(h / w)**2)``, ``h`` their
+    height ``n . q`` over the plane through the site and ``w`` the width
+    (``_SHEET_WIDTH`` times the distance of the ``_GAP_NEIGHBOR``-th
+    neighbour), and takes the eigenvectors of ``sum weight q q^T`` (by
+    ascending eigenvalue, the normal first). The start is the normal of
+    ``frames`` and the leading axis of the sum of ``n_j n_j^T`` over the
+    site and its nearest ``_FRAME_NEIGHBORS`` neighbours; of the two
+    results the one whose weights sum higher is returned, for the sites
+    ``rows``.
+    """
+    count = min(_SHEET_NEIGHBORS, neighbors.shape[1])
+    normals = frames[:, :, 0]
+    around = np.concatenate([rows[:, None], neighbors[rows, :_FRAME_NEIGHBORS]], axis=1)
+    out = np.empty((rows.size, 3, 3))
+    for start in range(0, rows.size, _BLOCK):
+        block = slice(start, start + _BLOCK)
+        site = rows[block]
+        q, _ = _scaled_offsets(Q, Q[site], neighbors[site, :count])
+        distance = np.sqrt(np.sum(q * q, axis=2))
+        j = min(_GAP_NEIGHBOR, count) - 1
+        width = _SHEET_WIDTH * np.partition(distance, j, axis=1)[:, j : j + 1]
+        mean = normals[around[block]]
+        mean = np.linalg.eigh(np.matmul(mean.transpose(0, 2, 1), mean))[1][:, :, -1]
+        best, best_weight = None, None
+        for normal in (normals[site], mean):
+            for _ in range(_SHEET_ROUNDS):
+                height = np.matmul(q, normal[:, :, None])[:, :, 0]
+                weight = np.exp(-((height / width) ** 2))
+                moments = np.matmul(q.transpose(0, 2, 1), q * weight[:, :, None])
+                frame = np.linalg.eigh(moments)[1]
+                normal = frame[:, :, 0]
+            height = np.matmul(q, normal[:, :, None])[:, :, 0]
+            total = np.exp(-((height / width) ** 2)).sum(axis=1)
+            if best is None:
+                best, best_weight = frame, total
+            else:
+                best[total > best_weight] = frame[total > best_weight]
+        out[block] = best
+    return out
+
+
+def _other_sheet(x, y, z, n_near=None):
     """Neighbours beyond a gap in height above or below the point's tangent plane.
 
     Going away from the plane on either side, the heights ``z`` of the
     neighbours of a point on a smooth sheet follow each other closely; on a
     thin part the other side begins after a gap of about its thickness. The
-    neighbours past the first gap wider than ``_GAP`` times the distance of
-    the point's ``_GAP_NEIGHBOR``-th neighbour are marked.
+    first gap wider than ``_GAP`` times the distance of the point's
+    ``_GAP_NEIGHBOR``-th neighbour is sought among the nearest ``n_near``
+    neighbours (all if None; the columns are nearest first), and every
+    neighbour beyond its middle is marked: a wider neighbourhood may reach
+    where the two sides meet (a rim), whose points fill the gap. Returns the
+    marks and the heights of the two middles (n_rows, 2), above and below
+    the plane (as positive numbers; infinite where there is no gap).
     """
     distance = np.sqrt(x * x + y * y + z * z)
     j = min(_GAP_NEIGHBOR, x.shape[1]) - 1
     threshold = _GAP * np.partition(distance, j, axis=1)[:, j : j + 1]
+    near = z[:, :n_near]
+    rows = np.zeros((z.shape[0], 1))
     other = np.zeros(z.shape, dtype=bool)
-    for side in (1.0, -1.0):
-        height = side * z
-        beyond = height > 0
-        ordered = np.sort(np.where(beyond, height, np.inf), axis=1)
+    middles = np.empty((z.shape[0], 2))
+    for k, side in enumerate((1.0, -1.0)):
+        height = side * near
+        ordered = np.sort(np.where(height > 0, height, np.inf), axis=1)
+        padded = np.concatenate([rows, ordered, rows + np.inf], axis=1)
         with np.errstate(invalid="ignore"):
-            steps = np.diff(np.concatenate([np.zeros((z.shape[0], 1)), ordered], axis=1), axis=1)
+            steps = np.diff(padded[:, :-1], axis=1)
         wide = np.isfinite(steps) & (steps > threshold)
-        first = np.where(wide.any(axis=1), wide.argmax(axis=1), z.shape[1])
-        cut = np.take_along_axis(np.concatenate([ordered, np.full((z.shape[0], 1), np.inf)],
-                                                axis=1), first[:, None], axis=1)
-        other |= beyond & (height >= cut)
-    return other
+        first = np.where(wide.any(axis=1), wide.argmax(axis=1), near.shape[1])[:, None]
+        below = np.take_along_axis(padded, first, axis=1)
+        above = np.take_along_axis(padded, first + 1, axis=1)
+        with np.errstate(invalid="ignore"):
+            middle = np.where(np.isfinite(above), 0.5 * (below + above), np.inf)
+        other |= (side * z > 0) & (side * z >= middle)
+        middles[:, k] = middle[:, 0]
+    return other, middles
 
 
-def _off_surface(x, y, z, offsets, normals, stretched):
+def _off_surface(x, y, z, offsets, normals, stretched, n_near=None):
     """Neighbours that are not on the point's sheet of the surface.
 
     ``x, y, z`` are the neighbours' coordinates in the point's frame (z along
@@ -145,9 +267,12 @@ def _off_surface(x, y, z, offsets, normals, stretched):
     distance changes too much between the poses. A neighbour is off the
     sheet if it rises more than ``_STEEP`` times its distance in the tangent
     plane above the point's plane, or the point above its plane (a point
-    across a thin gap or around a thin part), or if it is stretched.
+    across a thin gap or around a thin part), or if it is stretched; the gap
+    in height of :func:`_other_sheet` is sought among the nearest ``n_near``.
+    Returns the marks and the middles of the gaps (see :func:`_other_sheet`).
     """
-    steep = (np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z)
+    other, middles = _other_sheet(x, y, z, n_near)
+    steep = (np.abs(z) > _STEEP * np.hypot(x, y)) | other
     across = np.abs(np.sum(offsets * normals, axis=2))
     along2 = np.maximum(np.sum(offsets * offsets, axis=2) - across * across, 0.0)
     off = steep | stretched | (across * across > _STEEP**2 * along2)
@@ -156,7 +281,7 @@ def _off_surface(x, y, z, offsets, normals, stretched):
     for fallback in (steep | stretched, np.zeros_like(off)):
         few = (x.shape[1] - off.sum(axis=1)) < _MIN_KEPT
         off[few] = fallback[few]
-    return off
+    return off, middles
 
 
 def _height_fits(Q, neighbors, frames):
@@ -178,7 +303,7 @@ def _height_fits(Q, neighbors, frames):
         x = np.sum(offsets * f[:, None, :, 2], axis=2)
         y = np.sum(offsets * f[:, None, :, 1], axis=2)
         z = np.sum(offsets * f[:, None, :, 0], axis=2)
-        use = ~((np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z))
+        use = ~((np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z)[0])
         use &= np.cumsum(use, axis=1) <= _FIT_NEIGHBORS
         ones = np.ones_like(x)
         design = np.stack([ones, x, y, x * x, x * y, y * y], axis=2) * use[:, :, None]

@@ -85,14 +85,16 @@ def random_torus(n_points, tube, ring=2.0, seed=0):
                  tube * np.sin(v)]
 
 
-@pytest.mark.parametrize("n_points", [3000, 6000])
-def test_thin_torus_keeps_its_area(n_points):
-    # Tube radius 0.1, ring radius 2: about 12 (3000 points) and 17 (6000)
+@pytest.mark.parametrize("n_points, tube", [(3000, 0.1), (6000, 0.1), (3000, 0.05)])
+def test_thin_torus_keeps_its_area(n_points, tube):
+    # Ring radius 2. Tube radius 0.1: about 12 (3000 points) and 17 (6000)
     # points around the tube, whose curvature turns the cells away from their
-    # tangent planes by up to about 30 degrees.
-    P = random_torus(n_points, tube=0.1)
+    # tangent planes by up to about 30 degrees. Tube radius 0.05 by 3000
+    # points: the radius is 1.4 times the mean spacing (0.036), about 9
+    # points around.
+    P = random_torus(n_points, tube=tube)
     lap = knn_laplacian(P)
-    area = 4 * np.pi**2 * 2.0 * 0.1
+    area = 4 * np.pi**2 * 2.0 * tube
     assert abs(lap.mass.sum() / area - 1) < 0.02
 
 
@@ -112,3 +114,43 @@ def test_thin_torus_keeps_the_eigenvalues_along_its_ring():
     bound = np.array([1, 1, 4, 4]) / (ring * np.sqrt(ring**2 - tube**2))
     np.testing.assert_allclose(values, bound, rtol=0.03)
 
+
+
+def closed_slab(n_points, seed):
+    """Uniform random points on the whole surface of the box [0, 1]^2 x [0, h].
+
+    ``h`` is the mean spacing of ``n_points`` points on the two unit faces,
+    ``sqrt(2 / n_points)``; the sides get points in proportion to their area.
+    Returns the points, the face of each (0 bottom, 1 top, 2-5 the sides),
+    ``h`` and the surface's area.
+    """
+    rng = np.random.default_rng(seed)
+    h = np.sqrt(2.0 / n_points)
+    area = 2.0 + 4.0 * h
+    m = int(round(n_points * area / 2.0))
+    face = rng.choice(6, m, p=np.array([1.0, 1.0, h, h, h, h]) / area)
+    u, v = rng.uniform(0, 1, (2, m))
+    zero, one = np.zeros(m), np.ones(m)
+    on_face = [np.c_[u, v, zero], np.c_[u, v, h * one], np.c_[u, zero, h * v],
+               np.c_[u, one, h * v], np.c_[zero, u, h * v], np.c_[one, u, h * v]]
+    P = np.choose(face[:, None], on_face)
+    return P, face, h, area
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_closed_slab_one_spacing_thick_keeps_its_faces_apart(seed):
+    # Half of a point's nearest neighbours are on the other face, one
+    # spacing away: their principal plane is tilted (by 19 degrees at the
+    # median), and over it the other face is neither steep nor past a gap in
+    # height. Away from the rims no edge may join the two faces, and the
+    # cells of each face cover it once: the masses of the points more than
+    # 5 spacings from the rims sum to the area of that part of both faces.
+    P, face, h, area = closed_slab(3000, seed)
+    lap = knn_laplacian(P)
+    W = sp.triu(lap.stiffness, 1).tocoo()
+    rim = np.min(np.minimum(P[:, :2], 1 - P[:, :2]), axis=1)
+    inner = (face < 2) & (rim > 3 * h)
+    joined = inner[W.row] & inner[W.col] & (face[W.row] != face[W.col])
+    assert np.count_nonzero(joined) == 0
+    deep = (face < 2) & (rim > 5 * h)
+    np.testing.assert_allclose(lap.mass[deep].sum(), 2 * (1 - 10 * h) ** 2, rtol=0.02)
