@@ -12,7 +12,6 @@ from ._laplacian import Laplacian
 from ._planar_cells import _local_voronoi
 from ._tangent_planes import (
     _BLOCK,
-    _MIN_KEPT,
     _height_fits,
     _lift,
     _off_surface,
@@ -37,6 +36,12 @@ _MERGE_ROUNDS = 3
 # Of several poses, a neighbour whose distance in one pose exceeds this many
 # times its distance in another is not a neighbour on the surface.
 _STRETCH = 2.0
+
+# The test of a neighbour from its own side (see _ignored) is made unless it
+# would leave fewer than this many neighbours: a point whose own plane is
+# wrong marks few of the other side's points itself, and the planes of those
+# points are what keep it from them.
+_MIN_KEPT_BOTH_WAYS = 3
 
 
 def _points_of(points):
@@ -125,7 +130,7 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        (the other leg, the other lip) or around a thin part (the far side of
        a tail), not on the sheet of the surface through ``p_i``; so is a
        neighbour past the first gap in height above or below the plane
-       wider than half the distance of the 6th neighbour (the other side
+       wider than 0.4 times the distance of the 6th neighbour (the other side
        of a thin part). Where this would leave fewer than 6 neighbours (the
        tip of a thin part), only the tests in the plane of ``p_i`` apply,
        or none. Where the nearest 10 are thick against their width (half of
@@ -461,8 +466,8 @@ def _ignored(Q, centers, neighbors, frames, stretched, n_near=None, middles=None
     the heights of the middles of the gaps of all sites, in the units of
     ``Q``; without it, ``centers`` must be all the sites and they are
     computed. The test from the neighbour's side is left out of a row where
-    it would leave fewer than ``_MIN_KEPT`` neighbours. Returns the ignored
-    neighbours and the middles.
+    it would leave fewer than ``_MIN_KEPT_BOTH_WAYS`` neighbours. Returns
+    the ignored neighbours and the middles.
     """
     ignored = np.empty(neighbors.shape, dtype=bool)
     own_middles = np.empty((centers.size, 2))
@@ -480,7 +485,7 @@ def _ignored(Q, centers, neighbors, frames, stretched, n_near=None, middles=None
     height = np.sum((Q[centers, None, :] - Q[neighbors]) * frames[neighbors, :, 0], axis=2)
     beyond = (height >= middles[neighbors, 0]) | (-height >= middles[neighbors, 1])
     either = ignored | beyond
-    enough = (neighbors.shape[1] - either.sum(axis=1)) >= _MIN_KEPT
+    enough = (neighbors.shape[1] - either.sum(axis=1)) >= _MIN_KEPT_BOTH_WAYS
     ignored[enough] = either[enough]
     return ignored, middles
 

@@ -43,7 +43,7 @@ _FIT_NEIGHBORS = 20
 # in height above or below the tangent plane wider than this fraction of the
 # distance of the point's _GAP_NEIGHBOR-th neighbour separates it from the
 # point.
-_GAP = 0.5
+_GAP = 0.4
 _GAP_NEIGHBOR = 6
 
 # Where half of a point's nearest neighbours are on the other side of a part
