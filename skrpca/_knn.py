@@ -185,7 +185,7 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     the neighbourhood is flattened by the projection to the tangent plane;
     step 4 gives its area back: on a torus of tube radius 0.1 (ring radius
     2) sampled by 6000 random points, about 17 around the tube, the masses
-    sum to 0.991 of the area (0.960 in the tangent planes).
+    sum to 0.992 of the area (0.960 in the tangent planes).
 
     Several poses, ``(n_poses, n_points, 3)``, are taken to be near-isometric
     (the surface bends but does not stretch much, as an animal's skin from
@@ -481,12 +481,15 @@ def _ignored(Q, centers, neighbors, frames, stretched, n_near=None, middles=None
         own_middles[start : start + _BLOCK] = np.ldexp(middle, scale[:, None])
     if middles is None:
         middles = own_middles
-    # The site's height over each neighbour's plane, against that neighbour's gaps.
-    height = np.sum((Q[centers, None, :] - Q[neighbors]) * frames[neighbors, :, 0], axis=2)
-    beyond = (height >= middles[neighbors, 0]) | (-height >= middles[neighbors, 1])
-    either = ignored | beyond
-    enough = (neighbors.shape[1] - either.sum(axis=1)) >= _MIN_KEPT_BOTH_WAYS
-    ignored[enough] = either[enough]
+    for start in range(0, centers.size, _BLOCK):
+        block = neighbors[start : start + _BLOCK]
+        own = centers[start : start + _BLOCK]
+        # The site's height over each neighbour's plane, against that neighbour's gaps.
+        height = np.sum((Q[own, None, :] - Q[block]) * frames[block, :, 0], axis=2)
+        rows = ignored[start : start + _BLOCK]
+        either = rows | (height >= middles[block, 0]) | (-height >= middles[block, 1])
+        enough = (block.shape[1] - either.sum(axis=1)) >= _MIN_KEPT_BOTH_WAYS
+        rows[enough] = either[enough]
     return ignored, middles
 
 
