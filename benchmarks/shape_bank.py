@@ -205,12 +205,21 @@ def main():
 
     laplacian._factor(), laplacian._lambda_1()  # the operator's caches, outside the timings
     table = []
+
+    def add(row):
+        """A row of the table, printed as soon as it is measured."""
+        table.append(row)
+        name, mu, passes, seconds, peak, error, left = row
+        peak_text = "" if peak is None else f", peak {peak / 1e6:.0f} MB"
+        print(f"{name}, mu = {mu:g}: {seconds:.1f} s, {passes:.3g} passes{peak_text}",
+              flush=True)
+
     reference = None
     if 8 * args.rows * n_features <= args.max_in_memory and not args.skip_in_process:
         X64 = np.load(path).astype(np.float64)
         fitted, seconds, _ = traced(lambda: model(0.0).fit(X64))
         reference = fitted.explained_variance_
-        table.append(("in memory, all rows, float64", 0.0, 1, seconds, None, 0.0, 0.0))
+        add(("in memory, all rows, float64", 0.0, 1, seconds, None, 0.0, 0.0))
         del X64
 
     if not args.skip_in_process:
@@ -218,12 +227,12 @@ def main():
         for dtype in (np.float32, np.float64):
             Xh = np.array(head, dtype=dtype)
             _, seconds, peak = traced(lambda: model(0.0).fit(Xh))
-            table.append((f"in memory, first {args.head}, {np.dtype(dtype).name}", 0.0, 1,
+            add((f"in memory, first {args.head}, {np.dtype(dtype).name}", 0.0, 1,
                           seconds, peak, float("nan"), 0.0))
         mapped = np.load(path, mmap_mode="r")
         for mu in (0.0, args.mu):
             fitted, seconds, peak = traced(lambda: model(mu).fit(mapped))
-            table.append(("memmap", mu, fitted._data_passes, seconds, peak,
+            add(("memmap", mu, fitted._data_passes, seconds, peak,
                           rel_error(fitted.explained_variance_, reference) if mu == 0 else
                           float("nan"), fitted.left_out_variance_))
         import dask.array as da
@@ -231,7 +240,7 @@ def main():
         dX = da.from_array(mapped, chunks=(args.chunk_rows, -1))
         with __import__("dask").config.set(scheduler="threads"):
             fitted, seconds, peak = traced(lambda: model(0.0).fit(dX))
-            table.append(("dask, threads", 0.0, fitted._data_passes, seconds, peak,
+            add(("dask, threads", 0.0, fitted._data_passes, seconds, peak,
                           rel_error(fitted.explained_variance_, reference),
                           fitted.left_out_variance_))
             Z = fitted.transform(dX)
@@ -242,7 +251,7 @@ def main():
     if not (args.skip_in_process or args.skip_incremental):
         fitted, seconds, peak = traced(
             lambda: incremental_pca(mapped, sqrt_mass, args.components, args.chunk_rows))
-        table.append(("IncrementalPCA, memmap", 0.0, 1, seconds, peak,
+        add(("IncrementalPCA, memmap", 0.0, 1, seconds, peak,
                       rel_error(fitted.explained_variance_, reference), float("nan")))
 
     if not args.skip_cluster:
@@ -261,18 +270,25 @@ def main():
                     client, lambda: model(mu).fit(dX), n_blocks)
                 runs.append(("cluster, RegularizedPCA", mu, passes, seconds, peak,
                              fitted.explained_variance_, fitted.left_out_variance_))
-            fitted, seconds, passes, peak = on_cluster(
-                client, lambda: PCA(args.components, svd_solver="randomized",
-                                    iterated_power=1, random_state=0).fit(dX * sqrt_mass),
-                n_blocks)
-            dask_ml = fitted.explained_variance_
-            runs.append(("cluster, dask-ml PCA", 0.0, passes, seconds, peak, dask_ml,
-                         float("nan")))
+            for name, mu, passes, seconds, peak, _, _ in runs:
+                print(f"{name}, mu = {mu:g}: {seconds:.1f} s, {passes:.3g} passes, "
+                      f"peak {peak / 1e6:.0f} MB", flush=True)
+            try:
+                fitted, seconds, passes, peak = on_cluster(
+                    client, lambda: PCA(args.components, svd_solver="randomized",
+                                        iterated_power=1, random_state=0).fit(dX * sqrt_mass),
+                    n_blocks)
+            except Exception as error:  # a worker past its memory limit: KilledWorker
+                print(f"dask-ml PCA failed: {type(error).__name__}: {error}", flush=True)
+            else:
+                dask_ml = fitted.explained_variance_
+                runs.append(("cluster, dask-ml PCA", 0.0, passes, seconds, peak, dask_ml,
+                             float("nan")))
             baseline = reference if reference is not None else dask_ml
             for name, mu, passes, seconds, peak, values, left in runs:
-                table.append((name, mu, passes, seconds, peak,
+                add((name, mu, passes, seconds, peak,
                               rel_error(values, baseline) if mu == 0 else float("nan"), left))
-            if runs:
+            if dask_ml is not None:
                 print(f"RegularizedPCA at mu = 0 against dask-ml: "
                       f"{rel_error(runs[0][5], dask_ml):.1e} largest relative difference "
                       "of the explained variances")
