@@ -184,6 +184,8 @@ def main():
     parser.add_argument("--skip-in-process", action="store_true")
     parser.add_argument("--skip-cluster", action="store_true")
     parser.add_argument("--skip-incremental", action="store_true")
+    parser.add_argument("--skip-dask-threads", action="store_true",
+                        help="skip the fit on Dask's threaded scheduler in this process")
     args = parser.parse_args()
 
     vertices, faces = make_icosphere(args.level)
@@ -228,21 +230,22 @@ def main():
             Xh = np.array(head, dtype=dtype)
             _, seconds, peak = traced(lambda: model(0.0).fit(Xh))
             add((f"in memory, first {args.head}, {np.dtype(dtype).name}", 0.0, 1,
-                          seconds, peak, float("nan"), 0.0))
+                 seconds, peak, float("nan"), 0.0))
         mapped = np.load(path, mmap_mode="r")
         for mu in (0.0, args.mu):
             fitted, seconds, peak = traced(lambda: model(mu).fit(mapped))
             add(("memmap", mu, fitted._data_passes, seconds, peak,
-                          rel_error(fitted.explained_variance_, reference) if mu == 0 else
-                          float("nan"), fitted.left_out_variance_))
+                 rel_error(fitted.explained_variance_, reference) if mu == 0 else
+                 float("nan"), fitted.left_out_variance_))
+    if not (args.skip_in_process or args.skip_dask_threads):
         import dask.array as da
 
         dX = da.from_array(mapped, chunks=(args.chunk_rows, -1))
         with __import__("dask").config.set(scheduler="threads"):
             fitted, seconds, peak = traced(lambda: model(0.0).fit(dX))
             add(("dask, threads", 0.0, fitted._data_passes, seconds, peak,
-                          rel_error(fitted.explained_variance_, reference),
-                          fitted.left_out_variance_))
+                 rel_error(fitted.explained_variance_, reference),
+                 fitted.left_out_variance_))
             Z = fitted.transform(dX)
             same = np.allclose(Z.compute(), fitted.transform(np.asarray(mapped)), rtol=1e-5,
                                atol=1e-5 * float(np.abs(Z[:10].compute()).max()))
@@ -252,7 +255,7 @@ def main():
         fitted, seconds, peak = traced(
             lambda: incremental_pca(mapped, sqrt_mass, args.components, args.chunk_rows))
         add(("IncrementalPCA, memmap", 0.0, 1, seconds, peak,
-                      rel_error(fitted.explained_variance_, reference), float("nan")))
+             rel_error(fitted.explained_variance_, reference), float("nan")))
 
     if not args.skip_cluster:
         from dask_ml.decomposition import PCA
@@ -287,7 +290,7 @@ def main():
             baseline = reference if reference is not None else dask_ml
             for name, mu, passes, seconds, peak, values, left in runs:
                 add((name, mu, passes, seconds, peak,
-                              rel_error(values, baseline) if mu == 0 else float("nan"), left))
+                     rel_error(values, baseline) if mu == 0 else float("nan"), left))
             if dask_ml is not None:
                 print(f"RegularizedPCA at mu = 0 against dask-ml: "
                       f"{rel_error(runs[0][5], dask_ml):.1e} largest relative difference "
