@@ -221,16 +221,17 @@ def main():
         X64 = np.load(path).astype(np.float64)
         fitted, seconds, _ = traced(lambda: model(0.0).fit(X64))
         reference = fitted.explained_variance_
-        add(("in memory, all rows, float64", 0.0, 1, seconds, None, 0.0, 0.0))
+        add(("in memory, all rows, float64", 0.0, fitted._data_passes, seconds, None, 0.0,
+             fitted.left_out_variance_))
         del X64
 
     if not args.skip_in_process:
         head = np.load(path, mmap_mode="r")[:args.head]
         for dtype in (np.float32, np.float64):
             Xh = np.array(head, dtype=dtype)
-            _, seconds, peak = traced(lambda: model(0.0).fit(Xh))
-            add((f"in memory, first {args.head}, {np.dtype(dtype).name}", 0.0, 1,
-                 seconds, peak, float("nan"), 0.0))
+            fitted, seconds, peak = traced(lambda: model(0.0).fit(Xh))
+            add((f"in memory, first {args.head}, {np.dtype(dtype).name}", 0.0,
+                 fitted._data_passes, seconds, peak, float("nan"), fitted.left_out_variance_))
         mapped = np.load(path, mmap_mode="r")
         for mu in (0.0, args.mu):
             fitted, seconds, peak = traced(lambda: model(mu).fit(mapped))
