@@ -98,7 +98,6 @@ class KrylovBasis:
         self.blocks = []  # (start, stop) of each block
         self.block_errors = []  # ||E_i||_F of each block but the last
         self.exhausted = False
-        self.last_shortfall = np.inf
         self._last_error = None
         self._complement = None  # (basis size, what misses_pair found beside it)
         if laplacian._lambda_1() is not None:
@@ -210,8 +209,13 @@ class KrylovBasis:
         coefficients : ndarray of shape (size, n_components)
             The Ritz vectors are ``B[:, :size] @ coefficients``.
         """
+        theta, coefficients, shortfall = self._ritz_pairs(G, t, n_components, forced, tol)
+        return (theta, coefficients) if shortfall <= 1.0 else None
+
+    def _ritz_pairs(self, G, t, n_components, forced, tol):
+        """:meth:`ritz`'s pairs and their shortfall, the largest residual bound over
+        what it may be (``(None, None, inf)`` where the basis cannot hold them)."""
         tol = 1e-10 if tol == 0 else tol
-        self.last_shortfall = np.inf  # the largest bound / what it may be, once known
         p = self.size
         B = self.B[:, :p]
         H = t * self.HL
@@ -235,7 +239,7 @@ class KrylovBasis:
             if size > _INSIDE_RTOL:
                 Fc = B.T @ F
                 if np.linalg.norm(F - B @ Fc) > _INSIDE_RTOL * max(1.0, size):
-                    return None
+                    return None, None, np.inf
                 U, singular, _ = np.linalg.svd(Fc, full_matrices=False)
                 U = U[:, singular > 1e-10 * max(1.0, singular.max(initial=0.0))]
             if U.shape[1]:
@@ -243,7 +247,7 @@ class KrylovBasis:
                 H = Z.T @ H @ Z
         m = H.shape[0]
         if m < n_components + 1:
-            return None
+            return None, None, np.inf
         # Only the leading pairs: the MRRR driver computes no other vectors.
         # H is symmetric up to rounding (H_L is built so); eigh reads its lower half.
         theta, Y = scipy.linalg.eigh(H, subset_by_index=[m - n_components, m - 1],
@@ -259,13 +263,11 @@ class KrylovBasis:
         if outside:
             bound += outside * np.linalg.norm(C.T @ coefficients, axis=0)
         allowed = _allowed_residuals(theta, tol)
-        self.last_shortfall = float(np.max(bound / allowed))
+        shortfall = float(np.max(bound / allowed))
         if self.verbose >= 2:
             print(f"[Krylov] {p} vectors, {n_components} pairs: largest residual bound "
-                  f"{self.last_shortfall:.2g} x the tolerance", flush=True)
-        if self.last_shortfall <= 1.0:
-            return theta, coefficients
-        return None
+                  f"{shortfall:.2g} x the tolerance", flush=True)
+        return theta, coefficients, shortfall
 
     def misses_pair(self, t, theta):
         """Whether a problem's Ritz values ``theta`` (of weight ``t``) miss a pair.
@@ -300,16 +302,16 @@ class KrylovBasis:
         while True:
             # One BLAS pool: scipy's eigh on one thread beats both pools contending.
             with one_blas_pool("numpy"):
-                result = self.ritz(G, t, n_components, forced, tol)
-            if result is not None:
-                values, coefficients = result
+                values, coefficients, shortfall = self._ritz_pairs(
+                    G, t, n_components, forced, tol)
+            if shortfall <= 1.0:
                 if self.misses_pair(t, values):
                     return None
                 vectors = InBasis(self, coefficients)
                 return values, (vectors.dense() if dense else vectors)
             if self.exhausted:
                 return None
-            tried.append((self.size, self.last_shortfall))
+            tried.append((self.size, shortfall))
             self.extend(max(step, _blocks_to_converge(tried, width)))
 
 
