@@ -1078,13 +1078,10 @@ def _prepare_scaled(X, laplacian, center):
     # Column-major (a transposed view where X is row-major): the solvers' products
     # G^T V read it in the order BLAS wants, 2.5 times as fast at 655k vertices.
     G = np.asfortranarray(scaled.T)
-    if G.shape[1] > G.shape[0]:
-        # More rows than columns: a fit uses G only through G G^T, whose factor from
-        # its eigendecomposition has at most n_features columns (where the thin SVD of
-        # 20,000 rows of 2,562 took six times as long as this at mu = 0).
-        data_values, G = _gram_factor(G)
-    else:
-        data_values = _gram_eigenvalues(G)
+    # With more rows than columns a fit uses G only through G G^T, whose factor from
+    # its eigendecomposition has at most n_features columns (where the thin SVD of
+    # 20,000 rows of 2,562 took six times as long as this at mu = 0).
+    data_values, G = _data_spectrum(G)
     sigma_1 = float(data_values[0]) if data_values.size else 0.0
     total_variance = float(data_values.sum())
     if center and sigma_1 > 0:
@@ -1299,20 +1296,13 @@ def _reconstruction_residual(estimator, X):
     return Xc - coordinates @ components
 
 
-def _gram_factor(G):
-    """``(values, F)``: the eigenvalues of ``G G^T`` (descending, clipped at 0) and a
-    factor ``F`` with ``F F^T = G G^T`` of its numerically nonzero part, orthogonal
-    columns (column-major), for ``G`` with more columns than rows."""
+def _data_spectrum(G):
+    """``(values, F)``: the eigenvalues of ``G G^T`` (descending, clipped at 0), from
+    the smaller Gram, and the factor a fit works on, ``F F^T = G G^T``: ``G`` itself
+    where it has no more columns than rows, else the numerically nonzero part of the
+    eigendecomposition (orthogonal columns, column-major)."""
+    if G.shape[1] <= G.shape[0]:
+        return np.clip(np.linalg.eigvalsh(G.T @ G)[::-1], 0.0, None), G
     values, vectors = np.linalg.eigh(G @ G.T)
-    values = np.clip(values[::-1], 0.0, None)
-    kept, factor = _data._factor(values, vectors[:, ::-1], G.shape[1], G.shape[0])
-    return values, np.asfortranarray(factor)
-
-
-def _gram_eigenvalues(G):
-    """Eigenvalues of ``G G^T`` (nonzero part), descending, via the smaller Gram."""
-    if G.shape[0] >= G.shape[1]:
-        values = np.linalg.eigvalsh(G.T @ G)
-    else:
-        values = np.linalg.eigvalsh(G @ G.T)
-    return np.clip(values[::-1], 0.0, None)
+    _, factor = _data._factor(values, vectors, G.shape[1], G.shape[0])
+    return np.clip(values[::-1], 0.0, None), np.asfortranarray(factor)
