@@ -274,9 +274,8 @@ def main():
                     client, lambda: model(mu).fit(dX), n_blocks)
                 runs.append(("cluster, RegularizedPCA", mu, passes, seconds, peak,
                              fitted.explained_variance_, fitted.left_out_variance_))
-            for name, mu, passes, seconds, peak, _, _ in runs:
-                print(f"{name}, mu = {mu:g}: {seconds:.1f} s, {passes:.3g} passes, "
-                      f"peak {peak / 1e6:.0f} MB", flush=True)
+                print(f"cluster, RegularizedPCA, mu = {mu:g}: {seconds:.1f} s, "
+                      f"{passes:.3g} passes, peak {peak / 1e6:.0f} MB", flush=True)
             try:
                 fitted, seconds, passes, peak = on_cluster(
                     client, lambda: PCA(args.components, svd_solver="randomized",
@@ -288,10 +287,14 @@ def main():
                 dask_ml = fitted.explained_variance_
                 runs.append(("cluster, dask-ml PCA", 0.0, passes, seconds, peak, dask_ml,
                              float("nan")))
+                print(f"cluster, dask-ml PCA, mu = 0: {seconds:.1f} s, {passes:.3g} passes, "
+                      f"peak {peak / 1e6:.0f} MB", flush=True)
             baseline = reference if reference is not None else dask_ml
             for name, mu, passes, seconds, peak, values, left in runs:
-                add((name, mu, passes, seconds, peak,
-                     rel_error(values, baseline) if mu == 0 else float("nan"), left))
+                # Printed as they were measured (their errors need dask-ml's baseline).
+                table.append((name, mu, passes, seconds, peak,
+                              rel_error(values, baseline) if mu == 0 else float("nan"),
+                              left))
             if dask_ml is not None:
                 print(f"RegularizedPCA at mu = 0 against dask-ml: "
                       f"{rel_error(runs[0][5], dask_ml):.1e} largest relative difference "
