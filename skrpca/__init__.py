@@ -19,8 +19,10 @@ from ._scoring import (
     completion_score,
     explained_variance_score,
     generalization_score,
+    log_likelihood_score,
     specificity_score,
 )
+from ._selection import mu_between_scores
 from ._operators import ConvergenceError, set_num_threads
 from ._plotting import plot_mesh
 from ._shapes import (
@@ -56,11 +58,13 @@ __all__ = [
     "write_mesh",
     "plot_mesh",
     "datasets",
+    "log_likelihood_score",
     "generalization_score",
     "explained_variance_score",
     "specificity_score",
     "completion_score",
     "completion_mask",
+    "mu_between_scores",
     "set_num_threads",
     "__version__",
 ]

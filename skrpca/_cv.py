@@ -13,7 +13,6 @@ from sklearn.base import (
     _fit_context,
 )
 from sklearn.exceptions import NotFittedError
-from sklearn.metrics import check_scoring
 from sklearn.model_selection import check_cv
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval
@@ -21,7 +20,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from . import _solvers
 from ._operators import in_sized_pools
-from ._scoring import generalization_score
+from ._scoring import generalization_score, log_likelihood_score
 from ._estimator import (
     RegularizedPCA,
     _Log,
@@ -97,13 +96,18 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         :func:`~skrpca.generalization_score`, or a dict of them, as in
         :class:`~sklearn.model_selection.GridSearchCV`. The scorers
         scikit-learn names by strings need targets ``y`` and are refused.
-        ``generalization_score`` is computed like the default, from the
+        :func:`~skrpca.log_likelihood_score` (the default's, to name it in a
+        dict) and :func:`~skrpca.generalization_score` are computed from the
         coordinates in the basis; other scorers are called on a fitted
         :class:`RegularizedPCA` per candidate and fold, which forms its
         components: slower.
-    refit : bool or str, default=True
+    refit : bool, str or callable, default=True
         Refit the best candidate on all of ``X``. With several metrics, the
-        name of the one that chooses.
+        name of the one that chooses. A callable takes ``cv_results_`` and
+        returns the index of the candidate to refit, as in ``GridSearchCV``
+        (``best_score_`` is then not set): for example
+        :func:`~skrpca.mu_between_scores`, the rule to choose ``mu`` with
+        few poses (see the user guide).
     solver : {"auto", "krylov", "lanczos", "arpack", "dense"}, default="auto"
         How the problems of the grid are solved. ``"auto"`` is ``"dense"``
         where :class:`RegularizedPCA` would be dense, otherwise ``"krylov"``
@@ -127,7 +131,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
     n_components_ : int
         The chosen number of components.
     best_score_ : float
-        Mean cross-validated score of the chosen candidate.
+        Mean cross-validated score of the chosen candidate (not set with a
+        callable ``refit``).
     best_params_ : dict
         ``{"mu": mu_, "n_components": n_components_}``.
     best_index_ : int
@@ -195,7 +200,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         "mus": ["array-like", Interval(Real, 0, None, closed="left")],
         "cv": ["cv_object"],
         "scoring": [None, str, callable, list, tuple, dict, set],
-        "refit": ["boolean", str],
+        "refit": ["boolean", str, callable],
         **{name: RegularizedPCA._parameter_constraints[name]
            for name in ("laplacian", "center", "keep_constants", "whiten", "solver", "tol",
                         "random_state", "verbose")},
@@ -277,6 +282,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         self : RegularizedPCACV
             The fitted estimator.
         """
+        # Nothing of an earlier fit stays (best_score_ after a callable refit, the
+        # best_estimator_ after refit=False).
+        for name in [name for name in self.__dict__ if name.endswith("_")]:
+            del self.__dict__[name]
         X = validate_data(self, X, dtype=[np.float64, np.float32], reset=True)
         n_samples, n_features = X.shape
         laplacian = _check_laplacian(self.laplacian, n_features)
@@ -286,8 +295,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         splits = _check_splits(list(check_cv(self.cv).split(X, None, groups)), n_samples)
         if self.laplacian is not None:
             _warn_if_poses_are_split(X, laplacian, splits)
-        scorer = None if self.scoring is None else check_scoring(
-            self._model(mus[0], ns[0]), scoring=self.scoring)
+        scorers = _scorers(self.scoring)
         log = _Log(type(self).__name__, self.verbose)
         log.operator(laplacian)
         with log.stage(lambda: f"set-up ({grid.solver})"):
@@ -314,7 +322,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
                 fit_times[k, columns] = elapsed
                 tic = time.perf_counter()
                 for name, values in grid.scores(solution, prepared, X, train, test, mu, ns,
-                                                scorer).items():
+                                                scorers).items():
                     scores.setdefault(name, np.full_like(fit_times, np.nan))[k, columns] = values
                 score_times[k, columns] = (time.perf_counter() - tic) / len(ns)
 
@@ -323,21 +331,28 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         self.cv_results_ = _results(candidates, scores, fit_times, score_times)
         self.n_splits_ = len(splits)
         self.solver_ = grid.solver
-        refit_name = "score" if len(scores) == 1 else self.refit
-        if len(scores) > 1 and refit_name not in scores:
-            if self.refit is False:
-                refit_name = None
-            else:
-                raise ValueError(
-                    f"with several scores, refit must be False or one of {sorted(scores)}, "
-                    f"got {self.refit!r}.")
-        if refit_name is not None:
-            key = "score" if len(scores) == 1 else refit_name
-            self.best_index_ = int(np.argmin(self.cv_results_[f"rank_test_{key}"]))
-            self.best_score_ = float(self.cv_results_[f"mean_test_{key}"][self.best_index_])
+        chosen = True
+        if callable(self.refit):
+            # As in GridSearchCV: the callable chooses from cv_results_, and there is no
+            # best_score_.
+            self.best_index_ = _check_index(self.refit(self.cv_results_), len(candidates))
+        else:
+            refit_name = "score" if len(scores) == 1 else self.refit
+            if len(scores) > 1 and refit_name not in scores:
+                if self.refit is not False:
+                    raise ValueError(
+                        f"with several scores, refit must be False, a callable or one of "
+                        f"{sorted(scores)}, got {self.refit!r}.")
+                chosen = False
+            if chosen:
+                key = "score" if len(scores) == 1 else refit_name
+                self.best_index_ = int(np.argmin(self.cv_results_[f"rank_test_{key}"]))
+                self.best_score_ = float(
+                    self.cv_results_[f"mean_test_{key}"][self.best_index_])
+        if chosen:
             self.mu_, self.n_components_ = candidates[self.best_index_]
             self.best_params_ = {"mu": self.mu_, "n_components": self.n_components_}
-        if self.refit is not False and refit_name is not None:
+        if self.refit is not False and chosen:
             best = self._model(self.mu_, self.n_components_, self.verbose)
             prepared = _prepare(X, laplacian, self.center)
             with log.stage(lambda: f"refit, mu = {self.mu_:g}, {self.n_components_} "
@@ -540,41 +555,62 @@ class _Grid:
         Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
         return squared, Z
 
-    def scores(self, solution, prepared, X, train, test, mu, ns, scorer):
-        """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``."""
+    def scores(self, solution, prepared, X, train, test, mu, ns, scorers):
+        """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``:
+        ``{name: [score for n in ns]}`` for each of ``scorers`` (see :func:`_scorers`)."""
+        coordinates = []
+
+        def held_out():
+            if not coordinates:
+                coordinates.append(self._coordinates(solution, prepared[0], X, train, test))
+            return coordinates[0]
+
+        out, others = {}, {}
+        for name, scorer in scorers.items():
+            if scorer is None or scorer is log_likelihood_score:
+                out[name] = self._log_likelihoods(held_out(), solution, prepared, mu, ns)
+            elif scorer is generalization_score:
+                # The A-weighted residual of orthonormal components is what they leave
+                # of ||A^(1/2)(x - mean)||^2: no components formed.
+                squared, Z = held_out()
+                captured = np.cumsum(Z**2, axis=1)
+                area = self.laplacian.mass.sum()
+                out[name] = [float(-np.mean(np.sqrt(
+                    np.maximum(squared - captured[:, n - 1], 0.0) / area))) for n in ns]
+            else:
+                others[name] = scorer
+        if others:
+            out.update(self._fitted_scores(solution, prepared, X, train, test, mu, ns, others))
+        return out
+
+    def _log_likelihoods(self, held_out, solution, prepared, mu, ns):
+        """The mean log-likelihood of the held-out rows, from their coordinates along
+        the components."""
+        squared, Z = held_out
+        values = np.maximum(solution[0], 0.0)
+        _, _, total, scale = prepared
+        scores = []
+        for n in ns:
+            noise = _noise_variance(self.laplacian, mu * scale, total, values[:n])
+            if noise == 0 and not np.any(values[:n] > 0):
+                # A point mass (no variance, no prior) has no likelihood: the
+                # fitted model's score raises, and GridSearchCV scores it NaN.
+                warnings.warn(
+                    f"mu={mu}, n_components={n}: the training rows of a fold have no "
+                    "variance and mu=0 gives no prior, so the model has no likelihood; "
+                    "its score is NaN.", UserWarning, stacklevel=5)
+                scores.append(np.nan)
+                continue
+            variances, noise = _model_variances(values[:n], noise)
+            scores.append(float(np.mean(_log_likelihood(
+                squared, Z[:, :n], variances, noise, self.laplacian))))
+        return scores
+
+    def _fitted_scores(self, solution, prepared, X, train, test, mu, ns, scorers):
+        """Scores of other scorers, called on a fitted model per ``n``."""
         X_train, X_test = X[train], X[test]
-        mean = prepared[0]
-        if scorer is None:
-            # The mean log-likelihood, from the coordinates along the components.
-            squared, Z = self._coordinates(solution, mean, X, train, test)
-            values = np.maximum(solution[0], 0.0)
-            _, _, total, scale = prepared
-            scores = []
-            for n in ns:
-                noise = _noise_variance(self.laplacian, mu * scale, total, values[:n])
-                if noise == 0 and not np.any(values[:n] > 0):
-                    # A point mass (no variance, no prior) has no likelihood: the
-                    # fitted model's score raises, and GridSearchCV scores it NaN.
-                    warnings.warn(
-                        f"mu={mu}, n_components={n}: the training rows of a fold have no "
-                        "variance and mu=0 gives no prior, so the model has no likelihood; "
-                        "its score is NaN.", UserWarning, stacklevel=4)
-                    scores.append(np.nan)
-                    continue
-                variances, noise = _model_variances(values[:n], noise)
-                scores.append(float(np.mean(_log_likelihood(
-                    squared, Z[:, :n], variances, noise, self.laplacian))))
-            return {"score": scores}
-        if scorer is generalization_score:
-            # The A-weighted residual of orthonormal components is what they leave
-            # of ||A^(1/2)(x - mean)||^2: no components formed.
-            squared, Z = self._coordinates(solution, mean, X, train, test)
-            captured = np.cumsum(Z**2, axis=1)
-            area = self.laplacian.mass.sum()
-            return {"score": [float(-np.mean(np.sqrt(
-                np.maximum(squared - captured[:, n - 1], 0.0) / area))) for n in ns]}
         values, Q, used = _dense_parts(solution)
-        _, G, total, scale = prepared
+        mean, G, total, scale = prepared
         ratio = _variance_ratio(Q, G, total)
         out = {}
         for j, n in enumerate(ns):
@@ -582,11 +618,46 @@ class _Grid:
             model.n_features_in_ = X_test.shape[1]
             _set_fitted(model, self.laplacian, values[:n], Q[:, :n], ratio[:n], mean, scale,
                         X_train.shape[0], used, total, data=G)
-            result = scorer(model, X_test)
-            for name, value in (result.items() if isinstance(result, dict)
-                                else [("score", result)]):
-                out.setdefault(name, [0.0] * len(ns))[j] = float(value)
+            for name, scorer in scorers.items():
+                result = scorer(model, X_test)
+                # One callable of several metrics gives them their own names.
+                for key, value in (result.items() if isinstance(result, dict)
+                                   and len(scorers) == 1 else [(name, result)]):
+                    out.setdefault(key, [0.0] * len(ns))[j] = _number(value, name)
         return out
+
+
+def _check_index(index, n_candidates):
+    """The candidate a refit callable chose, or an error saying what it returned."""
+    if not isinstance(index, Integral) or isinstance(index, bool):
+        raise TypeError(f"refit (a callable) must return the index of a candidate in "
+                        f"cv_results_, an int; got {index!r}.")
+    if not 0 <= index < n_candidates:
+        raise IndexError(f"refit (a callable) returned {index}, not the index of one of the "
+                         f"{n_candidates} candidates (0 to {n_candidates - 1}).")
+    return int(index)
+
+
+def _number(value, name):
+    """A scorer's value as a float, or an error naming the scorer."""
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"scorer {name!r} must return a number, got {value!r}.") from None
+
+
+def _scorers(scoring):
+    """``scoring`` as ``{name: scorer}``: ``None`` is the log-likelihood, under the
+    name ``"score"`` as is a single callable."""
+    if scoring is None or callable(scoring):
+        return {"score": scoring}
+    bad = {name: value for name, value in scoring.items() if not callable(value)}
+    if bad:
+        raise TypeError(f"every scorer of a scoring dict must be a callable(estimator, X); "
+                        f"got {bad!r}.")
+    if not scoring:
+        raise ValueError("scoring is an empty dict; expected at least one scorer.")
+    return dict(scoring)
 
 
 def _results(candidates, scores, fit_times, score_times):

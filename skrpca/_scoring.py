@@ -20,8 +20,8 @@ from sklearn.utils.validation import check_is_fitted
 from ._estimator import RegularizedPCA, _squared_errors
 from ._validation import check_int
 
-__all__ = ["generalization_score", "explained_variance_score", "specificity_score",
-           "completion_score", "completion_mask"]
+__all__ = ["log_likelihood_score", "generalization_score", "explained_variance_score",
+           "specificity_score", "completion_score", "completion_mask"]
 
 
 def _final_step(estimator, X):
@@ -42,6 +42,40 @@ def _final_step(estimator, X):
 
 def _weighted_squared_norms(rows, mass):
     return (rows**2) @ mass
+
+
+def log_likelihood_score(estimator, X, y=None):
+    """The mean log-likelihood of ``X`` under the model: :meth:`RegularizedPCA.score`.
+
+    The default score of :class:`~skrpca.RegularizedPCACV` and of
+    ``GridSearchCV``, as a scorer, to name it beside others in a ``scoring``
+    dict.
+
+    Parameters
+    ----------
+    estimator : RegularizedPCA or Pipeline ending in one
+        Fitted.
+    X : array-like of shape (n_samples, n_features)
+        Held-out functions.
+    y : None
+        Ignored.
+
+    Returns
+    -------
+    score : float
+        ``estimator.score(X)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from skrpca import RegularizedPCA, log_likelihood_score
+    >>> X = np.random.default_rng(0).normal(size=(6, 20))
+    >>> model = RegularizedPCA(3, mu=0.1).fit(X)
+    >>> log_likelihood_score(model, X) == model.score(X)
+    True
+    """
+    model, X = _final_step(estimator, X)
+    return float(model.score(X))
 
 
 def generalization_score(estimator, X, y=None):

@@ -5,6 +5,7 @@ import warnings
 import numpy as np
 import pytest
 from sklearn.base import clone
+from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import GridSearchCV, GroupKFold, KFold
 
 from skrpca import (
@@ -12,6 +13,8 @@ from skrpca import (
     RegularizedPCACV,
     cotangent_laplacian,
     generalization_score,
+    log_likelihood_score,
+    mu_between_scores,
     path_laplacian,
     pose_groups,
     poses_to_samples,
@@ -138,8 +141,71 @@ def test_scorers_and_several_metrics():
     assert fast.best_params_ == slow.best_params_
     one = RegularizedPCACV(ns, mus, cv=3, scoring=generalization_score).fit(X)
     assert_same_search(one, grid_search(None, mus, ns, 3, X, scoring=generalization_score))
-    with pytest.raises(ValueError, match="refit must be False or one of"):
+    with pytest.raises(ValueError, match="refit must be False, a callable or one of"):
         RegularizedPCACV(ns, mus, cv=3, scoring=scoring).fit(X)
+
+
+def test_the_likelihood_and_the_error_in_a_dict_match_grid_search():
+    rng = np.random.default_rng(3)
+    X = rng.normal(size=(12, 40)) + np.sin(np.linspace(0, 3, 40))
+    mus, ns = (0.0, 0.3, 3.0), (3, 6)
+    scoring = {"likelihood": log_likelihood_score, "reconstruction": generalization_score,
+               "minus": lambda estimator, X: -estimator.score(X)}
+    fast = RegularizedPCACV(ns, mus, cv=3, scoring=scoring, refit=False).fit(X)
+    slow = GridSearchCV(RegularizedPCA(random_state=0), {"mu": list(mus), "n_components":
+                        list(ns)}, cv=3, scoring=scoring, refit=False).fit(X)
+    for key in scoring:
+        np.testing.assert_allclose(fast.cv_results_[f"mean_test_{key}"],
+                                   slow.cv_results_[f"mean_test_{key}"], rtol=1e-6)
+    default = RegularizedPCACV(ns, mus, cv=3).fit(X)
+    np.testing.assert_array_equal(fast.cv_results_["mean_test_likelihood"],
+                                  default.cv_results_["mean_test_score"])
+    np.testing.assert_array_equal(fast.cv_results_["mean_test_likelihood"],
+                                  -fast.cv_results_["mean_test_minus"])
+
+
+def test_a_callable_refit_chooses_as_in_grid_search():
+    horse = load_tosca_horse()
+    X = poses_to_samples(horse.vertices[:4])
+    groups = pose_groups(4)
+    laplacian = cotangent_laplacian((horse.vertices[0], horse.faces))
+    mus, ns = (1e-3, 1e-2, 1.0), (20,)
+    scoring = {"likelihood": log_likelihood_score, "reconstruction": generalization_score}
+    fast = RegularizedPCACV(ns, mus, laplacian=laplacian, center=False, cv=GroupKFold(4),
+                            scoring=scoring, refit=mu_between_scores,
+                            random_state=0).fit(X, groups=groups)
+    slow = GridSearchCV(RegularizedPCA(laplacian=laplacian, center=False, random_state=0),
+                        {"mu": list(mus), "n_components": list(ns)}, cv=GroupKFold(4),
+                        scoring=scoring, refit=mu_between_scores).fit(X, groups=groups)
+    assert fast.best_index_ == slow.best_index_ == mu_between_scores(slow.cv_results_)
+    assert fast.best_params_ == slow.best_params_
+    assert not hasattr(fast, "best_score_") and not hasattr(slow, "best_score_")
+    overlap = fast.components_ @ (laplacian.mass[:, None] * slow.best_estimator_.components_.T)
+    np.testing.assert_allclose(np.abs(np.diag(overlap)), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("choice, error, match", [
+    (lambda results: "first", TypeError, "must return the index of a candidate"),
+    (lambda results: True, TypeError, "must return the index of a candidate"),
+    (lambda results: 4, IndexError, "0 to 3"),
+    (lambda results: -1, IndexError, "0 to 3"),
+])
+def test_a_refit_callable_that_returns_no_candidate_is_refused(choice, error, match):
+    X = np.random.default_rng(6).normal(size=(9, 30))
+    with pytest.raises(error, match=match):
+        RegularizedPCACV((2, 3), (0.1, 1.0), cv=3, refit=choice).fit(X)
+
+
+def test_a_fit_keeps_nothing_of_an_earlier_fit():
+    X = np.random.default_rng(7).normal(size=(9, 30))
+    search = RegularizedPCACV((2, 3), (0.1, 1.0), cv=3).fit(X)
+    assert hasattr(search, "best_estimator_") and hasattr(search, "best_score_")
+    search.set_params(refit=lambda results: 0).fit(X)
+    assert not hasattr(search, "best_score_") and search.best_index_ == 0
+    search.set_params(refit=False).fit(X)
+    assert not hasattr(search, "best_estimator_")
+    with pytest.raises(NotFittedError):
+        search.transform(X)
 
 
 def test_without_refit_there_is_no_model():

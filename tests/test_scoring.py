@@ -11,6 +11,7 @@ from skrpca import (
     RegularizedPCA,
     explained_variance_score,
     generalization_score,
+    log_likelihood_score,
     specificity_score,
 )
 
@@ -33,6 +34,26 @@ def fitted():
 def reconstruction(model, X):
     P = model.components_
     return model.mean_ + ((X - model.mean_) * model.laplacian_.mass) @ P.T @ P
+
+
+def test_the_log_likelihood_is_the_models_score(fitted):
+    model, X, mass = fitted
+    # The Gaussian density of the model, written out: covariance P^T diag(v) P plus the
+    # noise on the rest, in the A inner product, over the Lebesgue measure of the values.
+    P, v, noise = model.components_, model.explained_variance_, model.noise_variance_
+    covariance = (P.T * v) @ P + noise * (np.diag(1.0 / mass) - P.T @ P)
+    sign, log_det = np.linalg.slogdet(covariance)
+    centered = X - model.mean_
+    mahalanobis = np.einsum("ij,ij->i", centered @ np.linalg.inv(covariance), centered)
+    expected = -0.5 * (X.shape[1] * np.log(2 * np.pi) + log_det + mahalanobis)
+    assert sign > 0
+    np.testing.assert_allclose(log_likelihood_score(model, X), expected.mean(), rtol=1e-10)
+    assert log_likelihood_score(model, X) == model.score(X)
+    shift = FunctionTransformer(lambda Z: Z + 1.0)
+    pipeline = make_pipeline(shift, model)
+    assert log_likelihood_score(pipeline, X - 1.0) == model.score(X)
+    with pytest.raises(TypeError, match="expected a fitted RegularizedPCA"):
+        log_likelihood_score(shift, X)
 
 
 def test_generalization_is_the_mean_weighted_rms_error(fitted):
