@@ -2,7 +2,7 @@
 
 For choosing a default ``mu`` and a rule that holds with few samples. Prints,
 for each data set, the error of the held-out samples at each ``mu`` of a
-grid, relative to the best ``mu`` of the grid, and which ``mu`` two selection
+grid, relative to the best ``mu`` of the grid, and which ``mu`` three selection
 rules pick from the training samples alone:
 
 - the TOSCA and Sumner horses and the synthetic articulated shape
@@ -16,9 +16,10 @@ rules pick from the training samples alone:
   noisy samples against their noise-free fields, relative to the fields'
   RMS.
 
-The two rules: ``RegularizedPCACV`` with leave-one-pose-out (or 3-fold for
-the fields) and the default score (the held-out log-likelihood), and with
-``generalization_score`` (the held-out reconstruction error).
+The rules: ``RegularizedPCACV`` with leave-one-pose-out (or 3-fold for the
+fields) and the best mean held-out log-likelihood, the best mean held-out
+reconstruction error (``generalization_score``), and ``mu_between_scores``
+of the two.
 
 With ``--few-poses``, it measures instead how the choice by
 cross-validation compares with the default ``mu = 0.01`` over many sets of
@@ -30,7 +31,9 @@ other poses (``-generalization_score``; of 8 of them drawn with a seed on
 the Sumner horse) at each ``mu``, and the ``mu`` that
 ``RegularizedPCACV`` over the training poses alone (leave-one-pose-out)
 picks by its default score and by ``generalization_score``, each with the
-best mean score and with the one-standard-error rule. It prints, per rule,
+best mean score, the one-standard-error rule and the default unless beaten
+by a standard error, and by ``mu_between_scores`` of the two (the ``mu`` of
+the grid nearest to the default between their choices). It prints, per rule,
 the mean and the largest ratio of the error at its pick to the error at the
 default, and to the error at the best ``mu`` of the grid.
 
@@ -52,6 +55,8 @@ from skrpca import (
     RegularizedPCACV,
     cotangent_laplacian,
     generalization_score,
+    log_likelihood_score,
+    mu_between_scores,
     pose_groups,
     poses_to_samples,
     relative_rms_error,
@@ -73,11 +78,10 @@ def pose_set(data, n_components=100):
                                random_state=0).fit(X_train)
         approx = samples_to_poses(model.inverse_transform(model.transform(X_test)))
         errors.append(np.mean(relative_rms_error(test, approx, laplacian.mass)))
-    picks = [RegularizedPCACV((n_components,), MUS, laplacian=laplacian, center=False,
-                              cv=LeaveOneGroupOut(), scoring=scoring, random_state=0)
-             .fit(X_train, groups=pose_groups(2)).mu_
-             for scoring in (None, generalization_score)]
-    return np.array(errors), picks
+    search = RegularizedPCACV((n_components,), MUS, laplacian=laplacian, center=False,
+                              cv=LeaveOneGroupOut(), scoring=FEW_SCORING,
+                              refit=mu_between_scores, random_state=0)
+    return np.array(errors), _picks(search.fit(X_train, groups=pose_groups(2)))
 
 
 def noisy_fields(n_components=50, seed=0):
@@ -100,18 +104,22 @@ def noisy_fields(n_components=50, seed=0):
                                random_state=0).fit(X_train)
         approx = model.inverse_transform(model.transform(X_test))
         errors.append(np.sqrt(np.mean((approx - truth) ** 2) / np.mean(truth**2)))
-    picks = [RegularizedPCACV((n_components,), MUS, laplacian=laplacian, cv=KFold(3),
-                              scoring=scoring, random_state=0).fit(X_train).mu_
-             for scoring in (None, generalization_score)]
-    return np.array(errors), picks
+    search = RegularizedPCACV((n_components,), MUS, laplacian=laplacian, cv=KFold(3),
+                              scoring=FEW_SCORING, refit=mu_between_scores, random_state=0)
+    return np.array(errors), _picks(search.fit(X_train))
+
+
+def _picks(search):
+    """The ``mu`` of the best mean likelihood, of the best mean reconstruction error,
+    and of :func:`mu_between_scores` (the refit's)."""
+    results = search.cv_results_
+    return [results["param_mu"][int(np.argmin(results[f"rank_test_{name}"]))]
+            for name in FEW_SCORING] + [search.mu_]
 
 
 FEW_MUS = (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0, 1e3)
+FEW_SCORING = {"likelihood": log_likelihood_score, "reconstruction": generalization_score}
 DEFAULT = FEW_MUS.index(1e-2)
-
-
-def _likelihood(estimator, X, y=None):
-    return estimator.score(X)
 
 
 def _rows(poses):
@@ -128,6 +136,11 @@ def _pose_sets(n_poses, size, count, seed):
     return [every[i] for i in sorted(rng.choice(len(every), count, replace=False))]
 
 
+def _rank(mean):
+    """1 for the best mean score, as ``rank_test_<name>`` of ``cv_results_``."""
+    return np.argsort(np.argsort(-mean, kind="stable")) + 1
+
+
 def one_se(scores):
     """Index of the largest ``mu`` whose mean score is within one standard error (over
     the folds, of the best candidate) of the best; ``scores`` is (folds, mus)."""
@@ -139,7 +152,7 @@ def one_se(scores):
 
 def _search(X, laplacian, splits):
     return RegularizedPCACV((100,), FEW_MUS, laplacian=laplacian, center=False, cv=splits,
-                            scoring={"gen": generalization_score, "like": _likelihood},
+                            scoring=FEW_SCORING,
                             refit=False, random_state=0).fit(X).cv_results_
 
 
@@ -195,14 +208,17 @@ def few_pose_table(data, size, count, seed=0, max_test=8):
             results.append((cv_results, first))
             first += len(member)
     for cv_results, first in results:
-        error = -cv_results[f"split{first}_test_gen"]
+        error = -cv_results[f"split{first}_test_reconstruction"]
         folds = range(first + 1, first + 1 + size)
         picks = {"default mu = 0.01": DEFAULT, "best mu of the grid": int(np.argmin(error))}
-        for key, name in (("like", "likelihood"), ("gen", "generalization_score")):
+        folds_only = {"param_mu": cv_results["param_mu"]}
+        for key, name in (("likelihood", "likelihood"), ("reconstruction", "generalization_score")):
             scores = np.array([cv_results[f"split{k}_test_{key}"] for k in folds])
             picks[f"CV, {name}, best"] = int(np.argmax(scores.mean(axis=0)))
             picks[f"CV, {name}, one-SE"] = one_se(scores)
             picks[f"CV, {name}, default unless beaten"] = default_unless_beaten(scores)
+            folds_only[f"rank_test_{key}"] = _rank(scores.mean(axis=0))
+        picks["CV, mu_between_scores"] = mu_between_scores(folds_only)
         for rule, pick in picks.items():
             ratios.setdefault(rule, []).append(
                 (error[pick] / error[DEFAULT], error[pick] / error.min(), FEW_MUS[pick]))
@@ -252,12 +268,13 @@ def main():
             "noisy fields": noisy_fields}
     print("error of new samples / error at the best mu of the grid")
     print(f"{'data':<16} | " + " | ".join(f"{mu:>7g}" for mu in MUS)
-          + " | best error | CV pick (likelihood) | CV pick (reconstruction)")
+          + " | best error | CV pick (likelihood) | CV pick (reconstruction) | between")
     for name, run in sets.items():
         errors, picks = run()
         best = errors.min()
         print(f"{name:<16} | " + " | ".join(f"{e / best:7.3f}" for e in errors)
-              + f" | {100 * best:9.3f}% | {picks[0]:>20g} | {picks[1]:>24g}", flush=True)
+              + f" | {100 * best:9.3f}% | {picks[0]:>20g} | {picks[1]:>24g} | "
+              f"{picks[2]:>7g}", flush=True)
 
 
 if __name__ == "__main__":

@@ -11,8 +11,9 @@ set. The other six poses are projected onto 100 basis functions of
     but only the poses that are combinations of the training ones;
 (c) the regularized (hybrid) basis of ``RegularizedPCA``, with ``mu`` chosen
     by leave-one-pose-out cross-validation on the two training poses
-    (``RegularizedPCACV`` with ``LeaveOneGroupOut`` and the held-out
-    reconstruction error, ``generalization_score``).
+    (``RegularizedPCACV`` with ``LeaveOneGroupOut``, scored by the held-out
+    log-likelihood and reconstruction error, and ``mu_between_scores``, the
+    rule for few poses).
 
 It prints the error of each test pose in the three bases and draws one test
 pose in them, coloured by the distance to the true pose, and the test error
@@ -34,6 +35,8 @@ from skrpca import (
     RegularizedPCACV,
     cotangent_laplacian,
     generalization_score,
+    log_likelihood_score,
+    mu_between_scores,
     plot_mesh,
     pose_groups,
     poses_to_samples,
@@ -82,11 +85,13 @@ lbo_reconstructed = (X_test @ (mass[:, None] * lbo.T)) @ lbo
 pca = RegularizedPCA(len(X_train), mu=0.0, laplacian=laplacian, center=False).fit(X_train)
 pca_reconstructed = pca.inverse_transform(pca.transform(X_test))
 
-# (c) mu by leave-one-pose-out CV: the three rows of a pose stay in one fold.
+# (c) mu by leave-one-pose-out CV: the three rows of a pose stay in one fold. Each
+# score picks a mu; the refit takes the mu nearest to the default between the two.
 search = RegularizedPCACV(
     (n_components,), (1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0),
     laplacian=laplacian, center=False, cv=LeaveOneGroupOut(),
-    scoring=generalization_score,
+    scoring={"likelihood": log_likelihood_score, "reconstruction": generalization_score},
+    refit=mu_between_scores,
 )
 search.fit(X_train, groups=pose_groups(len(train)))
 hybrid = search.best_estimator_
