@@ -49,6 +49,57 @@ EXTRA_RANK = 10
 OVERSAMPLING = 10
 RANGE_PASSES = 3
 
+# Below this size against the data's largest entry, an entry of centred rows is what the
+# rounding of their mean can leave, whatever the rows.
+ROUNDING = 64 * np.finfo(float).eps
+
+# Products of entries stay inside the range of float64 numbers, with their precision, for
+# entries up to 2**SAFE_EXPONENT in size and down to 2**-SAFE_EXPONENT.
+SAFE_EXPONENT = 450
+
+
+def power_of_two(largest):
+    """The ``k`` that brings ``2**k * largest`` (``max |X|``) into ``[0.5, 1)`` (0 for
+    0).
+
+    Multiplying by a power of two is exact, so a fit in these units gives the
+    same basis bit for bit, and products of entries neither underflow nor
+    overflow.
+    """
+    return -int(np.frexp(largest)[1]) if largest > 0 else 0
+
+
+def is_rounding(sigma_1, largest, n_samples, area, identical):
+    """Whether ``sigma_1``, the largest variance of centred rows whose largest entry is
+    ``largest`` (in the same units), is only what the rounding of their mean leaves.
+
+    That is at most ``(64 eps largest)^2 area n / (n - 1)`` whatever the rows,
+    and for rows that are all the same (``identical()`` says so; asked only
+    then) at most ``((64 + n) eps largest)^2 area n / (n - 1)``: a mean summed
+    row by row is off by up to ``n`` roundings.
+    """
+    if sigma_1 <= 0:
+        return False
+    per_row = area * n_samples / max(n_samples - 1, 1)
+    if sigma_1 <= (ROUNDING * largest) ** 2 * per_row:
+        return True
+    summed = ((64 + n_samples) * np.finfo(float).eps * largest) ** 2 * per_row
+    return sigma_1 <= summed and bool(identical())
+
+
+def check_variance_range(total_variance, k):
+    """Raise if ``total_variance`` of ``X * 2**k`` is outside the range of float64
+    numbers in the units of ``X``."""
+    if total_variance > 0:
+        with np.errstate(over="ignore", under="ignore"):
+            total = float(np.ldexp(total_variance, -2 * k))
+        if not np.isfinite(total) or total < np.finfo(float).tiny:
+            raise ValueError(
+                f"the variance of X ({total_variance:.3g} x 2**{-2 * k}) is outside the "
+                "range of float64 numbers, so explained_variance_ and the model cannot "
+                "hold it; multiply X by a constant (the basis does not depend on it)."
+            )
+
 
 def is_dask(X):
     """Whether ``X`` is a :class:`dask.array.Array` (without importing Dask)."""
@@ -169,35 +220,83 @@ def _add(first, second):
     return tuple(a + b for a, b in zip(first, second))
 
 
-def _centered(block, mean, weights):
-    """``(block - mean) * weights`` as a new float64 array (one block)."""
+class _Extremes:
+    """The least and largest entry of each column of the blocks seen: a part of a
+    pass's result that ``+`` combines by minimum and maximum, where the rest is
+    summed."""
+
+    def __init__(self, low, high):
+        self.low, self.high = low, high
+
+    def __add__(self, other):
+        return _Extremes(np.minimum(self.low, other.low), np.maximum(self.high, other.high))
+
+    @property
+    def largest(self):
+        """``max |X|``; NaN or infinite where an entry is."""
+        return float(np.max(np.abs([self.low.min(), self.high.max()])))
+
+    def identical(self):
+        """Whether every row is the same."""
+        return bool(np.all(self.low == self.high))
+
+
+def _extremes(block):
+    return _Extremes(np.min(block, axis=0).astype(np.float64),
+                     np.max(block, axis=0).astype(np.float64))
+
+
+def _centered(block, mean, weights, k):
+    """``(block * 2**k - mean) * weights`` as a new float64 array (one block)."""
     Y = np.array(block, dtype=np.float64)
+    if k:
+        np.ldexp(Y, k, out=Y)
     Y -= mean
     Y *= weights
     return Y
 
 
-def _block_sum(block):
-    return (np.sum(block, axis=0, dtype=np.float64),)
+def _block_sum(block, k):
+    Y = np.ldexp(np.asarray(block, dtype=np.float64), k) if k else block
+    return np.sum(Y, axis=0, dtype=np.float64), _extremes(block)
 
 
-def _block_gram(block, mean, weights):
-    Y = _centered(block, mean, weights)
-    return Y.T @ Y, np.einsum("ij,ij->", Y, Y)
+def _block_gram(block, mean, weights, k, extremes):
+    if extremes:
+        found = _extremes(block)
+        if not _in_range(found):  # the pass is made again, in other units
+            n_features = block.shape[1]
+            return np.zeros((n_features, n_features)), 0.0, found
+    Y = _centered(block, mean, weights, k)
+    out = Y.T @ Y, np.einsum("ij,ij->", Y, Y)
+    return out + (found,) if extremes else out
 
 
-def _block_products(block, mean, weights, Q):
-    Y = _centered(block, mean, weights)
-    return Y.T @ (Y @ Q), np.einsum("ij,ij->", Y, Y)
+def _block_products(block, mean, weights, k, extremes, Q):
+    if extremes:
+        found = _extremes(block)
+        if not _in_range(found):  # the pass is made again, in other units
+            return np.zeros(Q.shape), 0.0, found
+    Y = _centered(block, mean, weights, k)
+    out = Y.T @ (Y @ Q), np.einsum("ij,ij->", Y, Y)
+    return out + (found,) if extremes else out
+
+
+def _in_range(extremes):
+    """Whether products of entries up to ``extremes.largest`` stay in float64's range."""
+    largest = extremes.largest
+    return bool(np.isfinite(largest)) and abs(power_of_two(largest)) <= SAFE_EXPONENT
 
 
 @dataclass
 class DataTerm:
-    """A reduced data term: ``G G^T`` stands for ``A^(1/2) C A^(1/2)``.
+    """A reduced data term: ``G G^T`` stands for ``A^(1/2) C A^(1/2)`` of
+    ``X * 2**k``.
 
     Attributes
     ----------
     mean : ndarray of shape (n_features,)
+        In the units of ``X``.
     G : ndarray of shape (n_features, rank)
         Orthogonal columns, of squared norms ``values``.
     values : ndarray of shape (rank,)
@@ -211,6 +310,8 @@ class DataTerm:
         ``"gram"`` or ``"range"``.
     passes : int
         Passes over ``X``, the mean's included.
+    k : int
+        The power of two of the units (0: those of ``X``).
     """
 
     mean: np.ndarray
@@ -220,11 +321,20 @@ class DataTerm:
     left_out: float
     method: str
     passes: int
+    k: int = 0
 
 
 def _check_finite(*arrays):
     if not all(np.all(np.isfinite(array)) for array in arrays):
-        raise ValueError("Input X contains NaN or infinity; expected finite values.")
+        raise ValueError(NOT_FINITE)
+
+
+def _check_entries(extremes):
+    if not np.isfinite(extremes.largest):
+        raise ValueError(NOT_FINITE)
+
+
+NOT_FINITE = "Input X contains NaN or infinity; expected finite values."
 
 
 def _factor(values, vectors, n_rows, n_features):
@@ -258,41 +368,76 @@ def reduce_rows(rows, mass, center, n_components, random_state, method=None):
     Returns
     -------
     DataTerm
+        In units of ``X * 2**k`` that keep the products of entries in range
+        (``k = 0`` where they are in range as they are; with ``center=True`` a
+        power of two that brings ``max |X|`` into ``[0.5, 1)``, found by the
+        mean's pass). Rows that are all the same have no variance, as a single
+        row. Raise if the variance is outside the range of float64 numbers.
     """
     n_samples, n_features = rows.shape
+    area = float(np.sum(mass))
     weights = np.sqrt(mass) / np.sqrt(max(n_samples - 1, 1))
+    k, extremes = 0, None
     if center:
-        (total,) = rows.reduce(_block_sum)
-        _check_finite(total)
+        total, extremes = rows.reduce(_block_sum, 0)
+        _check_entries(extremes)
+        k = power_of_two(extremes.largest)
+        if not _in_range(extremes) or not np.all(np.isfinite(total)):
+            # The sum may have left the range of float64 numbers: again, in units of 2**k.
+            total, _ = rows.reduce(_block_sum, k)
+        else:
+            total = np.ldexp(total, k)  # exact
         mean = total / n_samples
     else:
         mean = np.zeros(n_features)
+
+    def first(function, *arguments):
+        # The first pass of products, which finds the units where center=False: again in
+        # units of 2**k if the entries are too large or too small for their products.
+        nonlocal k
+        if extremes is not None:
+            return rows.reduce(function, mean, weights, k, False, *arguments)
+        *out, found = rows.reduce(function, mean, weights, 0, True, *arguments)
+        _check_entries(found)
+        if not _in_range(found):
+            k = power_of_two(found.largest)
+            out = rows.reduce(function, mean, weights, k, False, *arguments)
+        return tuple(out)
+
     rank, width = sketch_sizes(n_samples, n_features, n_components)
     if method is None:
         method = choose_reduction(n_samples, n_features, width)
     if method == "gram":
-        gram, total_variance = rows.reduce(_block_gram, mean, weights)
+        gram, total_variance = first(_block_gram)
         _check_finite(gram)
         values, G = _factor(*np.linalg.eigh(gram), n_samples, n_features)
-        return DataTerm(mean, np.asfortranarray(G), values, float(total_variance), 0.0,
-                        method, rows.passes)
-    Q = np.linalg.qr(random_state.standard_normal((n_features, width)))[0]
-    for step in range(RANGE_PASSES):
-        # C Q, with C = Y^T Y summed over the blocks of Y = (X - mean) A^(1/2) / sqrt(n - 1)
-        CQ, total_variance = rows.reduce(_block_products, mean, weights, Q)
-        if step == 0:
-            _check_finite(CQ)
-        if step + 1 < RANGE_PASSES:
-            Q = np.linalg.qr(CQ)[0]
-    # Rayleigh-Ritz on span Q: the compressed covariance is Q Q^T C Q Q^T.
-    ritz, rotation = np.linalg.eigh(Q.T @ CQ)
-    ritz, rotation = ritz[::-1], rotation[:, ::-1]
-    left_out = float(max(ritz[rank], 0.0)) if rank < width else 0.0
-    values, G = _factor(ritz[:rank], Q @ rotation[:, :rank], n_samples, n_features)
-    if rank == min(n_samples, n_features):
-        left_out = 0.0  # the sketch spans the rows: nothing is left out
-    return DataTerm(mean, np.asfortranarray(G), values, float(total_variance), left_out,
-                    method, rows.passes)
+        left_out = 0.0
+    else:
+        Q = np.linalg.qr(random_state.standard_normal((n_features, width)))[0]
+        for step in range(RANGE_PASSES):
+            # C Q, with C = Y^T Y summed over the blocks of
+            # Y = (X 2**k - mean) A^(1/2) / sqrt(n - 1)
+            if step == 0:
+                CQ, total_variance = first(_block_products, Q)
+                _check_finite(CQ)
+            else:
+                CQ, total_variance = rows.reduce(_block_products, mean, weights, k, False, Q)
+            if step + 1 < RANGE_PASSES:
+                Q = np.linalg.qr(CQ)[0]
+        # Rayleigh-Ritz on span Q: the compressed covariance is Q Q^T C Q Q^T.
+        ritz, rotation = np.linalg.eigh(Q.T @ CQ)
+        ritz, rotation = ritz[::-1], rotation[:, ::-1]
+        left_out = float(max(ritz[rank], 0.0)) if rank < width else 0.0
+        values, G = _factor(ritz[:rank], Q @ rotation[:, :rank], n_samples, n_features)
+        if rank == min(n_samples, n_features):
+            left_out = 0.0  # the sketch spans the rows: nothing is left out
+    if center and is_rounding(values[0] if values.size else 0.0,
+                              np.ldexp(extremes.largest, k), n_samples, area,
+                              extremes.identical):
+        values, G, total_variance, left_out = np.zeros(0), np.zeros((n_features, 0)), 0.0, 0.0
+    check_variance_range(total_variance, k)
+    return DataTerm(np.ldexp(mean, -k), np.asfortranarray(G), values, float(total_variance),
+                    left_out, method, rows.passes, k)
 
 
 # --- methods applied by blocks of rows ---------------------------------------------------

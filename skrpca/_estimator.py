@@ -197,9 +197,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         nonzero eigenvalue of ``W v = lambda A v``. When the samples have no
         variance (one sample with ``center=True``, identical samples, all-zero
         samples with ``center=False``) ``sigma_1`` is taken as 1, so the
-        prior alone shapes the basis; identical samples count as such when
+        prior alone shapes the basis. Identical samples count as such when
         ``sigma_1`` is no more than the rounding of their mean can leave,
-        ``(64 eps max|X|)^2 mass.sum() n_samples / (n_samples - 1)``. When
+        ``((64 + n_samples) eps max|X|)^2 mass.sum() n_samples / (n_samples -
+        1)``, and any samples when it is no more than ``(64 eps max|X|)^2
+        mass.sum() n_samples / (n_samples - 1)``. When
         ``W`` is zero (every vertex its own component) ``lambda_1`` is taken
         as 1 and the prior is zero.
 
@@ -449,7 +451,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                                          n_wanted, rng)
             mean, G, total_variance = term.mean, term.G, term.total_variance
             scale = _prior_scale(term.values[0] if term.values.size else 0.0, laplacian)
-            left_out, passes, k = term.left_out, term.passes, 0
+            left_out, passes, k = term.left_out, term.passes, term.k
             orthogonal = True
         t = self.mu * scale
         eig = _single_fit_eig(laplacian, G, self.tol, rng, self.keep_constants,
@@ -480,7 +482,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         # The exact Gaussian of complete() takes the data in X's units, like the mean.
         _set_fitted(self, laplacian, values, Q, ratio, mean, scale, n_samples, used,
                     total_variance, data=np.ldexp(G, -k, out=G))
-        self.left_out_variance_ = left_out
+        self.left_out_variance_ = float(np.ldexp(left_out, -2 * k))
         self._data_passes = passes
         return X
 
@@ -1040,36 +1042,21 @@ def _check_laplacian(laplacian, n_features):
     return laplacian
 
 
-# Below this size against the data's largest entry, the leading singular value of the
-# centred data is what rounding leaves of rows that are all the same.
-_ROUNDING = 64 * np.finfo(float).eps
-
-
-def _power_of_two(largest):
-    """The ``k`` that brings ``2**k * largest`` (``max |X|``) into ``[0.5, 1)`` (0 for
-    0).
-
-    Multiplying by a power of two is exact, so a fit in these units gives the
-    same basis bit for bit, and products of entries neither underflow nor
-    overflow.
-    """
-    return -int(np.frexp(largest)[1]) if largest > 0 else 0
-
-
 def _prepare_scaled(X, laplacian, center):
     """Mean, data factor ``G``, total variance and prior scale of validated ``X``, in
     units that keep the products of entries in range.
 
     ``G``, the total variance and the prior scale are those of ``X * 2**k``
-    (see :func:`_power_of_two`); multiply the variances by ``2**(-2 k)`` for
-    ``X``'s units. The mean is in ``X``'s units. A largest variance that is
-    only the rounding of the mean (identical rows) counts as none: ``G`` is
-    then zero, as for a single row. Raise if the variance of ``X`` is outside
+    (see :func:`skrpca._data.power_of_two`); multiply the variances by
+    ``2**(-2 k)`` for ``X``'s units. The mean is in ``X``'s units. A largest
+    variance that is only the rounding of the mean (identical rows, see
+    :func:`skrpca._data.is_rounding`) counts as none: ``G`` is then zero,
+    as for a single row. Raise if the variance of ``X`` is outside
     the range of float64 numbers.
     """
     n_samples, n_features = X.shape
     largest = max(float(X.max()), -float(X.min())) if X.size else 0.0
-    k = _power_of_two(largest)
+    k = _data.power_of_two(largest)
     # Scaled before anything is summed or subtracted; exact, so the mean is X's to the bit.
     scaled = np.ldexp(X.astype(np.float64, copy=False), k)
     mean = scaled.mean(axis=0) if center else np.zeros(n_features)
@@ -1084,22 +1071,12 @@ def _prepare_scaled(X, laplacian, center):
     data_values, G = _data_spectrum(G)
     sigma_1 = float(data_values[0]) if data_values.size else 0.0
     total_variance = float(data_values.sum())
-    if center and sigma_1 > 0:
-        # Rows equal to the mean leave at most an ulp or two of max |X| an entry.
-        rounding = (_ROUNDING * np.ldexp(largest, k)) ** 2 * float(laplacian.mass.sum()) * (
-            n_samples / max(n_samples - 1, 1))
-        if sigma_1 <= rounding:
-            G[...] = 0.0
-            sigma_1 = total_variance = 0.0
-    if total_variance > 0:
-        with np.errstate(over="ignore", under="ignore"):
-            total = float(np.ldexp(total_variance, -2 * k))
-        if not np.isfinite(total) or total < np.finfo(float).tiny:
-            raise ValueError(
-                f"the variance of X ({total_variance:.3g} x 2**{-2 * k}) is outside the "
-                "range of float64 numbers, so explained_variance_ and the model cannot "
-                "hold it; multiply X by a constant (the basis does not depend on it)."
-            )
+    if center and _data.is_rounding(sigma_1, np.ldexp(largest, k), n_samples,
+                                    float(laplacian.mass.sum()),
+                                    lambda: np.all(X == X[:1])):
+        G[...] = 0.0
+        sigma_1 = total_variance = 0.0
+    _data.check_variance_range(total_variance, k)
     return np.ldexp(mean, -k), G, total_variance, _prior_scale(sigma_1, laplacian), k
 
 

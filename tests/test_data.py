@@ -207,6 +207,52 @@ def test_the_cheaper_reduction_is_chosen():
     assert _data.choose_reduction(20_000, 50, 60) == "gram"  # the sketch spans the columns
 
 
+@pytest.mark.parametrize("center", [True, False])
+@pytest.mark.parametrize("method", ["range", "gram"])
+def test_units_out_of_core_as_in_memory(center, method, monkeypatch):
+    X = low_rank(600, 80, rank=6)
+    monkeypatch.setattr(_data, "choose_reduction", lambda *shape: method)
+    reference = RegularizedPCA(5, mu=0.1, center=center, random_state=0).fit(X)
+    for c in (1e-150, 1e-3, 1e150):  # the first and last past 2**450: products rescaled
+        model = RegularizedPCA(5, mu=0.1, center=center, random_state=0).fit(
+            da.from_array(X * c, chunks=(250, -1)))
+        np.testing.assert_allclose(model.explained_variance_ / c**2,
+                                   reference.explained_variance_, rtol=1e-8)
+        np.testing.assert_allclose(model.mean_ / c, reference.mean_, rtol=1e-10, atol=1e-12)
+        assert model.prior_scale_ / c**2 == pytest.approx(reference.prior_scale_, rel=1e-8)
+        mass = reference.laplacian_.mass
+        np.testing.assert_allclose(model.components_.T @ (model.components_ * mass),
+                                   reference.components_.T @ (reference.components_ * mass),
+                                   atol=1e-8)
+    # Where the variance itself is outside float64, the error of the in-memory fit.
+    for c in (1e-170, 1e160):
+        with pytest.raises(ValueError, match="variance of X .* outside the range of float64"):
+            RegularizedPCA(5, mu=0.1, center=center).fit(X * c)
+        with pytest.raises(ValueError, match="variance of X .* outside the range of float64"):
+            RegularizedPCA(5, mu=0.1, center=center).fit(da.from_array(X * c, chunks=(250, -1)))
+
+
+@pytest.mark.parametrize("method", ["range", "gram"])
+def test_identical_rows_out_of_core_have_no_variance(method, monkeypatch):
+    # An offset, and more rows than a mean summed row by row can take without rounding.
+    row = 1e3 + np.sin(np.linspace(0, 3, 80))
+    X = np.repeat(row[np.newaxis], 3000, axis=0)
+    assert np.abs(X - X.mean(axis=0)).max() > 64 * np.spacing(X.max())
+    monkeypatch.setattr(_data, "choose_reduction", lambda *shape: method)
+    one = RegularizedPCA(6, mu=0.1, random_state=0).fit(row[np.newaxis])
+    for data in (X, da.from_array(X, chunks=(700, -1))):
+        model = RegularizedPCA(6, mu=0.1, random_state=0).fit(data)
+        assert model.prior_scale_ == one.prior_scale_
+        np.testing.assert_allclose(model.explained_variance_, one.explained_variance_,
+                                   rtol=1e-10)
+        assert np.all(model.explained_variance_ratio_ == 0)
+    # Rows that differ, if by no more than a mean of 3,000 rows can round (2,000 ulps of
+    # the offset), are not identical: their variance is data.
+    X[::2] += 2000 * np.spacing(X[::2])
+    model = RegularizedPCA(6, mu=0.1, random_state=0).fit(da.from_array(X, chunks=(700, -1)))
+    assert model.explained_variance_ratio_[0] > 0.9
+
+
 def test_bad_input_is_named():
     model = RegularizedPCA(2)
     bad = da.from_array(np.array([[1.0, np.nan, 3.0], [4.0, 5.0, 6.0], [1.0, 1.0, 1.0]]),

@@ -909,11 +909,13 @@ def test_variances_out_of_float_range_are_an_error(signals, c, where):
         RegularizedPCA(5, mu=0.1).fit(signals * c)
 
 
+@pytest.mark.parametrize("n_rows", [10, 3000])
 @pytest.mark.parametrize("mu", [0.0, 0.1])
-def test_identical_rows_behave_as_one_row(signals, mu):
+def test_identical_rows_behave_as_one_row(signals, mu, n_rows):
     row = signals[:1] * 3.7 + 1e3  # an offset, so that centring rounds
     one = RegularizedPCA(6, mu=mu, solver="dense").fit(row)
-    ten = RegularizedPCA(6, mu=mu, solver="dense").fit(np.repeat(row, 10, axis=0))
+    # 3,000 rows: more than the mean's rounding of rows that differ can be taken for.
+    ten = RegularizedPCA(6, mu=mu, solver="dense").fit(np.repeat(row, n_rows, axis=0))
     assert ten.prior_scale_ == one.prior_scale_
     np.testing.assert_array_equal(ten.explained_variance_, one.explained_variance_)
     np.testing.assert_allclose(ten.components_, one.components_, atol=1e-12)
