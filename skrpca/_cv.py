@@ -21,11 +21,11 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 from . import _solvers
 from ._operators import in_sized_pools
 from ._scoring import generalization_score, log_likelihood_score
-from ._estimator import (
-    RegularizedPCA,
-    _Log,
+from ._estimator import RegularizedPCA
+from ._fitting import (
     _check_laplacian,
     _dense_parts,
+    _Log,
     _log_likelihood,
     _model_variances,
     _noise_variance,
