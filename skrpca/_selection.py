@@ -5,7 +5,8 @@ import numpy as np
 __all__ = ["mu_between_scores"]
 
 
-def mu_between_scores(cv_results, *, scores=("likelihood", "reconstruction"), mu=0.01):
+def mu_between_scores(cv_results, *, scores=("likelihood", "reconstruction"), mu=0.01,
+                      param="mu"):
     """The candidate whose ``mu`` is nearest to ``mu`` between two scores' choices.
 
     A ``refit`` callable for :class:`~skrpca.RegularizedPCACV` (or
@@ -28,11 +29,15 @@ def mu_between_scores(cv_results, *, scores=("likelihood", "reconstruction"), mu
     ----------
     cv_results : dict
         ``cv_results_`` of a search over ``mu`` (and ``n_components``),
-        with ``param_mu`` and ``rank_test_<name>`` for both ``scores``.
+        with ``param_<param>`` and ``rank_test_<name>`` for both ``scores``.
     scores : tuple of two str, default=("likelihood", "reconstruction")
         The names of the two metrics in the search's ``scoring`` dict.
     mu : float, default=0.01
         The value to stay nearest to (``RegularizedPCA``'s default), > 0.
+    param : str, default="mu"
+        The parameter's name in ``cv_results`` (``param_<param>``): for a
+        ``GridSearchCV`` over a pipeline, for example
+        ``"regularizedpca__mu"``.
 
     Returns
     -------
@@ -60,16 +65,20 @@ def mu_between_scores(cv_results, *, scores=("likelihood", "reconstruction"), mu
     mu = float(mu)
     if not (np.isfinite(mu) and mu > 0):
         raise ValueError(f"mu must be finite and > 0, got {mu}.")
-    missing = [key for key in ["param_mu"] + [f"rank_test_{name}" for name in scores]
-               if key not in cv_results]
+    key = f"param_{param}"
+    missing = [name for name in [key] + [f"rank_test_{name}" for name in scores]
+               if name not in cv_results]
     if missing:
-        metrics = sorted(key[len("rank_test_"):] for key in cv_results
-                         if key.startswith("rank_test_"))
+        metrics = sorted(name[len("rank_test_"):] for name in cv_results
+                         if name.startswith("rank_test_"))
+        params = sorted(name[len("param_"):] for name in cv_results
+                        if name.startswith("param_"))
         raise ValueError(
             f"cv_results has no {', '.join(missing)}: mu_between_scores needs a search over "
-            f"mu scored by two metrics named {list(scores)}; its metrics are {metrics}. "
-            "Pass scores=(first, second) to name them.")
-    mus = np.asarray(cv_results["param_mu"], dtype=float)
+            f"{param} scored by two metrics named {list(scores)}; its metrics are {metrics} "
+            f"and its parameters {params}. Pass scores=(first, second) and param=name to "
+            "name them.")
+    mus = np.asarray(cv_results[key], dtype=float)
     ranks = [np.asarray(cv_results[f"rank_test_{name}"]) for name in scores]
     first, second = (mus[int(np.argmin(rank))] for rank in ranks)
     low, high = min(first, second), max(first, second)

@@ -59,11 +59,19 @@ def test_the_first_metric_chooses_n_components_at_the_chosen_mu():
     assert mu_between_scores(renamed, scores=("a", "b")) == 3
 
 
+def test_a_search_over_a_pipeline_names_its_parameter():
+    cv_results = results(MUS, [4, 3, 2, 1], [4, 3, 2, 1])
+    cv_results["param_regularizedpca__mu"] = cv_results.pop("param_mu")
+    assert mu_between_scores(cv_results, param="regularizedpca__mu") == 0
+
+
 def test_bad_arguments_are_refused():
     cv_results = results(MUS, [4, 3, 2, 1], [1, 2, 3, 4])
     with pytest.raises(ValueError, match=r"no rank_test_error.*metrics are \['likelihood', "
                                          r"'reconstruction'\]"):
         mu_between_scores(cv_results, scores=("likelihood", "error"))
+    with pytest.raises(ValueError, match=r"no param_pca__mu.*its parameters \['mu'\]"):
+        mu_between_scores(cv_results, param="pca__mu")
     with pytest.raises(TypeError, match="names of two metrics"):
         mu_between_scores(cv_results, scores=("likelihood",))
     for mu in (0.0, -1.0, np.inf, np.nan):
