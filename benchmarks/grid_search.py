@@ -10,8 +10,10 @@ the wall time of:
   of the table: it includes the factorization and ``lambda_1``);
 - ``RegularizedPCACV`` over the grid, on a new Laplacian: one factorization,
   one Krylov basis for every fold and ``mu``, each problem solved once for
-  the largest ``n_components``, and the refit; with the default scoring and
-  with ``scoring=generalization_score``, side by side;
+  the largest ``n_components``, and the refit; with the default scoring, with
+  ``scoring=generalization_score``, and with both in a dict and
+  ``refit=mu_between_scores`` (whose scores it checks equal to the two
+  searches'), side by side;
 - ``GridSearchCV(RegularizedPCA(...))`` over the same grid on a new
   Laplacian: 100 independent fits and the refit, sharing only the
   operator's factorization (skipped with ``--skip-gridsearch``);
@@ -38,6 +40,8 @@ from skrpca import (
     RegularizedPCACV,
     cotangent_laplacian,
     generalization_score,
+    log_likelihood_score,
+    mu_between_scores,
     pose_groups,
     poses_to_samples,
 )
@@ -45,6 +49,7 @@ from skrpca.datasets import load_tosca_horse
 
 MUS = [1e-3, 1e-2, 1e-1, 1.0, 10.0]
 N_COMPONENTS = [20, 40, 60, 80, 100]
+BOTH = {"likelihood": log_likelihood_score, "reconstruction": generalization_score}
 
 
 def timed(function):
@@ -87,7 +92,16 @@ def main():
             scoring=generalization_score, random_state=0).fit(X, groups=groups))
         print(f"{'  scoring=generalization_score':<40} | {gen:8.2f} | {gen / one:9.2f}",
               flush=True)
-    print(f"RegularizedPCACV choice: {search.best_params_}")
+        both, search_both = timed(lambda: RegularizedPCACV(
+            N_COMPONENTS, MUS, laplacian=fresh(), center=False, cv=GroupKFold(4),
+            scoring=BOTH, refit=mu_between_scores, random_state=0).fit(X, groups=groups))
+        print(f"{'  both, refit=mu_between_scores':<40} | {both:8.2f} | {both / one:9.2f}",
+              flush=True)
+        for name, alone in (("likelihood", search), ("reconstruction", search_gen)):
+            assert np.array_equal(search_both.cv_results_[f"mean_test_{name}"],
+                                  alone.cv_results_["mean_test_score"])
+    print(f"RegularizedPCACV choice: {search.best_params_}; with both scores and "
+          f"mu_between_scores: {search_both.best_params_}")
     if not args.skip_gridsearch:
         jobs = f", n_jobs={args.n_jobs}" if args.n_jobs else ""
         slow, grid = timed(lambda: GridSearchCV(
