@@ -56,6 +56,7 @@ Usage::
     python benchmarks/point_clouds.py
     python benchmarks/point_clouds.py --table spectrum
     python benchmarks/point_clouds.py --table hybrid --case tosca-holes
+    python benchmarks/point_clouds.py --table crossing  # the edges across parts, with the mesh
 """
 
 import argparse
@@ -318,6 +319,61 @@ def spectrum_table():
         print("| " + " | ".join(row) + " |")
 
 
+def crossing_table(ratios=(2.0, 3.0, 5.0)):
+    """Print, for the horses' clouds, what the edges across parts cost (markdown).
+
+    An edge of ``knn_laplacian`` counts as across parts where its ends are
+    more than ``ratio`` times farther apart along the horse's mesh (Dijkstra
+    over its edges) than in space. For each ratio: how many edges that is,
+    their share of the total weight, and the spectrum error without them
+    (their weights removed; the first 30 eigenvalues past those of the pieces
+    they leave apart, a few points at most, compared).
+    """
+    header = ["cloud", "edges", "knn_laplacian %"] + [
+        f"{label} past {r:g}x" for r in ratios for label in ("edges", "weight", "error %")]
+    rows = []
+    for name, P, mesh in spectrum_clouds():
+        if "horse" not in name:
+            continue
+        data = load_tosca_horse() if name.startswith("TOSCA") else load_sumner_horse()
+        vertices = data.vertices[0]
+        # The cloud's points are vertices of pose 0: their indices in the mesh.
+        index = {tuple(v): i for i, v in enumerate(vertices)}
+        where = np.array([index[tuple(p)] for p in P])
+        graph = edge_graph(vertices, data.faces)
+        lap = knn_laplacian(P)
+        upper = sp.triu(lap.stiffness, 1).tocoo()
+        space = np.linalg.norm(P[upper.row] - P[upper.col], axis=1)
+        along = np.full(upper.nnz, np.inf)
+        for start in range(0, len(P), 2000):
+            rows_here = (upper.row >= start) & (upper.row < start + 2000)
+            D = dijkstra(graph, indices=where[start:start + 2000],
+                         limit=max(ratios) * 2 * space.max())
+            along[rows_here] = D[upper.row[rows_here] - start, where[upper.col[rows_here]]]
+        reference = spectrum(mesh.stiffness, mesh.mass)
+        ours = np.mean(np.abs(spectrum(lap.stiffness, lap.mass) - reference) / reference)
+        row = [name, f"{upper.nnz:,}", f"{100 * ours:.1f}"]
+        for ratio in ratios:
+            across = along > ratio * space
+            kept = sp.coo_matrix((upper.data[~across], (upper.row[~across], upper.col[~across])),
+                                 shape=upper.shape)
+            kept = kept + kept.T
+            stiffness = kept - sp.diags(np.asarray(kept.sum(axis=1)).ravel())
+            values = np.sort(eigsh(sp.csc_matrix(stiffness), N_EIGENVALUES + 20,
+                                   M=sp.diags(lap.mass).tocsc(), sigma=-1e-8, which="LM")[0])
+            values = values[values > 1e-8 * values[-1]][:N_EIGENVALUES]
+            error = np.mean(np.abs(values - reference) / reference)
+            row += [f"{across.sum():,}", f"{upper.data[across].sum() / upper.data.sum():.3f}",
+                    f"{100 * error:.1f}"]
+        rows.append(row)
+        print(" | ".join(row), flush=True)
+    print()
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+
+
 def hybrid_table(chosen):
     """Print the hybrid table (markdown) for the cases ``chosen`` (all if None)."""
     all_cases = cases()
@@ -343,8 +399,10 @@ def hybrid_table(chosen):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--table", choices=["spectrum", "hybrid", "both"], default="both",
-                        help="which table to print (default: both)")
+    parser.add_argument("--table", choices=["spectrum", "hybrid", "both", "crossing"],
+                        default="both",
+                        help="which table to print (default: both; crossing: what the "
+                             "edges across parts of the horses cost)")
     parser.add_argument("--case", action="append",
                         help="hybrid table: run only this case (repeatable)")
     args = parser.parse_args()
@@ -354,6 +412,8 @@ def main():
         print()
     if args.table in ("hybrid", "both"):
         hybrid_table(args.case)
+    if args.table == "crossing":
+        crossing_table()
     print(f"\n{time.perf_counter() - started:.0f} s")
 
 
