@@ -60,9 +60,13 @@ def mu_between_scores(cv_results, *, scores=("likelihood", "reconstruction"), mu
     >>> mu_between_scores(cv_results)  # both below 0.01
     0
     """
-    if len(scores) != 2 or not all(isinstance(name, str) for name in scores):
+    if (isinstance(scores, str) or len(scores) != 2
+            or not all(isinstance(name, str) for name in scores)):
         raise TypeError(f"scores must be the names of two metrics, got {scores!r}.")
-    mu = float(mu)
+    try:
+        mu = float(mu)
+    except (TypeError, ValueError):
+        raise TypeError(f"mu must be a number, got {mu!r}.") from None
     if not (np.isfinite(mu) and mu > 0):
         raise ValueError(f"mu must be finite and > 0, got {mu}.")
     key = f"param_{param}"

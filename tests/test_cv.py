@@ -178,6 +178,8 @@ def test_a_callable_refit_chooses_as_in_grid_search():
                         {"mu": list(mus), "n_components": list(ns)}, cv=GroupKFold(4),
                         scoring=scoring, refit=mu_between_scores).fit(X, groups=groups)
     assert fast.best_index_ == slow.best_index_ == mu_between_scores(slow.cv_results_)
+    # Here the likelihood alone would choose another candidate: the callable chose.
+    assert fast.best_index_ != np.argmin(fast.cv_results_["rank_test_likelihood"])
     assert fast.best_params_ == slow.best_params_
     assert not hasattr(fast, "best_score_") and not hasattr(slow, "best_score_")
     overlap = fast.components_ @ (laplacian.mass[:, None] * slow.best_estimator_.components_.T)

@@ -72,8 +72,11 @@ def test_bad_arguments_are_refused():
         mu_between_scores(cv_results, scores=("likelihood", "error"))
     with pytest.raises(ValueError, match=r"no param_pca__mu.*its parameters \['mu'\]"):
         mu_between_scores(cv_results, param="pca__mu")
-    with pytest.raises(TypeError, match="names of two metrics"):
-        mu_between_scores(cv_results, scores=("likelihood",))
+    for scores in (("likelihood",), "ab", ("likelihood", 2)):
+        with pytest.raises(TypeError, match="names of two metrics"):
+            mu_between_scores(cv_results, scores=scores)
+    with pytest.raises(TypeError, match="mu must be a number, got 'small'"):
+        mu_between_scores(cv_results, mu="small")
     for mu in (0.0, -1.0, np.inf, np.nan):
         with pytest.raises(ValueError, match="mu must be finite and > 0"):
             mu_between_scores(cv_results, mu=mu)
