@@ -201,6 +201,15 @@ def measure(poses, faces, train_idx):
     return {name: hybrid_error(lap, train, test, mesh.mass) for name, lap in operators.items()}
 
 
+def print_markdown(header, rows):
+    """Print a table as markdown, after a blank line: the first column left-aligned."""
+    print()
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|")
+    for row in rows:
+        print("| " + " | ".join(row) + " |")
+
+
 def spectrum(stiffness, mass, count=N_EIGENVALUES):
     """The first ``count`` nonzero eigenvalues of ``W v = lambda diag(mass) v``."""
     mass = sp.diags(np.asarray(mass.diagonal() if sp.issparse(mass) else mass))
@@ -312,11 +321,7 @@ def spectrum_table():
             row += ["", "", "", "", f"{ours_time:.2f}", ""]
         rows.append(row)
         print(" | ".join(row), flush=True)
-    print()
-    print("| " + " | ".join(header) + " |")
-    print("|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|")
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
+    print_markdown(header, rows)
 
 
 def crossing_table(ratios=(2.0, 3.0, 5.0)):
@@ -367,11 +372,7 @@ def crossing_table(ratios=(2.0, 3.0, 5.0)):
                     f"{100 * error:.1f}"]
         rows.append(row)
         print(" | ".join(row), flush=True)
-    print()
-    print("| " + " | ".join(header) + " |")
-    print("|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|")
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
+    print_markdown(header, rows)
 
 
 def hybrid_table(chosen):
@@ -390,11 +391,7 @@ def hybrid_table(chosen):
                 row += [f"{100 * errors[key]:.3f}", f"{errors[key] / errors['mesh']:.2f}x"]
         rows.append(row)
         print(" | ".join(row), flush=True)
-    print()
-    print("| " + " | ".join(header) + " |")
-    print("|" + "|".join("---" if i == 0 else "---:" for i in range(len(header))) + "|")
-    for row in rows:
-        print("| " + " | ".join(row) + " |")
+    print_markdown(header, rows)
 
 
 def main():

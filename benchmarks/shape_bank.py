@@ -208,13 +208,16 @@ def main():
     laplacian._factor(), laplacian._lambda_1()  # the operator's caches, outside the timings
     table = []
 
-    def add(row):
-        """A row of the table, printed as soon as it is measured."""
-        table.append(row)
-        name, mu, passes, seconds, peak, error, left = row
+    def say(name, mu, passes, seconds, peak):
+        """One fit's line, printed as soon as it is measured."""
         peak_text = "" if peak is None else f", peak {peak / 1e6:.0f} MB"
         print(f"{name}, mu = {mu:g}: {seconds:.1f} s, {passes:.3g} passes{peak_text}",
               flush=True)
+
+    def add(row):
+        """A row of the table, printed as soon as it is measured."""
+        table.append(row)
+        say(*row[:5])
 
     reference = None
     if 8 * args.rows * n_features <= args.max_in_memory and not args.skip_in_process:
@@ -274,8 +277,7 @@ def main():
                     client, lambda: model(mu).fit(dX), n_blocks)
                 runs.append(("cluster, RegularizedPCA", mu, passes, seconds, peak,
                              fitted.explained_variance_, fitted.left_out_variance_))
-                print(f"cluster, RegularizedPCA, mu = {mu:g}: {seconds:.1f} s, "
-                      f"{passes:.3g} passes, peak {peak / 1e6:.0f} MB", flush=True)
+                say("cluster, RegularizedPCA", mu, passes, seconds, peak)
             try:
                 fitted, seconds, passes, peak = on_cluster(
                     client, lambda: PCA(args.components, svd_solver="randomized",
@@ -287,8 +289,7 @@ def main():
                 dask_ml = fitted.explained_variance_
                 runs.append(("cluster, dask-ml PCA", 0.0, passes, seconds, peak, dask_ml,
                              float("nan")))
-                print(f"cluster, dask-ml PCA, mu = 0: {seconds:.1f} s, {passes:.3g} passes, "
-                      f"peak {peak / 1e6:.0f} MB", flush=True)
+                say("cluster, dask-ml PCA", 0.0, passes, seconds, peak)
             baseline = reference if reference is not None else dask_ml
             for name, mu, passes, seconds, peak, values, left in runs:
                 # Printed as they were measured (their errors need dask-ml's baseline).
