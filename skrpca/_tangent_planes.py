@@ -258,6 +258,14 @@ def _other_sheet(x, y, z, n_near=None):
     return other, middles
 
 
+def _steep_or_past_gap(x, y, z, n_near=None):
+    """Neighbours that rise more than ``_STEEP`` times their distance in the tangent
+    plane above it, or lie past a gap in height (see :func:`_other_sheet`, with
+    ``n_near`` passed on); and the middles of the gaps."""
+    other, middles = _other_sheet(x, y, z, n_near)
+    return (np.abs(z) > _STEEP * np.hypot(x, y)) | other, middles
+
+
 def _off_surface(x, y, z, offsets, normals, stretched, n_near=None):
     """Neighbours that are not on the point's sheet of the surface.
 
@@ -271,8 +279,7 @@ def _off_surface(x, y, z, offsets, normals, stretched, n_near=None):
     in height of :func:`_other_sheet` is sought among the nearest ``n_near``.
     Returns the marks and the middles of the gaps (see :func:`_other_sheet`).
     """
-    other, middles = _other_sheet(x, y, z, n_near)
-    steep = (np.abs(z) > _STEEP * np.hypot(x, y)) | other
+    steep, middles = _steep_or_past_gap(x, y, z, n_near)
     across = np.abs(np.sum(offsets * normals, axis=2))
     along2 = np.maximum(np.sum(offsets * offsets, axis=2) - across * across, 0.0)
     off = steep | stretched | (across * across > _STEEP**2 * along2)
@@ -303,7 +310,7 @@ def _height_fits(Q, neighbors, frames):
         x = np.sum(offsets * f[:, None, :, 2], axis=2)
         y = np.sum(offsets * f[:, None, :, 1], axis=2)
         z = np.sum(offsets * f[:, None, :, 0], axis=2)
-        use = ~((np.abs(z) > _STEEP * np.hypot(x, y)) | _other_sheet(x, y, z)[0])
+        use = ~_steep_or_past_gap(x, y, z)[0]
         use &= np.cumsum(use, axis=1) <= _FIT_NEIGHBORS
         ones = np.ones_like(x)
         design = np.stack([ones, x, y, x * x, x * y, y * y], axis=2) * use[:, :, None]
