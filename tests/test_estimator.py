@@ -48,6 +48,19 @@ def reference(laplacian, X, mu, n_components, *, center, keep_constants):
     return sigma, P, s, K
 
 
+def assert_is_reference(model, laplacian, sigma, P_ref, s, n_const):
+    """The model's prior scale, A-orthonormal components, and variances and span past
+    the ``n_const`` kept constants, against :func:`reference`'s."""
+    mass = laplacian.mass
+    P = model.components_.T
+    assert model.prior_scale_ == pytest.approx(s, rel=1e-10)
+    np.testing.assert_allclose(P.T @ (mass[:, None] * P), np.eye(P.shape[1]), atol=1e-10)
+    np.testing.assert_allclose(model.explained_variance_[n_const:], sigma, rtol=1e-8)
+    # Each component is an eigenvector: the A-projection of P_ref's span matches.
+    overlap = P_ref.T @ (mass[:, None] * P[:, n_const:])
+    assert np.linalg.svd(overlap, compute_uv=False).min() > 1 - 1e-7
+
+
 @pytest.fixture(scope="module")
 def mesh_problem(small_mesh):
     V, F = small_mesh
@@ -73,18 +86,11 @@ def test_matches_dense_reference(mesh_problem, center, keep_constants, mu, solve
                                    keep_constants=keep_constants)
     mass = laplacian.mass
     P = model.components_.T
-    assert model.prior_scale_ == pytest.approx(s, rel=1e-10)
-    # A-orthonormal.
-    np.testing.assert_allclose(P.T @ (mass[:, None] * P), np.eye(n_components), atol=1e-10)
     n_const = laplacian.n_connected_components if keep_constants else 0
-    values = model.explained_variance_[n_const:]
-    np.testing.assert_allclose(values, sigma, rtol=1e-8)
+    assert_is_reference(model, laplacian, sigma, P_ref, s, n_const)
     # The objective on the non-constant part equals the optimum.
     objective = np.trace(P[:, n_const:].T @ K @ P[:, n_const:])
     assert objective == pytest.approx(sigma.sum(), rel=1e-9)
-    # Each component is an eigenvector: the A-projection of P_ref's span matches.
-    overlap = P_ref.T @ (mass[:, None] * P[:, n_const:])
-    assert np.linalg.svd(overlap, compute_uv=False).min() > 1 - 1e-7
     if keep_constants:
         ones = np.ones(len(mass))
         coefficients = P.T @ (mass * ones)
@@ -112,13 +118,8 @@ def test_more_rows_than_vertices_matches_dense_reference(mesh_problem, mu, solve
                            solver=solver, random_state=0).fit(X_tall)
     sigma, P_ref, s, _ = reference(laplacian, X_tall, mu, n_components, center=True,
                                    keep_constants=False)
+    assert_is_reference(model, laplacian, sigma, P_ref, s, 0)
     mass = laplacian.mass
-    P = model.components_.T
-    assert model.prior_scale_ == pytest.approx(s, rel=1e-10)
-    np.testing.assert_allclose(P.T @ (mass[:, None] * P), np.eye(n_components), atol=1e-10)
-    np.testing.assert_allclose(model.explained_variance_, sigma, rtol=1e-8)
-    overlap = P_ref.T @ (mass[:, None] * P)
-    assert np.linalg.svd(overlap, compute_uv=False).min() > 1 - 1e-7
     if mu == 0:
         weighted = PCA(n_components).fit(X_tall * np.sqrt(mass))
         np.testing.assert_allclose(model.explained_variance_, weighted.explained_variance_,
