@@ -4,7 +4,6 @@ import warnings
 from numbers import Integral, Real
 
 import numpy as np
-import scipy.linalg
 from scipy.sparse.linalg import LinearOperator
 from sklearn.base import (
     BaseEstimator,
@@ -826,7 +825,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         """
         X, covariance, noise = self._check_completion(X, covariance, noise_variance)
         if covariance == "truncated":
-            completed, std = self._complete_truncated(X, return_std)
+            variances, noise = self._model_variances()
+            completed, std = _gaussian.complete_truncated(
+                X, self.mean_, self.components_, variances, noise, self.laplacian_.mass,
+                return_std=return_std)
         else:
             completed, std, _ = self._complete_exact(X, return_std, 0, None, noise)
         completed = completed.astype(X.dtype, copy=False)
@@ -879,6 +881,18 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         _, _, draws = self._complete_exact(X, False, n_draws, rng, noise)
         return draws.astype(X.dtype, copy=False)
 
+    def _complete_exact(self, X, return_std, n_draws, rng, noise):
+        """:func:`_gaussian.complete_exact` of this model, warning of unobserved pieces."""
+        completed, std, draws, n_dead = _gaussian.complete_exact(
+            X, self.mean_, self.laplacian_, self._data_factor, self.mu * self.prior_scale_,
+            return_std=return_std, n_draws=n_draws, rng=rng, noise=noise)
+        if n_dead:
+            warnings.warn(
+                f"{n_dead} row(s) have a connected piece of the surface with no observed "
+                "entry; those pieces were given mean_ (their level is not determined by "
+                "the observed entries).", UserWarning, stacklevel=3)
+        return completed, std, draws
+
     def _check_completion(self, X, covariance, noise_variance, fallback=True):
         """Validated ``X``, ``covariance`` and noise variance of a completion."""
         check_is_fitted(self)
@@ -905,97 +919,6 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 UserWarning, stacklevel=3)
             covariance = "truncated"
         return X, covariance, noise
-
-    def _complete_exact(self, X, return_std, n_draws, rng, noise):
-        """Conditional mean, standard deviation and draws under ``C + t W^+``."""
-        laplacian = self.laplacian_
-        mass = laplacian.mass
-        U = np.asarray(self._data_factor) / np.sqrt(mass)[:, None]
-        t = self.mu * self.prior_scale_
-        labels = laplacian._components()[1]
-        stiffness = laplacian.stiffness.tocsr()
-        X64 = X.astype(np.float64, copy=False)
-        completed = X64.copy()
-        std = np.zeros_like(X64) if return_std else None
-        draws = np.repeat(X64[np.newaxis], n_draws, axis=0) if n_draws else None
-        missing = np.isnan(X64)
-        n_dead = 0
-        for pattern, rows in _patterns(missing):
-            if not pattern.any() and noise == 0:
-                continue
-            observed = ~pattern
-            live = _gaussian.live_vertices(labels, observed)
-            dead = ~live
-            if dead.any():
-                n_dead += len(rows)
-                completed[np.ix_(rows, dead)] = self.mean_[dead]
-                if draws is not None:
-                    draws[:, rows[:, None], dead] = self.mean_[dead]
-            if not live.any():
-                continue
-            residuals = X64[np.ix_(rows, observed)] - self.mean_[observed]
-            pieces = np.flatnonzero(np.bincount(labels[observed], minlength=labels.max() + 1))
-            if (noise == 0 and not return_std and not n_draws
-                    and np.count_nonzero(observed) <= _gaussian.GREEN_MAX_OBSERVED):
-                # Few observed vertices: extend from them with the operator's own
-                # factorization of W, instead of factoring the missing block.
-                posterior = _gaussian.condition(
-                    stiffness, U, t, observed, residuals, pinned=laplacian._factor(),
-                    indicators=laplacian.constant_functions()[:, pieces])
-                index = np.arange(len(labels))
-                keep = live[posterior.unknown]
-                posterior.unknown, posterior.mean = (posterior.unknown[keep],
-                                                     posterior.mean[:, keep])
-            else:
-                index = np.flatnonzero(live)
-                if not dead.any():
-                    sub_stiffness, sub_U = stiffness, U
-                else:
-                    sub_stiffness, sub_U = stiffness[index][:, index], U[index]
-                posterior = _gaussian.condition(
-                    sub_stiffness, sub_U, t, observed[index], residuals,
-                    noise=np.full(residuals.shape[1], noise) if noise > 0 else None,
-                    indicators=laplacian.constant_functions()[np.ix_(index, pieces)])
-            unknown = index[posterior.unknown]
-            completed[np.ix_(rows, unknown)] = self.mean_[unknown] + posterior.mean
-            if return_std:
-                std[np.ix_(rows, unknown)] = np.sqrt(np.maximum(
-                    posterior.variance(rng=0), 0.0))
-            if draws is not None:
-                draws[:, rows[:, None], unknown] = (
-                    self.mean_[unknown] + posterior.sample(n_draws, rng))
-        if n_dead:
-            warnings.warn(
-                f"{n_dead} row(s) have a connected piece of the surface with no observed "
-                "entry; those pieces were given mean_ (their level is not determined by "
-                "the observed entries).", UserWarning, stacklevel=3)
-        return completed, std, draws
-
-    def _complete_truncated(self, X, return_std):
-        """Conditional mean and standard deviation under the model of :meth:`score`."""
-        X = X.astype(np.float64, copy=False)
-        variances, noise = self._model_variances()
-        mass = self.laplacian_.mass
-        # w = sqrt(variances - noise) u with u ~ N(0, I): a well-conditioned posterior.
-        PS = self.components_.T * np.sqrt(np.maximum(variances - noise, 0.0))
-        completed = X.copy()
-        std = np.zeros_like(X)
-        missing = np.isnan(X)
-        for pattern, rows in _patterns(missing):
-            if not pattern.any():
-                continue
-            observed = ~pattern
-            B = PS[observed] * (mass[observed] / noise)[:, None]  # D_o^-1 P_o S
-            K = np.eye(PS.shape[1]) + PS[observed].T @ B
-            factor = scipy.linalg.cho_factor(K)
-            residual = X[np.ix_(rows, observed)] - self.mean_[observed]
-            u = scipy.linalg.cho_solve(factor, B.T @ residual.T)
-            completed[np.ix_(rows, pattern)] = self.mean_[pattern] + (PS[pattern] @ u).T
-            if return_std:
-                spread = scipy.linalg.cho_solve(factor, PS[pattern].T)
-                variance = np.einsum("ij,ji->i", PS[pattern], spread) + noise / mass[pattern]
-                std[np.ix_(rows, pattern)] = np.sqrt(np.maximum(variance, 0.0))
-        return completed, std
 
     @property
     def _n_features_out(self):
@@ -1040,14 +963,6 @@ def _validate(estimator, X, *, reset, method):
             "fitted model, which fills them with their posterior mean; for partial poses "
             "build X with poses_to_samples(vertices, allow_missing=True)."
         ) from None
-
-
-def _patterns(missing):
-    """``(pattern, rows)`` for each distinct row of the boolean ``missing``."""
-    groups = {}
-    for row, key in enumerate(np.packbits(missing, axis=1)):
-        groups.setdefault(key.tobytes(), []).append(row)
-    return [(missing[rows[0]], np.array(rows)) for rows in groups.values()]
 
 
 def _squared_errors(estimator, X):

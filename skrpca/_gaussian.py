@@ -37,6 +37,10 @@ energy (see :func:`condition`).
 
 Only the connected pieces with an observed entry take part; the others are
 left out (their constants have an unbounded posterior variance).
+
+:func:`complete_exact` conditions each pattern of missing entries of a set of
+rows this way; :func:`complete_truncated` conditions the truncated model of
+``RegularizedPCA.score``, ``P diag(v) P^T + noise (A^-1 - P P^T)``, instead.
 """
 
 import numpy as np
@@ -46,7 +50,8 @@ import scipy.sparse.linalg
 
 from ._operators import NOT_PSD
 
-__all__ = ["Posterior", "condition", "live_vertices"]
+__all__ = ["Posterior", "complete_exact", "complete_truncated", "condition",
+           "live_vertices", "patterns"]
 
 # Up to this many unknowns the diagonal of the sparse part of the posterior covariance
 # is computed exactly, by solves against blocks of identity columns; past it, from
@@ -323,3 +328,109 @@ def _noisy_data_span(U, indicators, observed, r, noise):
     weights = vectors / np.sqrt(values)
     return Posterior(np.arange(len(basis)), (basis @ coefficients).T, None, 0.0, basis,
                      weights)
+
+
+def patterns(missing):
+    """``(pattern, rows)`` for each distinct row of the boolean ``missing``."""
+    groups = {}
+    for row, key in enumerate(np.packbits(missing, axis=1)):
+        groups.setdefault(key.tobytes(), []).append(row)
+    return [(missing[rows[0]], np.array(rows)) for rows in groups.values()]
+
+
+def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_draws=0,
+                   rng=None, noise=0.0):
+    """Conditional mean, standard deviation and draws of the rows of ``X`` under
+    ``mean + N(0, C + t W^+)``, ``C = U U^T``.
+
+    ``X`` (n_rows, n_vertices) has ``NaN`` where an entry is not observed;
+    ``data_factor`` is ``A^(1/2) U`` (the symmetric frame, as a fit keeps
+    it) and ``noise`` the variance of independent noise on each observed
+    entry. Rows of one pattern share its factorization. A connected piece
+    with no observed entry gets ``mean`` on it. Returns the completed rows
+    (float64), their standard deviations (None without ``return_std``), the
+    draws (n_draws, n_rows, n_vertices; None without ``n_draws``) and the
+    number of rows with such a piece.
+    """
+    mass = laplacian.mass
+    U = np.asarray(data_factor) / np.sqrt(mass)[:, None]
+    labels = laplacian._components()[1]
+    stiffness = laplacian.stiffness.tocsr()
+    X64 = X.astype(np.float64, copy=False)
+    completed = X64.copy()
+    std = np.zeros_like(X64) if return_std else None
+    draws = np.repeat(X64[np.newaxis], n_draws, axis=0) if n_draws else None
+    n_dead = 0
+    for pattern, rows in patterns(np.isnan(X64)):
+        if not pattern.any() and noise == 0:
+            continue
+        observed = ~pattern
+        live = live_vertices(labels, observed)
+        dead = ~live
+        if dead.any():
+            n_dead += len(rows)
+            completed[np.ix_(rows, dead)] = mean[dead]
+            if draws is not None:
+                draws[:, rows[:, None], dead] = mean[dead]
+        if not live.any():
+            continue
+        residuals = X64[np.ix_(rows, observed)] - mean[observed]
+        pieces = np.flatnonzero(np.bincount(labels[observed], minlength=labels.max() + 1))
+        if (noise == 0 and not return_std and not n_draws
+                and np.count_nonzero(observed) <= GREEN_MAX_OBSERVED):
+            # Few observed vertices: extend from them with the operator's own
+            # factorization of W, instead of factoring the missing block.
+            posterior = condition(
+                stiffness, U, t, observed, residuals, pinned=laplacian._factor(),
+                indicators=laplacian.constant_functions()[:, pieces])
+            index = np.arange(len(labels))
+            keep = live[posterior.unknown]
+            posterior.unknown, posterior.mean = (posterior.unknown[keep],
+                                                 posterior.mean[:, keep])
+        else:
+            index = np.flatnonzero(live)
+            if not dead.any():
+                sub_stiffness, sub_U = stiffness, U
+            else:
+                sub_stiffness, sub_U = stiffness[index][:, index], U[index]
+            posterior = condition(
+                sub_stiffness, sub_U, t, observed[index], residuals,
+                noise=np.full(residuals.shape[1], noise) if noise > 0 else None,
+                indicators=laplacian.constant_functions()[np.ix_(index, pieces)])
+        unknown = index[posterior.unknown]
+        completed[np.ix_(rows, unknown)] = mean[unknown] + posterior.mean
+        if return_std:
+            std[np.ix_(rows, unknown)] = np.sqrt(np.maximum(posterior.variance(rng=0), 0.0))
+        if draws is not None:
+            draws[:, rows[:, None], unknown] = mean[unknown] + posterior.sample(n_draws, rng)
+    return completed, std, draws, n_dead
+
+
+def complete_truncated(X, mean, components, variances, noise, mass, *, return_std=False):
+    """Conditional mean and standard deviation of the rows of ``X`` under the
+    truncated model ``mean + N(0, P diag(variances) P^T + noise (A^-1 - P P^T))``.
+
+    ``components`` are the rows of ``P^T`` (A-orthonormal) and ``variances``
+    at least ``noise`` (see ``_model_variances``). Returns float64 arrays; the
+    standard deviation is 0 on observed entries.
+    """
+    X = X.astype(np.float64, copy=False)
+    # w = sqrt(variances - noise) u with u ~ N(0, I): a well-conditioned posterior.
+    PS = components.T * np.sqrt(np.maximum(variances - noise, 0.0))
+    completed = X.copy()
+    std = np.zeros_like(X)
+    for pattern, rows in patterns(np.isnan(X)):
+        if not pattern.any():
+            continue
+        observed = ~pattern
+        B = PS[observed] * (mass[observed] / noise)[:, None]  # D_o^-1 P_o S
+        K = np.eye(PS.shape[1]) + PS[observed].T @ B
+        factor = scipy.linalg.cho_factor(K)
+        residual = X[np.ix_(rows, observed)] - mean[observed]
+        u = scipy.linalg.cho_solve(factor, B.T @ residual.T)
+        completed[np.ix_(rows, pattern)] = mean[pattern] + (PS[pattern] @ u).T
+        if return_std:
+            spread = scipy.linalg.cho_solve(factor, PS[pattern].T)
+            variance = np.einsum("ij,ji->i", PS[pattern], spread) + noise / mass[pattern]
+            std[np.ix_(rows, pattern)] = np.sqrt(np.maximum(variance, 0.0))
+    return completed, std

@@ -581,44 +581,6 @@ def test_sample_has_the_model_covariance():
         model.sample(0)
 
 
-def dense_conditional(model, x):
-    """Posterior mean and std of the missing entries of ``x`` from ``get_covariance``."""
-    cov = model.get_covariance()
-    missing = np.isnan(x)
-    o, m = ~missing, missing
-    gain = np.linalg.solve(cov[np.ix_(o, o)], cov[np.ix_(o, m)]).T
-    mean = model.mean_[m] + gain @ (x[o] - model.mean_[o])
-    variance = np.diag(cov[np.ix_(m, m)] - gain @ cov[np.ix_(o, m)])
-    return mean, np.sqrt(variance)
-
-
-@pytest.mark.parametrize("mu, n_components", [(0.0, 3), (0.5, 8)])
-def test_complete_truncated_is_its_gaussian_conditional(mesh_problem, mu, n_components):
-    # (at mu = 0 below the data rank, 5, so that the remainder has variance)
-    laplacian, X = small_gaussian_problem(mesh_problem)
-    model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, solver="dense").fit(X)
-    rng = np.random.default_rng(33)
-    Y = X[:4] + 0.01 * rng.normal(size=X[:4].shape)
-    Y[0, :40] = np.nan
-    Y[1, rng.choice(Y.shape[1], 60, replace=False)] = np.nan
-    Y[2, :40] = np.nan  # the pattern of row 0 again
-    Y[3] = np.nan
-    full = X[4:6].copy()
-    completed, std = model.complete(np.vstack([Y, full]), return_std=True,
-                                    covariance="truncated")
-    for row in range(3):
-        mean, spread = dense_conditional(model, Y[row])
-        missing = np.isnan(Y[row])
-        np.testing.assert_allclose(completed[row, missing], mean, rtol=1e-7, atol=1e-9)
-        np.testing.assert_allclose(std[row, missing], spread, rtol=1e-6)
-        np.testing.assert_array_equal(completed[row, ~missing], Y[row, ~missing])
-        assert np.all(std[row, ~missing] == 0)
-    np.testing.assert_allclose(completed[3], model.mean_)
-    np.testing.assert_allclose(std[3], np.sqrt(np.diag(model.get_covariance())))
-    np.testing.assert_array_equal(completed[4:], full)
-    np.testing.assert_array_equal(model.complete(Y, covariance="truncated"), completed[:4])
-
-
 def test_complete_keeps_float32_and_the_exact_model_is_the_default(mesh_problem):
     laplacian, X = small_gaussian_problem(mesh_problem)
     model = RegularizedPCA(4, mu=0.05, laplacian=laplacian, center=False).fit(X)

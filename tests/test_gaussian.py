@@ -1,4 +1,4 @@
-"""The exact Gaussian of completion against dense Gaussian conditionals."""
+"""Completion under the exact Gaussian and the truncated model, against dense conditionals."""
 
 import numpy as np
 import pytest
@@ -384,3 +384,56 @@ def test_live_vertices():
     observed = np.array([False, True, False, False, True])
     np.testing.assert_array_equal(_gaussian.live_vertices(labels, observed),
                                   [True, True, False, False, True])
+
+
+def test_patterns_group_the_rows_by_their_missing_entries():
+    missing = np.array([[True, False, False],
+                        [False, False, False],
+                        [True, False, False],
+                        [False, True, True]])
+    groups = _gaussian.patterns(missing)
+    assert len(groups) == 3
+    for pattern, rows in groups:
+        np.testing.assert_array_equal(missing[rows], np.repeat(pattern[None], len(rows), 0))
+    assert sorted(tuple(rows) for _, rows in groups) == [(0, 2), (1,), (3,)]
+
+
+# --- the truncated model --------------------------------------------------------------
+def dense_conditional(model, x):
+    """Posterior mean and std of the missing entries of ``x`` from ``get_covariance``."""
+    cov = model.get_covariance()
+    missing = np.isnan(x)
+    o, m = ~missing, missing
+    gain = np.linalg.solve(cov[np.ix_(o, o)], cov[np.ix_(o, m)]).T
+    mean = model.mean_[m] + gain @ (x[o] - model.mean_[o])
+    variance = np.diag(cov[np.ix_(m, m)] - gain @ cov[np.ix_(o, m)])
+    return mean, np.sqrt(variance)
+
+
+@pytest.mark.parametrize("mu, n_components", [(0.0, 3), (0.5, 8)])
+def test_complete_truncated_is_its_gaussian_conditional(small_mesh, mu, n_components):
+    # (at mu = 0 below the data rank, 5, so that the remainder has variance)
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    rng = np.random.default_rng(33)
+    X = poses(V, 31, 2) + 0.01 * rng.normal(size=(6, len(V)))
+    model = RegularizedPCA(n_components, mu=mu, laplacian=laplacian, solver="dense").fit(X)
+    Y = X[:4] + 0.01 * rng.normal(size=X[:4].shape)
+    Y[0, :40] = np.nan
+    Y[1, rng.choice(Y.shape[1], 60, replace=False)] = np.nan
+    Y[2, :40] = np.nan  # the pattern of row 0 again
+    Y[3] = np.nan
+    full = X[4:6].copy()
+    completed, std = model.complete(np.vstack([Y, full]), return_std=True,
+                                    covariance="truncated")
+    for row in range(3):
+        mean, spread = dense_conditional(model, Y[row])
+        missing = np.isnan(Y[row])
+        np.testing.assert_allclose(completed[row, missing], mean, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(std[row, missing], spread, rtol=1e-6)
+        np.testing.assert_array_equal(completed[row, ~missing], Y[row, ~missing])
+        assert np.all(std[row, ~missing] == 0)
+    np.testing.assert_allclose(completed[3], model.mean_)
+    np.testing.assert_allclose(std[3], np.sqrt(np.diag(model.get_covariance())))
+    np.testing.assert_array_equal(completed[4:], full)
+    np.testing.assert_array_equal(model.complete(Y, covariance="truncated"), completed[:4])
