@@ -261,24 +261,17 @@ def _block_sum(block, k):
     return np.sum(Y, axis=0, dtype=np.float64), _extremes(block)
 
 
-def _block_gram(block, mean, weights, k, extremes):
+def _block_products(block, mean, weights, k, extremes, Q=None):
+    """``Y^T Y`` (or ``Y^T Y Q``) and ``sum(Y**2)`` of one block, ``Y`` from
+    :func:`_centered`; with ``extremes``, also the block's extremes, and zeros
+    for the products where its entries need other units."""
     if extremes:
         found = _extremes(block)
         if not _in_range(found):  # the pass is made again, in other units
-            n_features = block.shape[1]
-            return np.zeros((n_features, n_features)), 0.0, found
+            shape = (block.shape[1],) * 2 if Q is None else Q.shape
+            return np.zeros(shape), 0.0, found
     Y = _centered(block, mean, weights, k)
-    out = Y.T @ Y, np.einsum("ij,ij->", Y, Y)
-    return out + (found,) if extremes else out
-
-
-def _block_products(block, mean, weights, k, extremes, Q):
-    if extremes:
-        found = _extremes(block)
-        if not _in_range(found):  # the pass is made again, in other units
-            return np.zeros(Q.shape), 0.0, found
-    Y = _centered(block, mean, weights, k)
-    out = Y.T @ (Y @ Q), np.einsum("ij,ij->", Y, Y)
+    out = Y.T @ (Y if Q is None else Y @ Q), np.einsum("ij,ij->", Y, Y)
     return out + (found,) if extremes else out
 
 
@@ -408,7 +401,7 @@ def reduce_rows(rows, mass, center, n_components, random_state, method=None):
     if method is None:
         method = choose_reduction(n_samples, n_features, width)
     if method == "gram":
-        gram, total_variance = first(_block_gram)
+        gram, total_variance = first(_block_products)
         _check_finite(gram)
         values, G = _factor(*np.linalg.eigh(gram), n_samples, n_features)
         left_out = 0.0
