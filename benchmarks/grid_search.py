@@ -58,6 +58,23 @@ def timed(function):
     return time.perf_counter() - start, result
 
 
+def tosca_problem():
+    """The TOSCA horse's rows, their pose groups, and a maker of new Laplacians.
+
+    Each call of the maker gives a new :class:`Laplacian` of the same
+    operator, with nothing computed yet (no factorization, no ``lambda_1``).
+    """
+    horse = load_tosca_horse()
+    X = poses_to_samples(horse.vertices)
+    groups = pose_groups(len(horse.vertices))
+    operator = cotangent_laplacian((horse.vertices[0], horse.faces))
+
+    def fresh():
+        return Laplacian(operator.stiffness, operator.mass)
+
+    return X, groups, fresh
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-gridsearch", action="store_true")
@@ -66,13 +83,7 @@ def main():
                         help="repeat the one fit and RegularizedPCACV, report each")
     args = parser.parse_args()
 
-    horse = load_tosca_horse()
-    X = poses_to_samples(horse.vertices)
-    groups = pose_groups(len(horse.vertices))
-    operator = cotangent_laplacian((horse.vertices[0], horse.faces))
-
-    def fresh():
-        return Laplacian(operator.stiffness, operator.mass)
+    X, groups, fresh = tosca_problem()
 
     print(f"TOSCA horse: {X.shape[0]} rows x {X.shape[1]} vertices; "
           f"grid {len(MUS)} x {len(N_COMPONENTS)}, GroupKFold(4) by pose")

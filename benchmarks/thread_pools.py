@@ -26,15 +26,9 @@ import time
 from sklearn.model_selection import GroupKFold
 
 import skrpca
-from skrpca import (
-    Laplacian,
-    RegularizedPCA,
-    RegularizedPCACV,
-    cotangent_laplacian,
-    pose_groups,
-    poses_to_samples,
-)
-from skrpca.datasets import load_tosca_horse
+from skrpca import RegularizedPCA, RegularizedPCACV
+
+from grid_search import tosca_problem  # this folder's
 
 SETTINGS = {"default (1)": 1, "libraries' (None)": None}
 
@@ -57,13 +51,7 @@ def main():
                         help="CPU-bound processes beside the loaded runs")
     args = parser.parse_args()
 
-    horse = load_tosca_horse()
-    X = poses_to_samples(horse.vertices)
-    groups = pose_groups(len(horse.vertices))
-    operator = cotangent_laplacian((horse.vertices[0], horse.faces))
-
-    def fresh():
-        return Laplacian(operator.stiffness, operator.mass)
+    X, groups, fresh = tosca_problem()
 
     def first_fit():
         RegularizedPCA(100, laplacian=fresh(), center=False, random_state=0).fit(X)
