@@ -11,18 +11,23 @@ Prints five tables:
    ``point_cloud_laplacian`` (Sharp & Crane 2020) alongside, when installed;
 4. the mean relative error of the first 24 nonzero eigenvalues against
    ``l (l + 1)`` on uniform random points of the unit sphere (and on
-   icospheres for the cotangent Laplacian), with the mass sum over the area;
+   icospheres for the cotangent Laplacian), with the mass sum over the area,
+   and on 8,000 of those points moved radially by Gaussian noise of 0.05,
+   0.1 and 0.2 times their spacing ``sqrt(4 pi / n)``, the side of a square
+   of a point's share of the area;
 5. the open unit square (uniform random points, free boundary): the mass sum
    and the mean relative error of the first 15 nonzero Neumann eigenvalues
    against ``pi^2 (i^2 + j^2)``, for ``knn_laplacian`` and robust_laplacian.
 
-Times are the best of ``--repeat`` runs. ``--plot PATH`` saves the error
+Times are the best of ``--repeat`` runs; ``--accuracy`` prints tables 4 and
+5 only. ``--plot PATH`` saves the error
 against the number of points as a PNG (needs matplotlib).
 
 Usage::
 
     python benchmarks/laplacians.py
     python benchmarks/laplacians.py --quick
+    python benchmarks/laplacians.py --accuracy
     python benchmarks/laplacians.py --plot docs/images/laplacian_convergence.png
 """
 
@@ -185,6 +190,8 @@ def sphere_errors(sizes, levels):
         rows,
     )
 
+    noisy_sphere_errors(8000, (0.05, 0.1, 0.2))
+
     o3d = optional("open3d")
     if o3d is None:
         return results
@@ -205,6 +212,25 @@ def sphere_errors(sizes, levels):
         rows,
     )
     return results
+
+
+def noisy_sphere_errors(n_points, levels):
+    """The sphere table's spectrum error with radial noise of ``levels`` times the spacing."""
+    robust = optional("robust_laplacian")
+    P = sphere_points(n_points, seed=n_points)
+    spacing = np.sqrt(4 * np.pi / n_points)
+    rng = np.random.default_rng(0)
+    rows = []
+    for level in levels:
+        noisy = P * (1 + level * spacing * rng.standard_normal((n_points, 1)))
+        lap = knn_laplacian(noisy)
+        row = [f"{level:g}", f"{100 * spectrum_error(lap.stiffness, lap.mass):.3f}"]
+        if robust is not None:
+            theirs = Laplacian(*robust.point_cloud_laplacian(noisy))
+            row.append(f"{100 * spectrum_error(theirs.stiffness, theirs.mass):.3f}")
+        rows.append(row)
+    header = ["noise / spacing", "knn_laplacian %"] + (["robust_laplacian %"] if robust else [])
+    table(f"sphere spectrum with radial noise, {n_points:,} random points", header, rows)
 
 
 def square_neumann_eigenvalues(count):
@@ -277,6 +303,8 @@ def main():
     parser.add_argument("--quick", action="store_true", help="smaller sizes, one repeat")
     parser.add_argument("--repeat", type=int, default=3, help="timing repeats (best is shown)")
     parser.add_argument("--plot", metavar="PATH", help="save the convergence plot as a PNG")
+    parser.add_argument("--accuracy", action="store_true",
+                        help="the sphere and square accuracy tables only")
     args = parser.parse_args()
     repeat = 1 if args.quick else args.repeat
 
@@ -292,9 +320,10 @@ def main():
             [3, 4],
         )
 
-    mesh_times(mesh_sizes, repeat)
-    neighbor_query_times(100_000 if not args.quick else 10_000, 30, repeat)
-    point_cloud_times(cloud_sizes, repeat)
+    if not args.accuracy:
+        mesh_times(mesh_sizes, repeat)
+        neighbor_query_times(100_000 if not args.quick else 10_000, 30, repeat)
+        point_cloud_times(cloud_sizes, repeat)
     results = sphere_errors(error_sizes, levels)
     square_errors([2000, 8000] if args.quick else [2000, 8000, 32000])
     if args.plot:

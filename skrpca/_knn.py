@@ -12,9 +12,11 @@ from ._laplacian import Laplacian
 from ._planar_cells import _local_voronoi
 from ._tangent_planes import (
     _BLOCK,
+    _GAP_NEIGHBOR,
     _height_fits,
     _lift,
     _off_surface,
+    _on_fit,
     _tangent_coordinates,
     _tangent_frames,
 )
@@ -164,7 +166,13 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        and in the plane of the fan of triangles from ``p_i`` towards the
        neighbours that bound its cell (to 0.74 of the way). Lifting both
        keeps the eigenvalues of functions along a thin part, whose energy
-       and mass the projection shrinks alike.
+       and mass the projection shrinks alike. Each weight ``w_ij`` is then
+       multiplied by ``1 - (r / d)**2`` (none below 0), ``r`` the height of
+       the neighbour off the height function of ``p_i`` and ``d`` the
+       larger of its distance and that of the 6th neighbour: a neighbour
+       across a contact or a thin part that the tests of step 1 kept
+       stands off the fitted surface by about the gap, where a neighbour
+       on a smooth sheet lies on it up to the fit's error.
 
     The stiffness is ``W[i, j] = -(w_ij + w_ji) / 2`` off the diagonal and
     the negated row sum on it (``w_ij`` is zero where ``q_j`` does not bound
@@ -445,7 +453,8 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
                        ((r, redo_r), (c, redo_c), (w, redo_w)))
         lift = _lift(Q[p], frames[p], r, c, fits[p])
         area = area * lift
-        w = w * lift[r]
+        reach = np.linalg.norm(Q[p][neighbors[:, min(_GAP_NEIGHBOR, k) - 1]] - Q[p], axis=1)
+        w = w * lift[r] * _on_fit(Q[p], frames[p], r, c, fits[p], reach)
         with np.errstate(over="ignore"):
             mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
         rows.append(r)

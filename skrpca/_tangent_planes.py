@@ -1,5 +1,5 @@
-"""Tangent planes of a point cloud: frames, the neighbours on a point's sheet, and the lift of
-its cell from the plane to a fitted height function."""
+"""Tangent planes of a point cloud: frames, the neighbours on a point's sheet, the lift of its
+cell from the plane to a fitted height function, and the weights softened off that function."""
 
 import numpy as np
 
@@ -382,3 +382,34 @@ def _lift(Q, frames, rows, cols, fits):
         ratio = spatial / planar
     return np.where((planar > 0) & np.isfinite(ratio), np.clip(ratio, 1.0, _MAX_LIFT), 1.0)
 
+
+
+def _on_fit(Q, frames, rows, cols, fits, reach):
+    """The share of each weight a neighbour keeps for its height off the site's fitted surface.
+
+    ``rows`` and ``cols`` are the weight triplets' sites and neighbours,
+    ``fits`` the sites' height functions (from :func:`_height_fits`) and
+    ``reach`` (n_sites,) the distance of each site's ``_GAP_NEIGHBOR``-th
+    neighbour. A neighbour at height ``r`` off its site's height function
+    keeps ``1 - (r / d)**2`` of its weight (none past ``|r| = d``), ``d`` the
+    larger of its distance and the site's reach, and all of it where the fit
+    is undetermined. On a smooth surface sampled finely ``r`` is the fit's
+    error, which vanishes faster than the spacing, so the operator tends to
+    the unsoftened one; a neighbour across a thin gap or a contact, which the
+    tests of :func:`_off_surface` keep where the two sheets are closer than
+    the spacing, stands off the surface by about the gap and loses most of
+    its weight. Below the reach the fit resolves no angle (a neighbour nearly
+    at the site is off the fit by the fit's error at the site, not by its
+    own slope), hence the floor on ``d``.
+    """
+    offsets = Q[cols] - Q[rows]
+    f = frames[rows]
+    x = np.sum(offsets * f[:, :, 2], axis=1)
+    y = np.sum(offsets * f[:, :, 1], axis=1)
+    z = np.sum(offsets * f[:, :, 0], axis=1)
+    c0, u, v, a, b, c = fits[rows].T
+    off = z - (c0 + u * x + v * y + a * x * x + b * x * y + c * y * y)
+    squared = np.maximum(np.sum(offsets * offsets, axis=1), reach[rows] ** 2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kept = 1.0 - off * off / squared
+    return np.where(np.isfinite(kept), np.clip(kept, 0.0, 1.0), 1.0)

@@ -1,12 +1,14 @@
-"""Tests of the tangent planes, the neighbours on a point's sheet and the lift of the cells."""
+"""Tests of the tangent planes, the neighbours on a point's sheet, the lift and the softening."""
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import eigsh
+from scipy.spatial import cKDTree
 from test_knn import triangular_lattice
 
 from skrpca import knn_laplacian
+from skrpca._tangent_planes import _height_fits, _on_fit, _tangent_frames
 
 
 def test_tangent_plane_comes_from_the_nearest_neighbours():
@@ -73,6 +75,51 @@ def test_cell_area_is_lifted_by_its_fan_of_triangles():
     lap = knn_laplacian(P, n_neighbors=8)
     lift = np.sqrt(1 + (0.4 * 0.74) ** 2)
     np.testing.assert_allclose(lap.mass[apex], lift, rtol=1e-6)
+
+
+def test_weights_keep_one_less_their_squared_height_off_the_fit_over_their_distance():
+    # Site 0 with the plane z = 0 as its frame (normal first, then the two
+    # tangent axes) and neighbours at heights r and distances d: each keeps
+    # 1 - (r / d)**2 of its weight, worked out by hand.
+    Q = np.array([[0.0, 0, 0], [1, 0, 0.5], [0, 2, 0], [1, 1, 3], [0, 1, 2]])
+    frames = np.tile(np.array([[0.0, 0, 1], [0, 1, 0], [1, 0, 0]]).T, (5, 1, 1))
+    rows, cols = np.zeros(4, dtype=int), np.arange(1, 5)
+    flat, reach = np.zeros((5, 6)), np.zeros(5)
+    np.testing.assert_allclose(_on_fit(Q, frames, rows, cols, flat, reach),
+                               [1 - 0.25 / 1.25, 1.0, 1 - 9 / 11, 1 - 4 / 5])
+    # Over the fitted surface z = 0.5 x (coefficient u) the first one is on
+    # it; over z = 0.5 (the constant c0) the second is 0.5 off at distance 2.
+    fit = flat.copy()
+    fit[0, 1] = 0.5
+    assert _on_fit(Q, frames, rows, cols, fit, reach)[0] == 1.0
+    fit[0, :2] = [0.5, 0.0]
+    assert _on_fit(Q, frames, rows, cols, fit, reach)[1] == 1 - 0.25 / 4
+    # Over z = 3 x the first is 2.5 off at a distance of sqrt(1.25): none kept.
+    fit[0, :2] = [0.0, 3.0]
+    assert _on_fit(Q, frames, rows, cols, fit, reach)[0] == 0.0
+    # Below the site's reach the reach stands for the distance.
+    reach[0] = 2.5
+    np.testing.assert_allclose(_on_fit(Q, frames, rows, cols, flat, reach),
+                               [1 - 0.25 / 6.25, 1.0, 1 - 9 / 11, 1 - 4 / 6.25])
+    # An undetermined fit keeps every weight.
+    undetermined = np.full((5, 6), np.nan)
+    np.testing.assert_array_equal(_on_fit(Q, frames, rows, cols, undetermined, reach), 1.0)
+
+
+def test_weights_on_a_quadric_are_not_softened():
+    # At the apex of the parabolic cylinder z = 0.4 x**2 the tangent plane is
+    # z = 0 and the fitted height function is the surface itself: every
+    # neighbour lies on it and keeps its whole weight.
+    g = np.arange(-3.0, 4.0)
+    P = np.array([[x, y, 0.4 * x * x] for x in g for y in g])
+    apex = int(np.flatnonzero((P[:, 0] == 0) & (P[:, 1] == 0))[0])
+    neighbors = cKDTree(P).query(P, 21)[1][:, 1:]
+    frames = _tangent_frames(P, neighbors)
+    fits = _height_fits(P, neighbors, frames)
+    cols = neighbors[apex]
+    reach = np.linalg.norm(P[neighbors[:, 5]] - P, axis=1)
+    kept = _on_fit(P, frames, np.full(cols.size, apex), cols, fits, reach)
+    np.testing.assert_allclose(kept, 1.0, atol=1e-12)
 
 
 def random_torus(n_points, tube, ring=2.0, seed=0):
