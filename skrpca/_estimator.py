@@ -825,10 +825,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         """
         X, covariance, noise = self._check_completion(X, covariance, noise_variance)
         if covariance == "truncated":
-            variances, noise = self._model_variances()
+            # The model's own noise variance, not the observations' (0 here).
+            variances, model_noise = self._model_variances()
             completed, std = _gaussian.complete_truncated(
-                X, self.mean_, self.components_, variances, noise, self.laplacian_.mass,
-                return_std=return_std)
+                X, self.mean_, self.components_, variances, model_noise,
+                self.laplacian_.mass, return_std=return_std)
         else:
             completed, std, _ = self._complete_exact(X, return_std, 0, None, noise)
         completed = completed.astype(X.dtype, copy=False)
