@@ -13,6 +13,7 @@ from ._planar_cells import _local_voronoi
 from ._tangent_planes import (
     _BLOCK,
     _GAP_NEIGHBOR,
+    _frame_coordinates,
     _height_fits,
     _lift,
     _off_surface,
@@ -451,10 +452,11 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
             keep = ~clipped[r]
             r, c, w = (np.concatenate([a[keep], b]) for a, b in
                        ((r, redo_r), (c, redo_c), (w, redo_w)))
-        lift = _lift(Q[p], frames[p], r, c, fits[p])
+        coordinates = _frame_coordinates(Q[p], frames[p], r, c)
+        lift = _lift(coordinates, r, fits[p])
         area = area * lift
         reach = np.linalg.norm(Q[p][neighbors[:, min(_GAP_NEIGHBOR, k) - 1]] - Q[p], axis=1)
-        w = w * lift[r] * _on_fit(Q[p], frames[p], r, c, fits[p], reach)
+        w = w * lift[r] * _on_fit(coordinates, r, fits[p], reach)
         with np.errstate(over="ignore"):
             mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
         rows.append(r)

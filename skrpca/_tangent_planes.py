@@ -334,11 +334,21 @@ def _height_fits(Q, neighbors, frames):
     return fits
 
 
-def _lift(Q, frames, rows, cols, fits):
+def _frame_coordinates(Q, frames, rows, cols):
+    """The offsets of neighbours ``cols`` from their sites ``rows``, and their
+    coordinates in the sites' frames: ``(offsets, x, y, z)``, ``x`` and ``y``
+    in the tangent plane, ``z`` along the normal."""
+    offsets = Q[cols] - Q[rows]
+    x, y, z = (np.sum(offsets * frames[rows, :, axis], axis=1) for axis in (2, 1, 0))
+    return offsets, x, y, z
+
+
+def _lift(coordinates, rows, fits):
     """How much more area each cell's fan of triangles has on the surface than in its plane.
 
-    ``rows`` and ``cols`` are the weight triplets' sites and neighbours: the
-    neighbours that bound each cell. Taken in order of angle around the site,
+    ``rows`` are the weight triplets' sites and ``coordinates`` their
+    neighbours' (from :func:`_frame_coordinates`): the neighbours that bound
+    each cell. Taken in order of angle around the site,
     consecutive ones (less than pi apart) form with it the triangles of its
     local Delaunay triangulation. Projected to the tangent plane they shrink
     where the surface curves away from the plane or the plane is tilted
@@ -351,9 +361,7 @@ def _lift(Q, frames, rows, cols, fits):
     in the projected cells up to one factor, the shrinking across the tube,
     and lifting the mass alone would change its eigenvalue by that factor.
     """
-    offsets = Q[cols] - Q[rows]
-    x = np.sum(offsets * frames[rows, :, 2], axis=1)
-    y = np.sum(offsets * frames[rows, :, 1], axis=1)
+    offsets, x, y, _ = coordinates
     angle = np.arctan2(y, x)
     order = np.lexsort((angle, rows))
     rows, offsets, x, y, angle = rows[order], offsets[order], x[order], y[order], angle[order]
@@ -375,7 +383,7 @@ def _lift(Q, frames, rows, cols, fits):
     fan = (gap > 0) & (gap < np.pi)
     planar = np.where(fan, np.abs(x * y[following] - y * x[following]), 0.0)
     spatial = np.where(fan, np.linalg.norm(np.cross(offsets, offsets[following]), axis=1), 0.0)
-    n_sites = Q.shape[0]
+    n_sites = fits.shape[0]
     planar = np.bincount(rows, weights=planar, minlength=n_sites)
     spatial = np.bincount(rows, weights=spatial, minlength=n_sites)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -383,14 +391,13 @@ def _lift(Q, frames, rows, cols, fits):
     return np.where((planar > 0) & np.isfinite(ratio), np.clip(ratio, 1.0, _MAX_LIFT), 1.0)
 
 
-
-def _on_fit(Q, frames, rows, cols, fits, reach):
+def _on_fit(coordinates, rows, fits, reach):
     """The share of each weight a neighbour keeps for its height off the site's fitted surface.
 
-    ``rows`` and ``cols`` are the weight triplets' sites and neighbours,
-    ``fits`` the sites' height functions (from :func:`_height_fits`) and
-    ``reach`` (n_sites,) the distance of each site's ``_GAP_NEIGHBOR``-th
-    neighbour. A neighbour at height ``r`` off its site's height function
+    ``rows`` are the weight triplets' sites, ``coordinates`` their
+    neighbours' (from :func:`_frame_coordinates`), ``fits`` the sites' height
+    functions (from :func:`_height_fits`) and ``reach`` (n_sites,) the
+    distance of each site's ``_GAP_NEIGHBOR``-th neighbour. A neighbour at height ``r`` off its site's height function
     keeps ``1 - (r / d)**2`` of its weight (none past ``|r| = d``), ``d`` the
     larger of its distance and the site's reach, and all of it where the fit
     is undetermined. On a smooth surface sampled finely ``r`` is the fit's
@@ -402,11 +409,7 @@ def _on_fit(Q, frames, rows, cols, fits, reach):
     at the site is off the fit by the fit's error at the site, not by its
     own slope), hence the floor on ``d``.
     """
-    offsets = Q[cols] - Q[rows]
-    f = frames[rows]
-    x = np.sum(offsets * f[:, :, 2], axis=1)
-    y = np.sum(offsets * f[:, :, 1], axis=1)
-    z = np.sum(offsets * f[:, :, 0], axis=1)
+    offsets, x, y, z = coordinates
     c0, u, v, a, b, c = fits[rows].T
     off = z - (c0 + u * x + v * y + a * x * x + b * x * y + c * y * y)
     squared = np.maximum(np.sum(offsets * offsets, axis=1), reach[rows] ** 2)

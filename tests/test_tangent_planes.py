@@ -8,7 +8,12 @@ from scipy.spatial import cKDTree
 from test_knn import triangular_lattice
 
 from skrpca import knn_laplacian
-from skrpca._tangent_planes import _height_fits, _on_fit, _tangent_frames
+from skrpca._tangent_planes import (
+    _frame_coordinates,
+    _height_fits,
+    _on_fit,
+    _tangent_frames,
+)
 
 
 def test_tangent_plane_comes_from_the_nearest_neighbours():
@@ -85,25 +90,26 @@ def test_weights_keep_one_less_their_squared_height_off_the_fit_over_their_dista
     frames = np.tile(np.array([[0.0, 0, 1], [0, 1, 0], [1, 0, 0]]).T, (5, 1, 1))
     rows, cols = np.zeros(4, dtype=int), np.arange(1, 5)
     flat, reach = np.zeros((5, 6)), np.zeros(5)
-    np.testing.assert_allclose(_on_fit(Q, frames, rows, cols, flat, reach),
+    coordinates = _frame_coordinates(Q, frames, rows, cols)
+    np.testing.assert_allclose(_on_fit(coordinates, rows, flat, reach),
                                [1 - 0.25 / 1.25, 1.0, 1 - 9 / 11, 1 - 4 / 5])
     # Over the fitted surface z = 0.5 x (coefficient u) the first one is on
     # it; over z = 0.5 (the constant c0) the second is 0.5 off at distance 2.
     fit = flat.copy()
     fit[0, 1] = 0.5
-    assert _on_fit(Q, frames, rows, cols, fit, reach)[0] == 1.0
+    assert _on_fit(coordinates, rows, fit, reach)[0] == 1.0
     fit[0, :2] = [0.5, 0.0]
-    assert _on_fit(Q, frames, rows, cols, fit, reach)[1] == 1 - 0.25 / 4
+    assert _on_fit(coordinates, rows, fit, reach)[1] == 1 - 0.25 / 4
     # Over z = 3 x the first is 2.5 off at a distance of sqrt(1.25): none kept.
     fit[0, :2] = [0.0, 3.0]
-    assert _on_fit(Q, frames, rows, cols, fit, reach)[0] == 0.0
+    assert _on_fit(coordinates, rows, fit, reach)[0] == 0.0
     # Below the site's reach the reach stands for the distance.
     reach[0] = 2.5
-    np.testing.assert_allclose(_on_fit(Q, frames, rows, cols, flat, reach),
+    np.testing.assert_allclose(_on_fit(coordinates, rows, flat, reach),
                                [1 - 0.25 / 6.25, 1.0, 1 - 9 / 11, 1 - 4 / 6.25])
     # An undetermined fit keeps every weight.
     undetermined = np.full((5, 6), np.nan)
-    np.testing.assert_array_equal(_on_fit(Q, frames, rows, cols, undetermined, reach), 1.0)
+    np.testing.assert_array_equal(_on_fit(coordinates, rows, undetermined, reach), 1.0)
 
 
 def test_weights_on_a_quadric_are_not_softened():
@@ -117,8 +123,9 @@ def test_weights_on_a_quadric_are_not_softened():
     frames = _tangent_frames(P, neighbors)
     fits = _height_fits(P, neighbors, frames)
     cols = neighbors[apex]
+    sites = np.full(cols.size, apex)
     reach = np.linalg.norm(P[neighbors[:, 5]] - P, axis=1)
-    kept = _on_fit(P, frames, np.full(cols.size, apex), cols, fits, reach)
+    kept = _on_fit(_frame_coordinates(P, frames, sites, cols), sites, fits, reach)
     np.testing.assert_allclose(kept, 1.0, atol=1e-12)
 
 
