@@ -19,13 +19,17 @@ the wall time of:
   operator's factorization (skipped with ``--skip-gridsearch``);
 
 and checks that both give the same ``mean_test_score`` (1e-6 relative) and
-the same choice, for both scorings.
+the same choice, for both scorings. With ``--repeat N`` the one fit and the
+three searches run in N rounds, each printed, and the median over the rounds
+of each search's ratio to the one fit of its round closes the table (on a
+shared machine one round's ratio moves by up to a third).
 
 Usage::
 
     python benchmarks/grid_search.py
     python benchmarks/grid_search.py --skip-gridsearch   # RegularizedPCACV only
     python benchmarks/grid_search.py --n-jobs 2          # GridSearchCV on two processes
+    python benchmarks/grid_search.py --skip-gridsearch --repeat 5   # and the median ratios
 """
 
 import argparse
@@ -89,6 +93,7 @@ def main():
           f"grid {len(MUS)} x {len(N_COMPONENTS)}, GroupKFold(4) by pose")
     print(f"{'run':<40} | {'seconds':>8} | {'x one fit':>9}")
     print("-" * 63)
+    ratios = {"default score": [], "generalization_score": [], "both": []}
     for _ in range(args.repeat):
         one, _ = timed(lambda: RegularizedPCA(100, laplacian=fresh(), center=False,
                                               random_state=0).fit(X))
@@ -108,9 +113,14 @@ def main():
             scoring=BOTH, refit=mu_between_scores, random_state=0).fit(X, groups=groups))
         print(f"{'  both, refit=mu_between_scores':<40} | {both:8.2f} | {both / one:9.2f}",
               flush=True)
+        for key, seconds in zip(ratios, (fast, gen, both)):
+            ratios[key].append(seconds / one)
         for name, alone in (("likelihood", search), ("reconstruction", search_gen)):
             assert np.array_equal(search_both.cv_results_[f"mean_test_{name}"],
                                   alone.cv_results_["mean_test_score"])
+    if args.repeat > 1:
+        print(f"median over the {args.repeat} rounds, x one fit of the same round: " + ", ".join(
+            f"{key} {np.median(values):.2f}" for key, values in ratios.items()))
     print(f"RegularizedPCACV choice: {search.best_params_}; with both scores and "
           f"mu_between_scores: {search_both.best_params_}")
     if not args.skip_gridsearch:
