@@ -36,8 +36,16 @@ _MAX_LIFT = 1.2
 # (sqrt(3) / 2) d**2, is k**2 d**2 sqrt(3) / (4 pi); they match at s = 0.74.
 _REACH_OF_FAN = 0.74
 
-# The height function of a tangent plane is fitted to this many neighbours.
+# The height function of a tangent plane is fitted to this many neighbours, and
+# fitted again without those farther from the first fit than this many times the
+# median of their distances to it.
 _FIT_NEIGHBORS = 20
+_TRIM = 1.5
+
+# ... but only those farther from it than this fraction of the distance of the
+# point's _GAP_NEIGHBOR-th neighbour: on a smooth sheet the fit's error is far
+# below the spacing, and the fit stays that of all the neighbours.
+_TRIM_FLOOR = 0.2
 
 # A neighbour is on the other side of a thin part (see _other_sheet) if a gap
 # in height above or below the tangent plane wider than this fraction of the
@@ -297,8 +305,16 @@ def _height_fits(Q, neighbors, frames):
     ``z = c0 + u x + v y + a x**2 + b x y + c y**2`` fitted (least squares)
     to the site and its nearest ``_FIT_NEIGHBORS`` neighbours on its sheet (see
     :func:`_off_surface`: not steep, not past a gap in height), in the units
-    of ``Q``. Returns the coefficients (n_sites, 6), NaN where fewer than 8
-    neighbours are left for the fit.
+    of ``Q``, then fitted again without the neighbours whose distance to the
+    first fit is more than ``_TRIM`` times the median of those distances and
+    more than ``_TRIM_FLOOR`` times the distance of the site's
+    ``_GAP_NEIGHBOR``-th neighbour, where 8 or more are left. Across a
+    contact or a thin part closer than the sheet tests resolve, the
+    neighbours of the other sheet pull the first fit towards them and stand
+    off it by more than the others: the second fit follows the site's own
+    sheet, and the weights softened off it (see :func:`_on_fit`) tell the
+    other sheet apart. Returns the coefficients (n_sites, 6), NaN where
+    fewer than 8 neighbours are left for the fit.
     """
     n_sites = Q.shape[0]
     fits = np.full((n_sites, 6), np.nan)
@@ -312,26 +328,46 @@ def _height_fits(Q, neighbors, frames):
         z = np.sum(offsets * f[:, None, :, 0], axis=2)
         use = ~_steep_or_past_gap(x, y, z)[0]
         use &= np.cumsum(use, axis=1) <= _FIT_NEIGHBORS
-        ones = np.ones_like(x)
-        design = np.stack([ones, x, y, x * x, x * y, y * y], axis=2) * use[:, :, None]
-        # The site itself, at height 0.
-        site = np.zeros((x.shape[0], 1, 6))
-        site[:, 0, 0] = 1.0
-        design = np.concatenate([site, design], axis=1)
-        target = np.concatenate([np.zeros((x.shape[0], 1)), z * use], axis=1)
-        # Scale the columns so that the normal equations are well conditioned.
-        r = np.sqrt(np.max(np.where(use, x * x + y * y, 0.0), axis=1))
-        r = np.where(r > 0, r, 1.0)
-        unit = np.stack([np.ones_like(r), r, r, r * r, r * r, r * r], axis=1)
-        scaled = design / unit[:, None, :]
-        normal = np.matmul(scaled.transpose(0, 2, 1), scaled)
-        rhs = np.matmul(scaled.transpose(0, 2, 1), target[:, :, None])[:, :, 0]
-        enough = use.sum(axis=1) >= 8
-        normal[~enough] = np.eye(6)
-        coef = np.linalg.solve(normal + 1e-9 * np.eye(6), rhs[:, :, None])[:, :, 0] / unit
-        coef[~enough] = np.nan
+        coef = _fit_quadrics(x, y, z, use)
+        c0, u, v, a, b, c = (coef[:, i : i + 1] for i in range(6))
+        off = np.abs(z - (c0 + u * x + v * y + a * x * x + b * x * y + c * y * y))
+        fitted = np.isfinite(coef[:, 0])
+        median = np.full((x.shape[0], 1), np.inf)
+        median[fitted] = np.nanmedian(np.where(use[fitted], off[fitted], np.nan), axis=1,
+                                      keepdims=True)
+        j = min(_GAP_NEIGHBOR, x.shape[1]) - 1
+        reach = np.partition(np.sqrt(x * x + y * y + z * z), j, axis=1)[:, j : j + 1]
+        kept = use & ((off <= _TRIM * median) | (off <= _TRIM_FLOOR * reach))
+        again = fitted & (kept.sum(axis=1) >= 8)
+        coef[again] = _fit_quadrics(x[again], y[again], z[again], kept[again])
         fits[block] = coef
     return fits
+
+
+def _fit_quadrics(x, y, z, use):
+    """Least-squares ``z = c0 + u x + v y + a x**2 + b x y + c y**2`` through the
+    origin (the site, at height 0) and the neighbours ``use`` of each row;
+    NaN rows where fewer than 8 are used."""
+    if x.shape[0] == 0:
+        return np.zeros((0, 6))
+    design = np.stack([np.ones_like(x), x, y, x * x, x * y, y * y], axis=2) * use[:, :, None]
+    # The site itself, at height 0.
+    site = np.zeros((x.shape[0], 1, 6))
+    site[:, 0, 0] = 1.0
+    design = np.concatenate([site, design], axis=1)
+    target = np.concatenate([np.zeros((x.shape[0], 1)), z * use], axis=1)
+    # Scale the columns so that the normal equations are well conditioned.
+    r = np.sqrt(np.max(np.where(use, x * x + y * y, 0.0), axis=1))
+    r = np.where(r > 0, r, 1.0)
+    unit = np.stack([np.ones_like(r), r, r, r * r, r * r, r * r], axis=1)
+    scaled = design / unit[:, None, :]
+    normal = np.matmul(scaled.transpose(0, 2, 1), scaled)
+    rhs = np.matmul(scaled.transpose(0, 2, 1), target[:, :, None])[:, :, 0]
+    enough = use.sum(axis=1) >= 8
+    normal[~enough] = np.eye(6)
+    coef = np.linalg.solve(normal + 1e-9 * np.eye(6), rhs[:, :, None])[:, :, 0] / unit
+    coef[~enough] = np.nan
+    return coef
 
 
 def _frame_coordinates(Q, frames, rows, cols):
@@ -397,10 +433,10 @@ def _on_fit(coordinates, rows, fits, reach):
     ``rows`` are the weight triplets' sites, ``coordinates`` their
     neighbours' (from :func:`_frame_coordinates`), ``fits`` the sites' height
     functions (from :func:`_height_fits`) and ``reach`` (n_sites,) the
-    distance of each site's ``_GAP_NEIGHBOR``-th neighbour. A neighbour at height ``r`` off its site's height function
-    keeps ``1 - (r / d)**2`` of its weight (none past ``|r| = d``), ``d`` the
-    larger of its distance and the site's reach, and all of it where the fit
-    is undetermined. On a smooth surface sampled finely ``r`` is the fit's
+    distance of each site's ``_GAP_NEIGHBOR``-th neighbour. A neighbour at
+    height ``r`` off its site's height function keeps ``1 - (r / d)**2`` of
+    its weight (none past ``|r| = d``), ``d`` the larger of its distance and
+    the site's reach, and all of it where the fit is undetermined. On a smooth surface sampled finely ``r`` is the fit's
     error, which vanishes faster than the spacing, so the operator tends to
     the unsoftened one; a neighbour across a thin gap or a contact, which the
     tests of :func:`_off_surface` keep where the two sheets are closer than

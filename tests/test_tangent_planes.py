@@ -9,6 +9,7 @@ from test_knn import triangular_lattice
 
 from skrpca import knn_laplacian
 from skrpca._tangent_planes import (
+    _fit_quadrics,
     _frame_coordinates,
     _height_fits,
     _on_fit,
@@ -110,6 +111,32 @@ def test_weights_keep_one_less_their_squared_height_off_the_fit_over_their_dista
     # An undetermined fit keeps every weight.
     undetermined = np.full((5, 6), np.nan)
     np.testing.assert_array_equal(_on_fit(coordinates, rows, undetermined, reach), 1.0)
+
+
+def test_height_fit_follows_the_sites_own_sheet_at_a_close_contact():
+    # The plane z = 0 on a unit grid and, 0.35 above it, two points of another
+    # sheet beside the site at the origin: neither steep nor past a gap (0.35 is
+    # below 0.4 times the 6th neighbour's distance, 1), so the sheet tests keep
+    # them and they pull a least-squares fit up, to 0.26 below them. The fitted
+    # height function is that of the site's own sheet, z = 0, as numpy's lstsq
+    # gives it from the grid alone.
+    g = np.arange(-3.0, 4.0)
+    grid = np.array([[x, y, 0.0] for x in g for y in g])
+    other = np.array([[-0.5, 0.5, 0.35], [0.5, 0.5, 0.35]])
+    P = np.vstack([grid, other])
+    site = int(np.flatnonzero(np.all(grid == 0, axis=1))[0])
+    neighbors = cKDTree(P).query(P, 21)[1][:, 1:]
+    frames = np.tile(np.array([[0.0, 0, 1], [0, 1, 0], [1, 0, 0]]).T, (len(P), 1, 1))
+    offsets = P[neighbors[site]] - P[site]
+    x, y, z = offsets[:, 0], offsets[:, 1], offsets[:, 2]
+    assert np.count_nonzero(z > 0) == 2  # the other sheet is among the 20
+    first = _fit_quadrics(x[None], y[None], z[None], np.ones((1, 20), dtype=bool))[0]
+    assert first[0] > 0.01  # pulled up by it
+    own = z == 0
+    design = np.column_stack([np.ones(own.sum()), x[own], y[own], x[own] ** 2,
+                              x[own] * y[own], y[own] ** 2])
+    expected = np.linalg.lstsq(design, z[own], rcond=None)[0]
+    np.testing.assert_allclose(_height_fits(P, neighbors, frames)[site], expected, atol=1e-12)
 
 
 def test_weights_on_a_quadric_are_not_softened():
