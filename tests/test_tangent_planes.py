@@ -13,6 +13,7 @@ from skrpca._tangent_planes import (
     _frame_coordinates,
     _height_fits,
     _on_fit,
+    _steep_or_past_gap,
     _tangent_frames,
 )
 
@@ -130,7 +131,9 @@ def test_height_fit_follows_the_sites_own_sheet_at_a_close_contact():
     offsets = P[neighbors[site]] - P[site]
     x, y, z = offsets[:, 0], offsets[:, 1], offsets[:, 2]
     assert np.count_nonzero(z > 0) == 2  # the other sheet is among the 20
-    first = _fit_quadrics(x[None], y[None], z[None], np.ones((1, 20), dtype=bool))[0]
+    use = ~_steep_or_past_gap(x[None], y[None], z[None])[0]
+    assert use.all()  # and the sheet tests keep it
+    first = _fit_quadrics(x[None], y[None], z[None], use)[0]
     assert first[0] > 0.01  # pulled up by it
     own = z == 0
     design = np.column_stack([np.ones(own.sum()), x[own], y[own], x[own] ** 2,
