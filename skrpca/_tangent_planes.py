@@ -205,9 +205,7 @@ def _sheet_frames(Q, neighbors, frames, rows):
         block = slice(start, start + _BLOCK)
         site = rows[block]
         q, _ = _scaled_offsets(Q, Q[site], neighbors[site, :count])
-        distance = np.sqrt(np.sum(q * q, axis=2))
-        j = min(_GAP_NEIGHBOR, count) - 1
-        width = _SHEET_WIDTH * np.partition(distance, j, axis=1)[:, j : j + 1]
+        width = _SHEET_WIDTH * _reach(np.sqrt(np.sum(q * q, axis=2)))
         mean = normals[around[block]]
         mean = np.linalg.eigh(np.matmul(mean.transpose(0, 2, 1), mean))[1][:, :, -1]
         best, best_weight = None, None
@@ -242,9 +240,7 @@ def _other_sheet(x, y, z, n_near=None):
     marks and the heights of the two middles (n_rows, 2), above and below
     the plane (as positive numbers; infinite where there is no gap).
     """
-    distance = np.sqrt(x * x + y * y + z * z)
-    j = min(_GAP_NEIGHBOR, x.shape[1]) - 1
-    threshold = _GAP * np.partition(distance, j, axis=1)[:, j : j + 1]
+    threshold = _GAP * _reach(np.sqrt(x * x + y * y + z * z))
     near = z[:, :n_near]
     rows = np.zeros((z.shape[0], 1))
     other = np.zeros(z.shape, dtype=bool)
@@ -264,6 +260,13 @@ def _other_sheet(x, y, z, n_near=None):
         other |= (side * z > 0) & (side * z >= middle)
         middles[:, k] = middle[:, 0]
     return other, middles
+
+
+def _reach(distance):
+    """The distance of each row's ``_GAP_NEIGHBOR``-th neighbour (its farthest,
+    with fewer), as a column, from the neighbours' ``distance`` (n_rows, k)."""
+    j = min(_GAP_NEIGHBOR, distance.shape[1]) - 1
+    return np.partition(distance, j, axis=1)[:, j : j + 1]
 
 
 def _steep_or_past_gap(x, y, z, n_near=None):
@@ -329,14 +332,12 @@ def _height_fits(Q, neighbors, frames):
         use = ~_steep_or_past_gap(x, y, z)[0]
         use &= np.cumsum(use, axis=1) <= _FIT_NEIGHBORS
         coef = _fit_quadrics(x, y, z, use)
-        c0, u, v, a, b, c = (coef[:, i : i + 1] for i in range(6))
-        off = np.abs(z - (c0 + u * x + v * y + a * x * x + b * x * y + c * y * y))
+        off = np.abs(z - _height(coef[:, None, :], x, y))
         fitted = np.isfinite(coef[:, 0])
         median = np.full((x.shape[0], 1), np.inf)
         median[fitted] = np.nanmedian(np.where(use[fitted], off[fitted], np.nan), axis=1,
                                       keepdims=True)
-        j = min(_GAP_NEIGHBOR, x.shape[1]) - 1
-        reach = np.partition(np.sqrt(x * x + y * y + z * z), j, axis=1)[:, j : j + 1]
+        reach = _reach(np.sqrt(x * x + y * y + z * z))
         kept = use & ((off <= _TRIM * median) | (off <= _TRIM_FLOOR * reach))
         again = fitted & (kept.sum(axis=1) >= 8)
         coef[again] = _fit_quadrics(x[again], y[again], z[again], kept[again])
@@ -370,6 +371,15 @@ def _fit_quadrics(x, y, z, use):
     return coef
 
 
+def _height(coef, x, y, *, constant=True):
+    """``c0 + u x + v y + a x**2 + b x y + c y**2`` of the height functions
+    ``coef`` (their six coefficients along the last axis, the others broadcast
+    against ``x`` and ``y``); without ``c0`` where not ``constant``."""
+    c0, u, v, a, b, c = np.moveaxis(coef, -1, 0)
+    start = c0 if constant else 0.0
+    return start + u * x + v * y + a * x * x + b * x * y + c * y * y
+
+
 def _frame_coordinates(Q, frames, rows, cols):
     """The offsets of neighbours ``cols`` from their sites ``rows``, and their
     coordinates in the sites' frames: ``(offsets, x, y, z)``, ``x`` and ``y``
@@ -384,18 +394,18 @@ def _lift(coordinates, rows, fits):
 
     ``rows`` are the weight triplets' sites and ``coordinates`` their
     neighbours' (from :func:`_frame_coordinates`): the neighbours that bound
-    each cell. Taken in order of angle around the site,
-    consecutive ones (less than pi apart) form with it the triangles of its
-    local Delaunay triangulation. Projected to the tangent plane they shrink
-    where the surface curves away from the plane or the plane is tilted
-    against the surface. The triangles are lifted to the site's height
-    function ``fits`` (from :func:`_height_fits`; where it is undetermined, to
-    the points themselves), and the ratio of their areas there and in the
-    plane, within ``[1, _MAX_LIFT]``, is returned for each site (1 without a
-    triangle). The cell's mass and its weights are both multiplied by it: a
-    function that varies only along a thin tube has the same energy and mass
-    in the projected cells up to one factor, the shrinking across the tube,
-    and lifting the mass alone would change its eigenvalue by that factor.
+    each cell. Taken in order of angle around the site, consecutive ones
+    (less than pi apart) form with it the triangles of its local Delaunay
+    triangulation. Projected to the tangent plane they shrink where the
+    surface curves away from the plane or the plane is tilted against the
+    surface. The triangles are lifted to the site's height function ``fits``
+    (from :func:`_height_fits`; where it is undetermined, to the points
+    themselves), and the ratio of their areas there and in the plane, within
+    ``[1, _MAX_LIFT]``, is returned for each site (1 without a triangle).
+    The cell's mass and its weights are both multiplied by it: a function
+    that varies only along a thin tube has the same energy and mass in the
+    projected cells up to one factor, the shrinking across the tube, and
+    lifting the mass alone would change its eigenvalue by that factor.
     """
     offsets, x, y, _ = coordinates
     angle = np.arctan2(y, x)
@@ -405,9 +415,8 @@ def _lift(coordinates, rows, fits):
     # surface, relative to the site on it: the triangles' planes then turn
     # away from the tangent plane as much as the surface does on average over
     # the cell.
-    _, u, v, a, b, c = fits[rows].T
     x, y = _REACH_OF_FAN * x, _REACH_OF_FAN * y
-    z = u * x + v * y + a * x * x + b * x * y + c * y * y
+    z = _height(fits[rows], x, y, constant=False)
     fitted = np.isfinite(z)
     offsets = np.where(fitted[:, None], np.stack([x, y, np.where(fitted, z, 0.0)], axis=1),
                        _REACH_OF_FAN * offsets)
@@ -431,23 +440,23 @@ def _on_fit(coordinates, rows, fits, reach):
     """The share of each weight a neighbour keeps for its height off the site's fitted surface.
 
     ``rows`` are the weight triplets' sites, ``coordinates`` their
-    neighbours' (from :func:`_frame_coordinates`), ``fits`` the sites' height
-    functions (from :func:`_height_fits`) and ``reach`` (n_sites,) the
-    distance of each site's ``_GAP_NEIGHBOR``-th neighbour. A neighbour at
-    height ``r`` off its site's height function keeps ``1 - (r / d)**2`` of
-    its weight (none past ``|r| = d``), ``d`` the larger of its distance and
-    the site's reach, and all of it where the fit is undetermined. On a smooth surface sampled finely ``r`` is the fit's
-    error, which vanishes faster than the spacing, so the operator tends to
-    the unsoftened one; a neighbour across a thin gap or a contact, which the
-    tests of :func:`_off_surface` keep where the two sheets are closer than
-    the spacing, stands off the surface by about the gap and loses most of
-    its weight. Below the reach the fit resolves no angle (a neighbour nearly
-    at the site is off the fit by the fit's error at the site, not by its
-    own slope), hence the floor on ``d``.
+    neighbours' (from :func:`_frame_coordinates`), ``fits`` the sites'
+    height functions (from :func:`_height_fits`) and ``reach`` (n_sites,)
+    the distance of each site's ``_GAP_NEIGHBOR``-th neighbour. A neighbour
+    at height ``r`` off its site's height function keeps ``1 - (r / d)**2``
+    of its weight (none past ``|r| = d``), ``d`` the larger of its distance
+    and the site's reach, and all of it where the fit is undetermined. On a
+    smooth surface sampled finely ``r`` is the fit's error, which vanishes
+    faster than the spacing, so the operator tends to the unsoftened one; a
+    neighbour across a thin gap or a contact, which the tests of
+    :func:`_off_surface` keep where the two sheets are closer than the
+    spacing, stands off the surface by about the gap and loses most of its
+    weight. Below the reach the fit resolves no angle (a neighbour nearly at
+    the site is off the fit by the fit's error at the site, not by its own
+    slope), hence the floor on ``d``.
     """
     offsets, x, y, z = coordinates
-    c0, u, v, a, b, c = fits[rows].T
-    off = z - (c0 + u * x + v * y + a * x * x + b * x * y + c * y * y)
+    off = z - _height(fits[rows], x, y)
     squared = np.maximum(np.sum(offsets * offsets, axis=1), reach[rows] ** 2)
     with np.errstate(divide="ignore", invalid="ignore"):
         kept = 1.0 - off * off / squared
