@@ -134,11 +134,24 @@ class PinnedFactor:
         return self.solve_into(rhs, np.empty_like(rhs))
 
 
+def inner(basis, vectors):
+    """``basis^T vectors`` for two tall arrays (one row per vertex).
+
+    Computed as ``(vectors^T basis)^T`` where ``basis`` has more columns:
+    OpenBLAS runs that form 1.3 to 1.5 times as fast (at 19,248 rows, one
+    thread: 20 ms against 26 ms for 588 x 28 columns, 8.9 ms against 13 ms for
+    588 x 4), and the same where the widths are equal.
+    """
+    if vectors.ndim == 2 and basis.shape[1] > vectors.shape[1]:
+        return (vectors.T @ basis).T
+    return basis.T @ vectors
+
+
 def project_out(basis, vectors):
     """``vectors - basis (basis^T vectors)``: remove the span of orthonormal ``basis``."""
     if basis is None or basis.shape[1] == 0:
         return vectors
-    return vectors - basis @ (basis.T @ vectors)
+    return vectors - basis @ inner(basis, vectors)
 
 
 def remove_span(basis, vectors, scratch):
@@ -147,7 +160,7 @@ def remove_span(basis, vectors, scratch):
     The in-place form of :func:`project_out`, for loops that reuse their
     buffers: ``scratch``, shaped like ``vectors``, takes the product.
     """
-    coefficients = basis.T @ vectors
+    coefficients = inner(basis, vectors)
     if basis.shape[1] == 1 and scratch.ndim == 2 and scratch.flags.f_contiguous:
         # An outer product: numpy's broadcast runs down whole columns here, where
         # matmul's rank-one path took ten times as long (13 us against 145 us for

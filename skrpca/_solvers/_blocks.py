@@ -6,7 +6,7 @@ pair's residual bound, and the probe for pairs a Krylov space missed.
 
 import numpy as np
 
-from .._operators import apply_pinv_into, one_blas_pool, project_out, remove_span
+from .._operators import apply_pinv_into, inner, one_blas_pool, project_out, remove_span
 
 
 # The block width of "lanczos": a CHOLMOD solve with 4 right-hand sides costs about 0.4
@@ -130,7 +130,7 @@ class _BlockOperator:
         else:
             out.fill(0.0)
         if self.G is not None:
-            np.matmul(self.G, self.G.T @ Q, out=scratch)
+            np.matmul(self.G, inner(self.G, Q), out=scratch)
             out += scratch
         if self.forced is not None:
             remove_span(self.forced, out, scratch)

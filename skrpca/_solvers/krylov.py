@@ -4,7 +4,7 @@ on every fold of a cross-validation, and the refit."""
 import numpy as np
 import scipy.linalg
 
-from .._operators import apply_pinv, one_blas_pool, project_out, remove_span
+from .._operators import apply_pinv, inner, one_blas_pool, project_out, remove_span
 from ._blocks import (
     _DROP_RTOL,
     LANCZOS_BLOCK,
@@ -107,7 +107,7 @@ class KrylovBasis:
             self._append(project_out(self.null, np.array(start, dtype=np.float64, order="F")))
         self.rows = rows
         if rows is not None:
-            self._row_coordinates = self.B[:, :self.size].T @ rows
+            self._row_coordinates = inner(self.B[:, :self.size], rows)
             # The part of the rows outside the basis only shrinks as it grows.
             outside = project_out(self.null, rows) - self.B[:, :self.size] @ self._row_coordinates
             self._row_outside = np.linalg.norm(outside, axis=0)
@@ -117,7 +117,7 @@ class KrylovBasis:
         have = self._row_coordinates.shape[0]
         if have < self.size:
             self._row_coordinates = np.vstack(
-                [self._row_coordinates, self.B[:, have:self.size].T @ self.rows])
+                [self._row_coordinates, inner(self.B[:, have:self.size], self.rows)])
         return self._row_coordinates
 
     @property
@@ -226,7 +226,7 @@ class KrylovBasis:
             H += C @ C.T
         elif G is not None:
             G = project_out(self.null, G)
-            C = B.T @ G
+            C = inner(B, G)
             outside = float(np.linalg.norm(G - B @ C))
             H += C @ C.T
         Z = None
@@ -237,7 +237,7 @@ class KrylovBasis:
             # rounding here: no product with B, whose columns it could not pass.
             U = np.zeros((p, 0))
             if size > _INSIDE_RTOL:
-                Fc = B.T @ F
+                Fc = inner(B, F)
                 if np.linalg.norm(F - B @ Fc) > _INSIDE_RTOL * max(1.0, size):
                     return None, None, np.inf
                 U, singular, _ = np.linalg.svd(Fc, full_matrices=False)

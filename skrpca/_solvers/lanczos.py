@@ -13,7 +13,7 @@ import time
 import numpy as np
 import scipy.linalg
 
-from .._operators import one_blas_pool, project_out, remove_span
+from .._operators import inner, one_blas_pool, project_out, remove_span
 from ._blocks import (
     _DROP_RTOL,
     LANCZOS_BLOCK,
@@ -316,7 +316,7 @@ def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, wo
     buffer = workspace[:, :n_new]
     # One product reads the basis and Z once for both S = B^T Z and Z^T Z, as Z
     # follows the basis in B.
-    product = B[:, :stop + n_new].T @ Z
+    product = inner(B[:, :stop + n_new], Z)
     S, ZtZ = product[:stop], product[stop:]
     losses = [float(np.abs(S[:, i * block:(i + 1) * block]).max()) for i in range(lag)]
     if losses[-1] > _LAG_DISCARD:
@@ -328,7 +328,7 @@ def _chained_round(operator, B, H, previous, start, stop, lag, scale, forced, wo
     gram = ZtZ - S.T @ S - C.T @ C
     before = np.diag(ZtZ)
     if np.any(np.diag(gram) <= 0.25 * before):  # removed much: once more
-        again = basis.T @ Z
+        again = inner(basis, Z)
         np.matmul(basis, again, out=buffer)
         Z -= buffer
         S += again
