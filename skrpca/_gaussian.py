@@ -290,8 +290,16 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
         spread = U - E
         deviation = R
     Q = 0.5 * (Q + Q.T)
-    values, vectors = scipy.linalg.eigh(Q)
+    n_flat = 0
+    if noise is None:
+        values, vectors, n_flat = _energy_eigenpairs(Q, U_o, indicators, observed)
+    else:
+        values, vectors = scipy.linalg.eigh(Q)
     values = np.maximum(values, 0.0)
+    projected = vectors.T @ b
+    # b = E^T W R has no part along the flat directions (W E a = 0 there): what the
+    # solves left there is rounding, which 1 / t would magnify.
+    projected[:n_flat] = 0.0
     if t > 0:
         inverse = 1.0 / (t + values)
         weight = np.sqrt(t * inverse)
@@ -301,10 +309,48 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
         kept = values > cutoff
         inverse = np.where(kept, 1.0 / np.where(kept, values, 1.0), 0.0)
         weight = np.where(kept, 0.0, 1.0)
-    coefficients = vectors @ (inverse[:, None] * (vectors.T @ b))
+    coefficients = vectors @ (inverse[:, None] * projected)
     mean = (deviation + spread @ coefficients).T
     weights = vectors * weight
     return Posterior(unknown, mean, factor, t, spread, weights)
+
+
+def _energy_eigenpairs(Q, U_o, indicators, observed):
+    """Eigenpairs of ``Q = E^T W E``, its null space exactly.
+
+    ``E a`` has no energy exactly where ``U_o a`` is constant on the observed
+    vertices of each piece: there its harmonic extension is that constant.
+    Those directions come from the small matrix ``[U_o, N_o]`` (``N`` the
+    indicators of the pieces) and get the eigenvalue 0; ``Q`` is
+    diagonalized on the rest. Returns the values, the vectors (the flat ones
+    first) and the number of flat ones. Computed from ``Q`` alone they would be
+    rounding, of the order of the solves' error, which ``1 / (t + value)``
+    and the pseudo-inverse at ``t = 0`` would magnify (with one observed
+    vertex ``Q`` is 0 and all of it is rounding).
+    """
+    k = Q.shape[0]
+    if indicators is None:
+        values, vectors = scipy.linalg.eigh(Q)
+        return values, vectors, 0
+    N_o = indicators[observed]
+    N_o = N_o[:, N_o.any(axis=0)]
+    # In units of U_o, so that the rank decision does not depend on those of X.
+    scale = np.abs(U_o).max(initial=0.0)
+    stacked = np.hstack([U_o / (scale if scale > 0 else 1.0), -N_o])
+    if stacked.shape[0] < stacked.shape[1]:
+        stacked = np.vstack([stacked, np.zeros((stacked.shape[1] - stacked.shape[0],
+                                                stacked.shape[1]))])
+    _, singular, right = scipy.linalg.svd(stacked, full_matrices=False)
+    tol = max(stacked.shape) * np.finfo(float).eps * max(singular.max(initial=0.0), 1e-300)
+    # Null vectors (a, c) of [U_o, -N_o]: U_o a = N_o c. Their a parts (N_o has
+    # independent columns, so none is zero) span the flat directions.
+    null = right[np.count_nonzero(singular > tol):].T[:k]
+    flat = scipy.linalg.orth(null) if null.size else np.zeros((k, 0))
+    rest = scipy.linalg.null_space(flat.T) if flat.shape[1] else np.eye(k)
+    values, inner_vectors = scipy.linalg.eigh(rest.T @ Q @ rest) if rest.shape[1] else (
+        np.zeros(0), np.zeros((0, 0)))
+    return (np.concatenate([np.zeros(flat.shape[1]), values]),
+            np.hstack([flat, rest @ inner_vectors]), flat.shape[1])
 
 
 def _noisy_data_span(U, indicators, observed, r, noise):

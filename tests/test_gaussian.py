@@ -235,6 +235,38 @@ def test_mu_zero_is_the_limit_of_small_mu(small_mesh):
     np.testing.assert_allclose(at_zero, (U @ a + harmonic)[m], atol=1e-7 * np.abs(at_zero).max())
 
 
+@pytest.mark.parametrize("center", [False, True])
+def test_few_observed_vertices(small_mesh, center):
+    # One observed vertex: the flat constant takes its whole residual, for every mu
+    # (its harmonic extension is that constant, which has no energy); both ways of
+    # conditioning (the mean only, and with the covariance) give it.
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 21, 4)
+    x = poses(V, 22, 1)[0]
+    one = np.full(len(V), np.nan)
+    one[5] = x[5]
+    for mu in (0.0, 1e-14, 1e-2):
+        model = RegularizedPCA(4, mu=mu, laplacian=laplacian, center=center,
+                               solver="dense").fit(X)
+        expected = model.mean_ + (x[5] - model.mean_[5])
+        np.testing.assert_allclose(model.complete(one[None])[0], expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(model.complete(one[None], return_std=True)[0][0],
+                                   expected, rtol=0, atol=1e-12)
+    # Two and three: mu = 0 is the limit of small mu, the dense conditional there.
+    model = RegularizedPCA(4, mu=0.0, laplacian=laplacian, center=center,
+                           solver="dense").fit(X)
+    dense = dense_model(laplacian, X, center)
+    for chosen in ([3, 40], [3, 40, 77]):
+        partial = np.full(len(V), np.nan)
+        partial[chosen] = x[chosen]
+        u, mean_u, _ = kriging(*dense, 1e-9 * model.prior_scale_, partial)
+        for completed in (model.complete(partial[None])[0],
+                          model.complete(partial[None], return_std=True)[0][0]):
+            np.testing.assert_allclose(completed[u], mean_u, rtol=0,
+                                       atol=1e-6 * np.abs(mean_u).max())
+
+
 # --- noisy observations -------------------------------------------------------------
 @pytest.mark.parametrize("center", [False, True])
 def test_noisy_observations_are_the_dense_conditional(surface, center):
