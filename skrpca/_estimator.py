@@ -591,7 +591,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         check_is_fitted(self)
         cached = self.__dict__.get("_noise_variance")
         if cached is None:
-            cached = _noise_variance(self.laplacian_, self.mu * self.prior_scale_,
+            cached = _noise_variance(self.laplacian_, self._prior_weight,
                                      self._total_variance, self.explained_variance_)
             self._noise_variance = cached
         return cached
@@ -885,7 +885,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     def _complete_exact(self, X, return_std, n_draws, rng, noise):
         """:func:`_gaussian.complete_exact` of this model, warning of unobserved pieces."""
         completed, std, draws, n_dead = _gaussian.complete_exact(
-            X, self.mean_, self.laplacian_, self._data_factor, self.mu * self.prior_scale_,
+            X, self.mean_, self.laplacian_, self._data_factor, self._prior_weight,
             return_std=return_std, n_draws=n_draws, rng=rng, noise=noise)
         if n_dead:
             warnings.warn(

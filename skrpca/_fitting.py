@@ -174,6 +174,9 @@ def _set_fitted(estimator, laplacian, values, Q, ratio, mean, scale, n_samples, 
     estimator.explained_variance_ratio_ = np.clip(ratio, 0.0, None)
     estimator.mean_ = mean
     estimator.prior_scale_ = float(scale)
+    # The prior's weight t = mu * scale as fitted: the model's methods read it, not
+    # the parameter, which set_params may change after the fit.
+    estimator._prior_weight = estimator.mu * float(scale)
     estimator.n_components_ = components.shape[0]
     estimator.n_samples_ = n_samples
     estimator.laplacian_ = laplacian

@@ -261,6 +261,26 @@ def test_pickle_round_trip_and_determinism(mesh_problem):
     np.testing.assert_array_equal(refit.components_, model.components_)
 
 
+def test_the_fitted_model_does_not_read_parameters_set_after_the_fit(mesh_problem):
+    # The model's Gaussian is that of the fit: set_params(mu=...) without a new fit
+    # changes neither its noise variance, its score nor its completions.
+    laplacian, X = mesh_problem
+    partial = X[:1].copy()
+    partial[0, :20] = np.nan
+    first = RegularizedPCA(5, mu=0.1, laplacian=laplacian).fit(X)
+    second = RegularizedPCA(5, mu=0.1, laplacian=laplacian).fit(X)
+    second.set_params(mu=100.0)
+    assert second.noise_variance_ == first.noise_variance_
+    assert second.score(X) == first.score(X)
+    np.testing.assert_array_equal(second.complete(partial), first.complete(partial))
+    # And reading a fitted value before set_params changes nothing either.
+    third = RegularizedPCA(5, mu=0.1, laplacian=laplacian).fit(X)
+    third.complete(partial, covariance="truncated")
+    third.set_params(mu=100.0)
+    np.testing.assert_array_equal(third.complete(partial, covariance="truncated"),
+                                  first.complete(partial, covariance="truncated"))
+
+
 def test_signs_are_deterministic(mesh_problem):
     laplacian, X = mesh_problem
     model = RegularizedPCA(10, mu=1.0, laplacian=laplacian).fit(X)
