@@ -765,9 +765,14 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         harmonic fill ``-W_mm^-1 W_mo (x_o - mean_o)`` about the mean. The
         result depends on ``mu``, ``center`` and the training data, not on
         ``n_components``; the fit keeps the scaled training data for it
-        (``n_features x n_samples_`` numbers). A
-        connected piece of the surface with no observed entry gets ``mean_``
-        (its constant is not determined), with a warning.
+        (``n_features x n_samples_`` numbers). Where the fit compressed the
+        data term (``left_out_variance_ > 0``: a randomized range finder on
+        a large or out-of-core ``X``, see Notes of the class), ``C`` is that
+        compressed covariance, of rank ``2 n_components + 10``, and the
+        completion then depends on ``n_components`` too. A connected piece of
+        the surface with no observed entry gets ``mean_`` and a standard
+        deviation of ``inf`` (its constant, with a flat prior, is not
+        determined), with a warning.
 
         ``covariance="truncated"`` conditions the model of :meth:`score`
         instead, ``P diag(v) P^T + noise (A^-1 - P P^T)``: outside the
@@ -791,10 +796,13 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         noise_variance : float, default=0.0
             Variance of independent noise on each observed entry, in the
             squared units of ``X`` (``"exact"`` only). The observed entries
-            are then estimated too (denoised); as it goes to 0 the result
-            tends to exact interpolation. At ``mu = 0`` the smooth part of
-            the model is the locally constant functions alone: a row is
-            ``mean_`` plus the data span plus a constant on each piece.
+            are then estimated too (denoised); for ``mu > 0``, as it goes to
+            0 the result tends to exact interpolation. At ``mu = 0`` (the
+            limit ``mu -> 0+`` at this noise) the smooth part of the model is
+            the locally constant functions alone: a row is ``mean_`` plus the
+            data span plus a constant on each piece, fitted to the observed
+            entries, which then move by what that leaves of them for every
+            noise variance.
 
         Returns
         -------
@@ -823,7 +831,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         >>> bool(np.all(std[0, 10:20] > 0) and np.all(std[0, :10] == 0))
         True
         """
-        X, covariance, noise = self._check_completion(X, covariance, noise_variance)
+        # Warnings point past by_row_blocks' wrapper to the caller.
+        X, covariance, noise = self._check_completion(X, covariance, noise_variance,
+                                                      stacklevel=4)
         if covariance == "truncated":
             # The model's own noise variance, not the observations' (0 here).
             variances, model_noise = self._model_variances()
@@ -831,7 +841,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 X, self.mean_, self.components_, variances, model_noise,
                 self.laplacian_.mass, return_std=return_std)
         else:
-            completed, std, _ = self._complete_exact(X, return_std, 0, None, noise)
+            completed, std, _ = self._complete_exact(X, return_std, 0, None, noise, stacklevel=4)
         completed = completed.astype(X.dtype, copy=False)
         return (completed, std.astype(X.dtype, copy=False)) if return_std else completed
 
@@ -844,7 +854,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         Cholesky factorization of the missing block of ``W`` per pattern and
         the low-rank correction; the mean of many draws is
         ``complete(X)``. A connected piece with no observed entry gets
-        ``mean_``, with a warning.
+        ``mean_`` (its level has a flat prior, from which nothing is drawn),
+        with a warning.
 
         Parameters
         ----------
@@ -879,10 +890,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         X, _, noise = self._check_completion(X, "exact", noise_variance, fallback=False)
         n_draws = _validation.check_int(n_draws, "n_draws", minimum=1)
         rng = check_random_state(random_state)
-        _, _, draws = self._complete_exact(X, False, n_draws, rng, noise)
+        _, _, draws = self._complete_exact(X, False, n_draws, rng, noise, stacklevel=3)
         return draws.astype(X.dtype, copy=False)
 
-    def _complete_exact(self, X, return_std, n_draws, rng, noise):
+    def _complete_exact(self, X, return_std, n_draws, rng, noise, stacklevel):
         """:func:`_gaussian.complete_exact` of this model, warning of unobserved pieces."""
         completed, std, draws, n_dead = _gaussian.complete_exact(
             X, self.mean_, self.laplacian_, self._data_factor, self._prior_weight,
@@ -891,10 +902,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             warnings.warn(
                 f"{n_dead} row(s) have a connected piece of the surface with no observed "
                 "entry; those pieces were given mean_ (their level is not determined by "
-                "the observed entries).", UserWarning, stacklevel=3)
+                "the observed entries), and a standard deviation of inf.", UserWarning,
+                stacklevel=stacklevel)
         return completed, std, draws
 
-    def _check_completion(self, X, covariance, noise_variance, fallback=True):
+    def _check_completion(self, X, covariance, noise_variance, fallback=True, stacklevel=3):
         """Validated ``X``, ``covariance`` and noise variance of a completion."""
         check_is_fitted(self)
         X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False,
@@ -917,7 +929,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             warnings.warn(
                 "this model holds no training data factor (it was not fitted by "
                 "RegularizedPCA.fit); completing with covariance='truncated'.",
-                UserWarning, stacklevel=3)
+                UserWarning, stacklevel=stacklevel)
             covariance = "truncated"
         return X, covariance, noise
 

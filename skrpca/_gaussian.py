@@ -393,7 +393,8 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
     ``data_factor`` is ``A^(1/2) U`` (the symmetric frame, as a fit keeps
     it) and ``noise`` the variance of independent noise on each observed
     entry. Rows of one pattern share its factorization. A connected piece
-    with no observed entry gets ``mean`` on it. Returns the completed rows
+    with no observed entry gets ``mean`` on it, and a standard deviation of
+    ``inf``. Returns the completed rows
     (float64), their standard deviations (None without ``return_std``), the
     draws (n_draws, n_rows, n_vertices; None without ``n_draws``) and the
     number of rows with such a piece.
@@ -416,6 +417,8 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
         if dead.any():
             n_dead += len(rows)
             completed[np.ix_(rows, dead)] = mean[dead]
+            if std is not None:
+                std[np.ix_(rows, dead)] = np.inf  # the flat prior of its level
             if draws is not None:
                 draws[:, rows[:, None], dead] = mean[dead]
         if not live.any():

@@ -157,10 +157,14 @@ def test_a_piece_with_no_observed_entry_gets_the_mean(two_spheres):
     partial = x.copy()
     partial[labels == 1] = np.nan          # the second sphere, wholly
     partial[patch_around(V, 0, 0.1)] = np.nan  # and a patch of the first
-    with pytest.warns(UserWarning, match="no observed entry"):
+    with pytest.warns(UserWarning, match="no observed entry") as record:
         completed, std = model.complete(partial[None], return_std=True)
+    assert record[0].filename == __file__  # the warning names the caller's line
+    with pytest.warns(UserWarning, match="no observed entry") as record:
+        model.sample_completions(partial[None], 2, random_state=0)
+    assert record[0].filename == __file__
     np.testing.assert_array_equal(completed[0, labels == 1], model.mean_[labels == 1])
-    assert np.all(std[0, labels == 1] == 0)
+    assert np.all(std[0, labels == 1] == np.inf)
     u, mean_u, cov_u = kriging(*dense_model(laplacian, X, True), 0.01 * model.prior_scale_,
                                partial)
     assert np.all(labels[u] == 0)
