@@ -102,8 +102,9 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         :class:`RegularizedPCA` per candidate and fold, which forms its
         components: slower.
     refit : bool, str or callable, default=True
-        Refit the best candidate on all of ``X``. With several metrics, the
-        name of the one that chooses. A callable takes ``cv_results_`` and
+        Refit the best candidate on all of ``X``. With named metrics (a
+        ``scoring`` dict, even of one, or a callable that returns a dict),
+        the name of the one that chooses, as in ``GridSearchCV``. A callable takes ``cv_results_`` and
         returns the index of the candidate to refit, as in ``GridSearchCV``
         (``best_score_`` is then not set): for example
         :func:`~skrpca.mu_between_scores`, the rule to choose ``mu`` with
@@ -337,15 +338,17 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             # best_score_.
             self.best_index_ = _check_index(self.refit(self.cv_results_), len(candidates))
         else:
-            refit_name = "score" if len(scores) == 1 else self.refit
-            if len(scores) > 1 and refit_name not in scores:
+            # Named scores (a dict of scorers, or a callable that returns a dict) are
+            # chosen from by name, as in GridSearchCV; a single score is "score".
+            multimetric = isinstance(self.scoring, dict) or set(scores) != {"score"}
+            key = self.refit if multimetric else "score"
+            if multimetric and not (isinstance(key, str) and key in scores):
                 if self.refit is not False:
                     raise ValueError(
-                        f"with several scores, refit must be False, a callable or one of "
+                        f"with named scores, refit must be False, a callable or one of "
                         f"{sorted(scores)}, got {self.refit!r}.")
                 chosen = False
             if chosen:
-                key = "score" if len(scores) == 1 else refit_name
                 self.best_index_ = int(np.argmin(self.cv_results_[f"rank_test_{key}"]))
                 self.best_score_ = float(
                     self.cv_results_[f"mean_test_{key}"][self.best_index_])
@@ -669,8 +672,9 @@ def _results(candidates, scores, fit_times, score_times):
         "std_score_time": score_times.std(axis=0),
     }
     for name, key in (("mu", 0), ("n_components", 1)):
-        results[f"param_{name}"] = np.ma.MaskedArray(
-            [c[key] for c in candidates], mask=False, dtype=object)
+        # Of the values' own dtype, as GridSearchCV gives numbers.
+        values = np.array([c[key] for c in candidates])
+        results[f"param_{name}"] = np.ma.MaskedArray(values, mask=np.zeros(len(values), bool))
     results["params"] = [{"mu": mu, "n_components": n} for mu, n in candidates]
     for name, table in scores.items():
         for k, row in enumerate(table):

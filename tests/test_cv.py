@@ -121,6 +121,9 @@ def test_cv_results_read_like_grid_search():
         pd.DataFrame(slow.cv_results_).columns, key=list(fast.cv_results_).index)
     np.testing.assert_array_equal(fast.cv_results_["rank_test_score"],
                                   slow.cv_results_["rank_test_score"])
+    for name in ("param_mu", "param_n_components"):
+        assert fast.cv_results_[name].dtype == slow.cv_results_[name].dtype
+        np.testing.assert_array_equal(fast.cv_results_[name], slow.cv_results_[name])
     assert fast.n_splits_ == 3
     assert fast.mu_ == fast.best_params_["mu"]
     assert fast.n_components_ == fast.best_params_["n_components"]
@@ -143,6 +146,19 @@ def test_scorers_and_several_metrics():
     assert_same_search(one, grid_search(None, mus, ns, 3, X, scoring=generalization_score))
     with pytest.raises(ValueError, match="refit must be False, a callable or one of"):
         RegularizedPCACV(ns, mus, cv=3, scoring=scoring).fit(X)
+    # A dict of one scorer, and a callable that returns a dict of one, are named
+    # scores too, chosen from by name.
+    for named in ({"gen": generalization_score},
+                  lambda est, X: {"gen": generalization_score(est, X)}):
+        fast = RegularizedPCACV(ns, mus, cv=3, scoring=named, refit="gen").fit(X)
+        slow = GridSearchCV(RegularizedPCA(random_state=0), {"mu": list(mus), "n_components":
+                            list(ns)}, cv=3, scoring=named, refit="gen").fit(X)
+        assert_same_search(fast, slow, key="gen")
+        assert fast.best_score_ == pytest.approx(slow.best_score_, rel=1e-6)
+        with pytest.raises(ValueError, match="refit must be False, a callable or one of"):
+            RegularizedPCACV(ns, mus, cv=3, scoring=named).fit(X)
+        assert not hasattr(RegularizedPCACV(ns, mus, cv=3, scoring=named, refit=False)
+                           .fit(X), "best_index_")
 
 
 def test_the_likelihood_and_the_error_in_a_dict_match_grid_search():
