@@ -253,14 +253,16 @@ class Laplacian:
             if self.n_vertices <= DENSE_MAX_VERTICES:
                 return float(np.trace(dense_pinv(self)))
             k = min(PINV_TRACE_DEFLATION, self.n_vertices - count - 2)
-            values, vectors = self.eigenbasis(count + k)
-            leading = np.sqrt(self._mass)[:, None] * vectors[:, count:]  # symmetric frame
+            # Its own k pairs, not the leading part of a cached eigenbasis: a larger
+            # basis cut at k can split a repeated eigenvalue differently, and the
+            # estimate would then depend on what was computed before.
+            inverse, leading = self._pinv_leading(k)  # symmetric frame
             rng = np.random.default_rng(0)
             probes = rng.choice([-1.0, 1.0], size=(self.n_vertices, PINV_TRACE_PROBES))
             probes = project_out(leading, probes)
             with one_blas_pool("numpy"):
                 rest = np.einsum("ij,ij->", probes, apply_pinv(self, probes))
-            return float(np.sum(1.0 / values[count:]) + rest / PINV_TRACE_PROBES)
+            return float(np.sum(inverse) + rest / PINV_TRACE_PROBES)
 
         return self._cached("pinv_trace", compute)
 

@@ -136,3 +136,24 @@ def test_accepts_libigl_style_input():
     lap = Laplacian(-W, sp.diags(np.full(4, 0.25)))
     np.testing.assert_array_equal(lap.mass, np.full(4, 0.25))
     assert "n_vertices=4" in repr(lap) and "area=1" in repr(lap)
+
+
+def test_the_trace_of_the_pseudo_inverse_is_the_operators_alone():
+    # Past 1000 vertices trace(L^+) is estimated (leading pairs and a Hutchinson
+    # estimate of the rest): within the guide's 0.4% of the dense trace on a round
+    # sphere, whose repeated eigenvalues the deflation cuts, and the same bits
+    # whether or not a larger eigenbasis was computed before.
+    from skrpca import cotangent_laplacian
+    from skrpca.datasets import make_icosphere
+
+    V, F = make_icosphere(4)
+    fresh = cotangent_laplacian((V, F))
+    inv_sqrt = 1 / np.sqrt(fresh.mass)
+    dense = fresh.stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+    values = scipy.linalg.eigvalsh(dense)[1:]
+    exact = np.sum(1 / values)
+    estimate = fresh._pinv_trace()
+    assert abs(estimate - exact) < 4e-3 * exact
+    used = cotangent_laplacian((V, F))
+    used.eigenbasis(40)
+    assert used._pinv_trace() == estimate
