@@ -223,11 +223,21 @@ class Laplacian:
                 return None
             self._factor()  # the one positive-semidefiniteness check
             if prefers_dense(self.n_vertices, 1):
-                values = scipy.linalg.eigh(self._dense_operator(), eigvals_only=True,
-                                           subset_by_index=[count, count])
-                return float(values[0])
-            values, _ = self._pinv_leading(1, return_vectors=False)
-            return float(1.0 / values[0])
+                value = float(scipy.linalg.eigh(self._dense_operator(), eigvals_only=True,
+                                                subset_by_index=[count, count])[0])
+            else:
+                values, _ = self._pinv_leading(1, return_vectors=False)
+                value = float(1.0 / values[0]) if values[0] > 0 else -np.inf
+            if not value > 0:
+                ratio = float(self._mass.max() / self._mass.min())
+                raise ValueError(
+                    f"the smallest nonzero eigenvalue of W v = lambda A v came out "
+                    f"{value:.3g}, where a positive semidefinite W with {count} connected "
+                    f"piece(s) has a positive one: the operator is numerically degenerate "
+                    f"(its masses span a ratio of {ratio:.3g}). For a point cloud, points "
+                    "much closer together than their neighbours (near-duplicates, a "
+                    "cloud nearly on a line) cause this: merge or remove them.")
+            return value
 
         return self._cached("lambda_1", compute)
 

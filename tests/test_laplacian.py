@@ -157,3 +157,17 @@ def test_the_trace_of_the_pseudo_inverse_is_the_operators_alone():
     used = cotangent_laplacian((V, F))
     used.eigenbasis(40)
     assert used._pinv_trace() == estimate
+
+
+def test_a_numerically_degenerate_operator_is_refused_at_its_first_eigenvalue():
+    # Forty points on a line and one a billionth off it: the cells span eleven
+    # orders of magnitude and the first nonzero eigenvalue comes out at or below 0,
+    # which would make the prior of a fit indefinite.
+    from skrpca import knn_laplacian
+
+    points = np.r_[np.c_[np.linspace(0, 1, 40), np.zeros(40), np.zeros(40)],
+                   [[0.5, 0.0, 1e-9]]]
+    laplacian = knn_laplacian(points)
+    X = np.random.default_rng(0).normal(size=(6, 41))
+    with pytest.raises(ValueError, match="numerically degenerate"):
+        RegularizedPCA(3, mu=1.0, laplacian=laplacian).fit(X)
