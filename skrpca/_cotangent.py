@@ -23,9 +23,11 @@ _MAX_COT = 1e8
 _MASS_TYPES = ("voronoi", "barycentric")
 
 # An interior edge is flipped when cot(alpha) + cot(beta) is below minus this
-# fraction of max(|cot(alpha)| + |cot(beta)|, 1), so that rounding neither
-# flips an edge back and forth nor decides a tie (four points on a circle, where
-# both diagonals are Delaunay); the rounds are bounded (each flips an edge).
+# fraction of the scale of their rounding (the sum over the edge's two triangles
+# of (a^2 + b^2 + c^2) / (4 area), at least |cot(alpha)| + |cot(beta)|), so that
+# rounding neither flips an edge back and forth (on needle triangles) nor decides a
+# tie (four points on a circle, where both diagonals are Delaunay); the rounds are
+# bounded (each flips an edge).
 _FLIP_TOLERANCE = 1e-12
 _MAX_FLIP_ROUNDS = 100_000
 
@@ -204,11 +206,16 @@ def _flip_to_intrinsic_delaunay(F, lengths):
     F, lengths = F.copy(), lengths.copy()
     n_flips = 0
     for _ in range(_MAX_FLIP_ROUNDS):
-        cot, _, area, _ = _corner_geometry(lengths)
+        cot, squared, area, _ = _corner_geometry(lengths)
         fa, ca, fb, cb = _interior_edges(F)
-        cot_a, cot_b = cot[fa, ca], cot[fb, cb]
-        total = cot_a + cot_b
-        scale = np.maximum(np.abs(cot_a) + np.abs(cot_b), 1.0)
+        total = cot[fa, ca] + cot[fb, cb]
+        # The scale of a triangle's cotangents' rounding, (a^2 + b^2 + c^2) / (4 area):
+        # at least each |cot| and sqrt(3), and large for a needle, whose cotangents
+        # are differences of nearly equal terms.
+        spread = squared.sum(axis=1)
+        floor = np.maximum(spread / _MAX_COT, np.finfo(float).tiny)  # as the cotangents'
+        conditioning = spread / np.maximum(4 * area, floor)
+        scale = conditioning[fa] + conditioning[fb]
         flip = (total < -_FLIP_TOLERANCE * scale) & (fa != fb)
         flip &= F[fa, ca] != F[fb, cb]
         if not flip.any():
@@ -345,6 +352,9 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         If ``mesh`` is a path to no file.
     ImportError
         If ``mesh`` is a ``.ply`` file and open3d is not installed.
+    RuntimeError
+        If the intrinsic Delaunay flips do not finish in 100,000 rounds (a
+        guard against a loop; every round flips at least one edge).
 
     Warns
     -----

@@ -644,6 +644,21 @@ def test_intrinsic_delaunay_flips_are_bounded(monkeypatch):
         cotangent_laplacian((V, np.array([[0, 1, 2], [1, 0, 3]])), intrinsic_delaunay=True)
 
 
+def test_intrinsic_delaunay_does_not_flip_rounding_on_needle_triangles(monkeypatch):
+    # A sphere stretched to semi-axes 1, 1e-3 and 1e3: its cotangents are
+    # differences of terms a million times larger, whose rounding once flipped one
+    # edge back and forth until the bound on the rounds (100,000). The flips now
+    # finish in a few rounds.
+    import skrpca._cotangent as cotangent
+
+    monkeypatch.setattr(cotangent, "_MAX_FLIP_ROUNDS", 100)
+    V, F = icosphere(2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the needles are mollified, with a warning
+        lap = cotangent_laplacian((V * [1.0, 1e-3, 1e3], F), intrinsic_delaunay=True)
+    assert_valid_laplacian(lap)
+
+
 def test_intrinsic_delaunay_must_be_a_bool():
     with pytest.raises(TypeError, match="intrinsic_delaunay must be True or False, got str"):
         cotangent_laplacian((np.eye(3), np.array([[0, 1, 2]])), intrinsic_delaunay="yes")
