@@ -432,7 +432,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         """
         return self._best().score(X)
 
-    def complete(self, X, *, return_std=False):
+    def complete(self, X, *, return_std=False, covariance="exact", noise_variance=0.0):
         """Posterior mean of missing entries under the chosen model (see
         :meth:`RegularizedPCA.complete`).
 
@@ -442,6 +442,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             Functions with ``NaN`` where a value is not observed.
         return_std : bool, default=False
             Also return the posterior standard deviation of each entry.
+        covariance : {"exact", "truncated"}, default="exact"
+            The Gaussian to condition.
+        noise_variance : float, default=0.0
+            Variance of independent noise on each observed entry.
 
         Returns
         -------
@@ -449,7 +453,27 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         X_std : ndarray of shape (n_samples, n_features)
             Only with ``return_std=True``.
         """
-        return self._best().complete(X, return_std=return_std)
+        return self._best().complete(X, return_std=return_std, covariance=covariance,
+                                     noise_variance=noise_variance)
+
+    def sample_completions(self, X, n_draws=1, *, noise_variance=0.0, random_state=None):
+        """Draws of every row of ``X`` from its posterior under the chosen model (see
+        :meth:`RegularizedPCA.sample_completions`).
+
+        Parameters
+        ----------
+        X : array-like of shape (n_samples, n_features)
+            Functions with ``NaN`` where a value is not observed.
+        n_draws : int, default=1
+        noise_variance : float, default=0.0
+        random_state : int, RandomState instance or None, default=None
+
+        Returns
+        -------
+        draws : ndarray of shape (n_draws, n_samples, n_features)
+        """
+        return self._best().sample_completions(X, n_draws, noise_variance=noise_variance,
+                                               random_state=random_state)
 
     def sample(self, n_samples=1, random_state=None):
         """Draw functions from the chosen model (see :meth:`RegularizedPCA.sample`).

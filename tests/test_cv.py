@@ -292,6 +292,15 @@ def test_the_chosen_model_completes_and_samples():
     np.testing.assert_array_equal(search.sample(3, random_state=0),
                                   search.best_estimator_.sample(3, random_state=0))
     assert search.noise_variance_ == search.best_estimator_.noise_variance_
+    for options in ({"covariance": "truncated", "return_std": True},
+                    {"noise_variance": 0.1, "return_std": True}):
+        for got, expected in zip(search.complete(partial, **options),
+                                 search.best_estimator_.complete(partial, **options)):
+            np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(
+        search.sample_completions(partial, 3, noise_variance=0.1, random_state=0),
+        search.best_estimator_.sample_completions(partial, 3, noise_variance=0.1,
+                                                  random_state=0))
 
 
 # --- grids of one, scorers, folds that cannot be scored, and poses split between folds -----
