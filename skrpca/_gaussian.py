@@ -472,14 +472,32 @@ def complete_truncated(X, mean, components, variances, noise, mass, *, return_st
         if not pattern.any():
             continue
         observed = ~pattern
-        B = PS[observed] * (mass[observed] / noise)[:, None]  # D_o^-1 P_o S
-        K = np.eye(PS.shape[1]) + PS[observed].T @ B
-        factor = scipy.linalg.cho_factor(K)
         residual = X[np.ix_(rows, observed)] - mean[observed]
-        u = scipy.linalg.cho_solve(factor, B.T @ residual.T)
-        completed[np.ix_(rows, pattern)] = mean[pattern] + (PS[pattern] @ u).T
+        PS_o, PS_m = PS[observed], PS[pattern]
+        if np.count_nonzero(observed) < PS.shape[1]:
+            # Fewer observed entries than components: the conditional in their own
+            # space, Sigma_oo = P_o S^2 P_o^T + noise A_o^-1, whose conditioning does
+            # not depend on the noise (where the remainder has next to none,
+            # I + S P_o^T D_o P_o S would have a condition number of 1 / noise).
+            S_oo = PS_o @ PS_o.T
+            S_oo[np.diag_indices_from(S_oo)] += noise / mass[observed]
+            factor = scipy.linalg.cho_factor(S_oo)
+            gain = scipy.linalg.cho_solve(factor, PS_o)  # Sigma_oo^-1 P_o S
+            u = gain.T @ residual.T
+            if return_std:
+                posterior = np.eye(PS.shape[1]) - PS_o.T @ gain  # Cov(u | x_o)
+                posterior = 0.5 * (posterior + posterior.T)
+                variance = np.einsum("ij,ij->i", PS_m @ posterior, PS_m)
+        else:
+            B = PS_o * (mass[observed] / noise)[:, None]  # D_o^-1 P_o S
+            K = np.eye(PS.shape[1]) + PS_o.T @ B
+            factor = scipy.linalg.cho_factor(K)
+            u = scipy.linalg.cho_solve(factor, B.T @ residual.T)
+            if return_std:
+                spread = scipy.linalg.cho_solve(factor, PS_m.T)
+                variance = np.einsum("ij,ji->i", PS_m, spread)
+        completed[np.ix_(rows, pattern)] = mean[pattern] + (PS_m @ u).T
         if return_std:
-            spread = scipy.linalg.cho_solve(factor, PS[pattern].T)
-            variance = np.einsum("ij,ji->i", PS[pattern], spread) + noise / mass[pattern]
+            variance += noise / mass[pattern]
             std[np.ix_(rows, pattern)] = np.sqrt(np.maximum(variance, 0.0))
     return completed, std

@@ -446,6 +446,34 @@ def dense_conditional(model, x):
     return mean, np.sqrt(variance)
 
 
+@pytest.mark.parametrize("mu", [0.0, 0.01])
+def test_complete_truncated_from_few_entries_of_a_model_without_remainder(small_mesh, mu):
+    # The default n_components at mu = 0 (the data rank) leaves no remainder: its
+    # noise variance is 0, floored. From fewer observed entries than components the
+    # conditional is still the dense one to rounding.
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    rng = np.random.default_rng(35)
+    X = poses(V, 36, 2) + 0.01 * rng.normal(size=(6, len(V)))
+    model = RegularizedPCA(6 if mu == 0 else 20, mu=mu, laplacian=laplacian,
+                           solver="dense").fit(X)
+    x = poses(V, 37, 1)[0]
+    for count in (1, 3, 5):
+        partial = np.full(len(V), np.nan)
+        chosen = rng.choice(len(V), count, replace=False)
+        partial[chosen] = x[chosen]
+        mean, spread = dense_conditional(model, partial)
+        completed, std = model.complete(partial[None], return_std=True,
+                                        covariance="truncated")
+        missing = np.isnan(partial)
+        np.testing.assert_allclose(completed[0, missing], mean, rtol=0,
+                                   atol=1e-9 * np.abs(mean).max())
+        # (a standard deviation left by nearly the whole prior's cancels: to the
+        # rounding of the prior's)
+        prior = np.sqrt(np.diag(model.get_covariance())).max()
+        np.testing.assert_allclose(std[0, missing], spread, rtol=1e-8, atol=1e-8 * prior)
+
+
 @pytest.mark.parametrize("mu, n_components", [(0.0, 3), (0.5, 8)])
 def test_complete_truncated_is_its_gaussian_conditional(small_mesh, mu, n_components):
     # (at mu = 0 below the data rank, 5, so that the remainder has variance)
