@@ -802,7 +802,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             the locally constant functions alone: a row is ``mean_`` plus the
             data span plus a constant on each piece, fitted to the observed
             entries, which then move by what that leaves of them for every
-            noise variance.
+            noise variance. For ``mu > 0`` a noise variance whose precision
+            against the prior, ``mu * prior_scale_ / noise_variance``, is not
+            a float64 number or below ``1e-12`` times the largest diagonal
+            entry of ``W`` (observations that carry no information the
+            factorization can resolve) raises a ``ValueError``.
 
         Returns
         -------

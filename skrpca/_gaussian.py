@@ -272,6 +272,7 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
         spread = U[unknown] - E_m
         deviation = R_m
     else:
+        _check_noise(stiffness, t, noise)
         unknown = np.arange(n)
         tD = np.zeros(n)
         tD[o] = t / noise
@@ -313,6 +314,32 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
     mean = (deviation + spread @ coefficients).T
     weights = vectors * weight
     return Posterior(unknown, mean, factor, t, spread, weights)
+
+
+# The observations' precision t / noise may be as small as this times the largest
+# diagonal entry of W: the factorization of W + t D then still resolves the
+# constants' direction, on which only t D acts, above its rounding.
+_NOISE_PRECISION_MIN = 1e-12
+
+
+def _check_noise(stiffness, t, noise):
+    """Refuse an observation noise the factorization of ``W + t D`` cannot resolve."""
+    with np.errstate(over="ignore"):
+        precision = t / noise
+    diagonal = float(np.abs(stiffness.diagonal()).max(initial=0.0))
+    if not np.all(np.isfinite(precision)):
+        raise ValueError(
+            f"noise_variance={float(noise.min()):.3g} is too small against the model's "
+            f"prior weight t = mu * prior_scale_ = {t:.3g}: t / noise_variance is not a "
+            "float64 number. Give noise_variance=0 for exact observations.")
+    if diagonal > 0 and precision.min() < _NOISE_PRECISION_MIN * diagonal:
+        raise ValueError(
+            f"noise_variance={float(noise.max()):.3g} is too large against the model's "
+            f"prior weight t = mu * prior_scale_ = {t:.3g}: the observations' precision "
+            f"t / noise_variance = {float(precision.min()):.3g} is below the rounding "
+            f"of the stiffness (largest diagonal entry {diagonal:.3g}), so they carry "
+            "no information this computation can resolve. Give a noise_variance below "
+            f"{t / (_NOISE_PRECISION_MIN * diagonal):.3g}.")
 
 
 def _energy_eigenpairs(Q, U_o, indicators, observed):
@@ -368,8 +395,14 @@ def _noisy_data_span(U, indicators, observed, r, noise):
     weighted = basis[o] / noise[:, None]
     precision = basis[o].T @ weighted
     precision[np.arange(k), np.arange(k)] += 1.0
-    values, vectors = scipy.linalg.eigh(0.5 * (precision + precision.T))
-    values = np.maximum(values, np.finfo(float).tiny)
+    # Scaled to a unit diagonal: the data's coefficients have a precision of 1 and
+    # more, the constants' that of their observations alone, n_observed / noise,
+    # which is far from it for a very small or very large noise.
+    scale = 1.0 / np.sqrt(np.diag(precision))
+    scaled = scale[:, None] * precision * scale[None, :]
+    values, vectors = scipy.linalg.eigh(0.5 * (scaled + scaled.T))
+    values = np.maximum(values, np.finfo(float).eps * values.max(initial=0.0))
+    vectors = scale[:, None] * vectors  # precision^-1 = vectors diag(1 / values) vectors^T
     coefficients = vectors @ ((vectors.T @ (weighted.T @ r)) / values[:, None])
     weights = vectors / np.sqrt(values)
     return Posterior(np.arange(len(basis)), (basis @ coefficients).T, None, 0.0, basis,

@@ -314,6 +314,42 @@ def test_noisy_observations_at_mu_zero(surface):
     assert error < 0.05
 
 
+def test_noisy_observations_at_mu_zero_in_both_limits(two_spheres):
+    # At mu = 0 a row is mean_ + U a + a constant on each piece. Far below the data's
+    # variance the noise leaves the least-squares fit of [U_o, N_o] to the observed
+    # residual; far above it, a keeps its prior mean 0 and each piece's constant is
+    # the mean residual of its observed entries. Both in float64, no NaN.
+    V, F = two_spheres
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 24)
+    model = RegularizedPCA(4, mu=0.0, laplacian=laplacian, center=True, solver="dense").fit(X)
+    C, W_pinv, mean, N = dense_model(laplacian, X, True)
+    x = poses(V, 25, 1)[0]
+    partial = np.where(patch_around(V, 4, 0.25), np.nan, x)
+    o = ~np.isnan(partial)
+    r = partial[o] - mean[o]
+    U = (X - mean).T / np.sqrt(len(X) - 1)
+    basis = np.hstack([U, N])
+    fit = basis @ np.linalg.lstsq(basis[o], r, rcond=None)[0]
+    completed, std = model.complete(partial[None], return_std=True, noise_variance=1e-20)
+    np.testing.assert_allclose(completed[0], mean + fit, rtol=0, atol=1e-8)
+    assert np.all(np.isfinite(std))
+    level = N @ ((N[o].T @ r) / N[o].sum(axis=0))
+    completed, std = model.complete(partial[None], return_std=True, noise_variance=1e17)
+    np.testing.assert_allclose(completed[0], mean + level, rtol=0, atol=1e-8)
+    assert np.all(np.isfinite(std))
+
+
+@pytest.mark.parametrize("noise, match", [(5e-324, "too small"), (1e12, "too large")])
+def test_a_noise_the_factorization_cannot_resolve_is_refused(small_mesh, noise, match):
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    model = RegularizedPCA(4, mu=0.01, laplacian=laplacian, solver="dense").fit(poses(V, 26))
+    partial = np.where(patch_around(V, 4, 0.25), np.nan, poses(V, 27, 1)[0])
+    with pytest.raises(ValueError, match=f"noise_variance=.* is {match} against"):
+        model.complete(partial[None], noise_variance=noise)
+
+
 # --- draws ----------------------------------------------------------------------------
 @pytest.mark.parametrize("noise", [0.0, 1e-3])
 def test_draws_have_the_conditional_covariance(small_mesh, noise):
