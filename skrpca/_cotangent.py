@@ -31,6 +31,10 @@ _MASS_TYPES = ("voronoi", "barycentric")
 _FLIP_TOLERANCE = 1e-12
 _MAX_FLIP_ROUNDS = 100_000
 
+# The extent of a mesh whose squared lengths and areas are normal doubles, with room
+# for the sums and products of its geometry.
+_EXTENT_RANGE = (2.0**-400, 2.0**400)
+
 # A vertex used by no face gets this fraction of the mean vertex mass: it is a
 # connected component of its own, and barely weighs in inner products.
 _UNUSED_MASS = 1e-8
@@ -343,7 +347,8 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         If ``mesh`` is of an unsupported type, ``F`` is not integer,
         ``mollify`` is not a real number or ``intrinsic_delaunay`` not a bool.
     ValueError
-        If ``V`` or ``F`` have the wrong shape, ``V`` is not finite, a face
+        If ``V`` or ``F`` have the wrong shape, ``V`` is not finite or spans
+        more than ``2**400`` or less than ``2**-400`` (rescale it), a face
         index is out of range, every face repeats a vertex or has all its
         vertices at one point, ``mollify`` is outside ``[0, 1]``, or (with
         ``mollify=0``) a vertex is used only by triangles of zero area. Also
@@ -463,6 +468,17 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         )
     faces = np.flatnonzero(~repeated)  # the caller's index of each face kept
     F = F[faces]
+    extent = float(np.ptp(V, axis=0).max(initial=0.0))
+    if extent > 0 and not _EXTENT_RANGE[0] < extent < _EXTENT_RANGE[1]:
+        raise ValueError(
+            f"the mesh is {extent:.3g} across: the squares of its lengths (its areas) "
+            "leave the range of double precision. Rescale it first, e.g. "
+            "V / np.abs(V).max().")
+    # The geometry in units of a power of two near the extent: exact, so the weights
+    # (which have no units) and the masses (scaled back) are the same bits as in the
+    # caller's units, and the squared areas of the cotangents stay normal doubles.
+    unit = 2.0 ** np.round(np.log2(extent)) if extent > 0 else 1.0
+    V = V / unit
     vectors, lengths = _edges(V, F)
     if lengths.max() == 0:
         raise ValueError("all vertices of every face are at one position: the mesh has no area.")
@@ -471,7 +487,7 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         if epsilon > 0:
             warnings.warn(
                 f"{int(needy.sum())} triangles are degenerate or nearly so (first: face "
-                f"{int(faces[needy][0])}); every edge was lengthened by {epsilon:.3g} "
+                f"{int(faces[needy][0])}); every edge was lengthened by {epsilon * unit:.3g} "
                 f"(intrinsic mollification, mollify={mollify:g}), so that every triangle "
                 "inequality holds with a margin of mollify times the mean edge length.",
                 UserWarning,
@@ -483,6 +499,7 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         if n_flips:
             vectors = None
     stiffness, lumped = _assemble(n_vertices, F, lengths, vectors, mass)
+    lumped *= unit * unit
     used = np.bincount(F.ravel(), minlength=n_vertices) > 0
     if not used.all():
         unused = np.flatnonzero(~used)

@@ -581,6 +581,24 @@ def jittered_sphere(level, amplitude, seed=0):
     return V / np.linalg.norm(V, axis=1, keepdims=True), F
 
 
+@pytest.mark.parametrize("scale", [1e-160, 1e160])
+def test_a_mesh_whose_areas_leave_double_precision_asks_to_be_rescaled(scale):
+    V, F = icosphere(1)
+    with pytest.raises(ValueError, match="Rescale it first"):
+        cotangent_laplacian((V * scale, F))
+    # Inside it, the weights do not depend on the units and the masses follow them.
+    plain = cotangent_laplacian((V, F))
+    for unit in (1e-100, 1e100):
+        scaled = cotangent_laplacian((V * unit, F))
+        np.testing.assert_allclose(scaled.stiffness.toarray(), plain.stiffness.toarray(),
+                                   rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(scaled.mass, plain.mass * unit**2, rtol=1e-12)
+    # By a power of two, the same bits.
+    halved = cotangent_laplacian((V / 2, F))
+    assert abs(halved.stiffness - plain.stiffness).max() == 0
+    np.testing.assert_array_equal(halved.mass, plain.mass / 4)
+
+
 def test_intrinsic_delaunay_flips_a_non_delaunay_diagonal_by_hand():
     # A flat rhombus i=(0,0), j=(2,0), k=(1,0.2), l=(1,-0.2) split along i-j: the
     # angles at k and l are obtuse, so i-j is flipped to k-l and no entry i-j is left.
