@@ -13,6 +13,7 @@ no more than one block of rows is ever in memory per worker and a float32
 ``X`` is never copied whole.
 """
 
+import copy
 import functools
 import sys
 from dataclasses import dataclass
@@ -242,8 +243,9 @@ class _Extremes:
 
 
 def _extremes(block):
-    return _Extremes(np.min(block, axis=0).astype(np.float64),
-                     np.max(block, axis=0).astype(np.float64))
+    # A block of no rows (a Dask array filtered by rows) gives the identities.
+    return _Extremes(np.min(block, axis=0, initial=np.inf).astype(np.float64),
+                     np.max(block, axis=0, initial=-np.inf).astype(np.float64))
 
 
 def _centered(block, mean, weights, k):
@@ -484,7 +486,9 @@ def _lazy_rows(estimator, name, X, arguments, keywords):
                                      *arguments, **keywords)
     several = isinstance(probe, tuple)
     probes = probe if several else (probe,)
-    shared = dask.delayed(estimator)
+    # A shallow copy: the outputs are those of the model as it is now, whatever a
+    # later fit or set_params rebinds on the estimator before they are computed.
+    shared = dask.delayed(copy.copy(estimator))
     parts = [dask.delayed(_call)(shared, name, block, arguments, keywords)
              for block in X.to_delayed().ravel()]
     outputs = []

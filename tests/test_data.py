@@ -126,6 +126,30 @@ def test_transform_of_a_dask_array_is_lazy_and_equal_to_numpy():
                                atol=1e-8)
 
 
+def test_lazy_outputs_are_those_of_the_model_when_they_were_asked_for():
+    X = low_rank(800, 120)
+    model = RegularizedPCA(4, mu=0.1, random_state=0).fit(X)
+    expected = model.transform(X)
+    Z = model.transform(da.from_array(X, chunks=(200, -1)))
+    model.set_params(n_components=6).fit(X[::-1] * 2.0)  # a new fit before compute()
+    assert Z.compute().shape == (800, 4)
+    np.testing.assert_allclose(Z.compute(), expected, rtol=1e-12, atol=1e-12)
+
+
+def test_a_dask_array_with_an_empty_block_of_rows():
+    # Rows filtered by a mask leave blocks of no rows.
+    X = low_rank(600, 80)
+    dX = da.from_array(X, chunks=(200, -1))
+    kept = dX[da.from_array(np.arange(600) // 200 != 1, chunks=200)]
+    kept.compute_chunk_sizes()
+    assert 0 in kept.chunks[0]
+    for center in (True, False):
+        model = RegularizedPCA(4, mu=0.1, center=center, random_state=0).fit(kept)
+        reference = RegularizedPCA(4, mu=0.1, center=center, random_state=0).fit(
+            X[np.arange(600) // 200 != 1])
+        assert_same_fit(model, reference)
+
+
 def test_complete_of_a_dask_array():
     X = low_rank(600, 80)
     model = RegularizedPCA(5, mu=0.1, random_state=0).fit(X)
