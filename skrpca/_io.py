@@ -37,8 +37,10 @@ def _check_names(name, n_columns):
                 f"of values, got {name!r}."
             )
     for item in names:
-        if not item.isidentifier():
-            raise ValueError(f"name must be a plain identifier, got {item!r}.")
+        if not (item.isascii() and item.isidentifier()):
+            raise ValueError(
+                f"name must be a plain ASCII identifier (letters, digits and _, as a PLY "
+                f"header holds), got {item!r}.")
     reserved = {"x", "y", "z", "red", "green", "blue", "alpha"}.intersection(names)
     if reserved:
         raise ValueError(
@@ -226,8 +228,9 @@ def _write_ply(path, V, F, values, names, colors):
     face_rows = np.empty(len(F), dtype=[("count", "u1"), ("indices", "<i4", (3,))])
     face_rows["count"] = 3
     face_rows["indices"] = F
+    text = ("\n".join(header) + "\n").encode("ascii")  # before the file is opened
     with open(path, "wb") as stream:
-        stream.write(("\n".join(header) + "\n").encode("ascii"))
+        stream.write(text)
         stream.write(vertex_rows.tobytes())
         stream.write(face_rows.tobytes())
 
@@ -284,12 +287,17 @@ def _read_ply_header(path, data):
                 raise ValueError(f"{path}: header line {number}: bad element count "
                                  f"{tokens[2]!r}.")
             elements.append(_Element(tokens[1], count))
-        elif tokens[0] == "property" and elements and len(tokens) == 3:
-            elements[-1].properties.append((tokens[2], _ply_type(path, number, tokens[1])))
-        elif (tokens[0] == "property" and elements and len(tokens) == 5
-              and tokens[1] == "list"):
-            kinds = (_ply_type(path, number, tokens[2]), _ply_type(path, number, tokens[3]))
-            elements[-1].properties.append((tokens[4], kinds))
+        elif tokens[0] == "property" and elements and len(tokens) in (3, 5):
+            if len(tokens) == 3:
+                kind = _ply_type(path, number, tokens[1])
+            elif tokens[1] == "list":
+                kind = (_ply_type(path, number, tokens[2]), _ply_type(path, number, tokens[3]))
+            else:
+                raise ValueError(f"{path}: header line {number} is not valid PLY: {line!r}.")
+            if tokens[-1] in dict(elements[-1].properties):
+                raise ValueError(f"{path}: header line {number}: the {elements[-1].name} "
+                                 f"element has two properties named {tokens[-1]!r}.")
+            elements[-1].properties.append((tokens[-1], kind))
         else:
             raise ValueError(f"{path}: header line {number} is not valid PLY: {line!r}.")
     if fmt is None:
@@ -359,7 +367,8 @@ def _ascii_element(path, element, lines, position):
     if not element.has_lists:
         n_properties = len(element.properties)
         tokens = " ".join(rows).split()
-        if len(tokens) != n_properties * element.count:
+        if (len(tokens) != n_properties * element.count
+                or any(len(row.split()) != n_properties for row in rows)):
             raise ValueError(f"{where} do not all have {n_properties} numbers: the file is "
                              "truncated or malformed.")
         try:
@@ -380,6 +389,9 @@ def _ascii_element(path, element, lines, position):
                 raise ValueError(f"{where}: row {number} is cut short: the file is truncated "
                                  "or malformed.")
             if isinstance(kind, tuple):
+                if not float(tokens[cursor]).is_integer():
+                    raise ValueError(f"{where}: row {number} has a list length that is not "
+                                     f"an integer ({tokens[cursor]!r}).")
                 count = int(tokens[cursor])
                 items = tokens[cursor + 1:cursor + 1 + count]
                 if count < 0 or len(items) != count:
@@ -395,17 +407,31 @@ def _ascii_element(path, element, lines, position):
     return columns, position + element.count
 
 
+def _vertex_indices(path, values):
+    """``values`` as vertex indices (intp), or an error if they are not integers."""
+    values = np.asarray(values)
+    if values.dtype.kind != "i" and values.dtype.kind != "u":
+        if not (np.all(np.isfinite(values)) and np.all(values == np.round(values))
+                and np.all(np.abs(values) < 2.0**62)):
+            raise ValueError(f"{path}: a face has a vertex index that is not an integer "
+                             "of the range of int64.")
+    return values.astype(np.intp)
+
+
 def _face_triangles(path, columns, fan):
     """Triangles from a face element's columns (polygons split into fans)."""
     name = next((n for n in _FACE_LISTS if n in columns), None)
     if name is None:
         raise ValueError(f"{path}: the face element has no vertex_indices list.")
     lists = columns[name]
-    if isinstance(lists, np.ndarray) and lists.ndim == 2:
-        return lists.astype(np.intp)
+    if isinstance(lists, np.ndarray) and lists.ndim == 1:
+        raise ValueError(f"{path}: the face element's {name} is a single number, not a "
+                         "list property.")
+    if isinstance(lists, np.ndarray):
+        return _vertex_indices(path, lists)
     triangles = []
     for polygon in lists:
-        polygon = [int(index) for index in polygon]
+        polygon = [int(index) for index in _vertex_indices(path, polygon)]
         if len(polygon) < 3:
             raise ValueError(f"{path}: a face has fewer than 3 vertices.")
         triangles.extend(fan(polygon))

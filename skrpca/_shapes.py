@@ -444,7 +444,7 @@ def _cut_short(path, number, line):
 
 def _read_obj(path):
     vertices, faces, colours = [], [], []
-    with open(path, encoding="utf-8", errors="replace") as stream:
+    with open(path, encoding="utf-8-sig", errors="replace") as stream:
         for number, line in enumerate(stream, start=1):
             tokens = line.split("#", 1)[0].split()
             if not tokens:
@@ -478,10 +478,12 @@ def _read_obj(path):
 
 
 def _read_off(path):
-    with open(path, encoding="utf-8", errors="replace") as stream:
-        tokens = []
-        for line in stream:
-            tokens.extend(line.split("#", 1)[0].split())
+    with open(path, encoding="utf-8-sig", errors="replace") as stream:
+        tokens, line_of = [], []  # the line of each token: a face ends with its line
+        for number, line in enumerate(stream):
+            words = line.split("#", 1)[0].split()
+            tokens.extend(words)
+            line_of.extend([number] * len(words))
     if not tokens or not tokens[0].endswith("OFF"):
         raise ValueError(f"{path}: not an OFF file (no OFF header).")
     if tokens[0] != "OFF":
@@ -524,7 +526,11 @@ def _read_off(path):
         if count < 3:
             raise ValueError(f"{path}: malformed OFF file (face {face} has {count} vertices).")
         faces.extend(_fan(polygon))
+        # What follows the indices on their line (a colour) is not read.
+        last = line_of[position + count]
         position += 1 + count
+        while position < len(tokens) and line_of[position] == last:
+            position += 1
     return coordinates.reshape(n_vertices, 3), faces, {}
 
 

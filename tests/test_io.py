@@ -94,7 +94,7 @@ def test_planar_vertices_get_a_zero_z(tmp_path):
     (dict(path="m.obj", values=np.zeros(12)), ValueError, "OBJ files cannot hold values"),
     (dict(path="m.off", values=np.zeros(12)), ValueError, "OFF files cannot hold values"),
     (dict(path="m.off", colors=np.zeros((12, 3))), ValueError, "OFF files are written without"),
-    (dict(values=np.zeros(12), name="my value"), ValueError, "name must be a plain identifier"),
+    (dict(values=np.zeros(12), name="my value"), ValueError, "name must be a plain ASCII identifier"),
     (dict(values=np.zeros((12, 2)), name=["a"]), ValueError, "a sequence of 2 strings"),
     (dict(values=np.zeros((12, 2)), name=["a", "a"]), ValueError, "distinct property names"),
     (dict(values=np.zeros(12), name="red"), ValueError, "'red' is a coordinate or colour"),
@@ -108,6 +108,16 @@ def test_bad_input_is_refused(tmp_path, kwargs, error, match):
     args["path"] = tmp_path / args["path"]
     with pytest.raises(error, match=match):
         write_mesh(args.pop("path"), args.pop("vertices"), args.pop("faces"), **args)
+
+
+def test_a_refused_name_leaves_an_existing_file_as_it_was(sphere, tmp_path):
+    V, F = sphere
+    path = tmp_path / "kept.ply"
+    write_mesh(path, V, F)
+    before = path.read_bytes()
+    with pytest.raises(ValueError, match="plain ASCII identifier"):
+        write_mesh(path, V, F, values=np.zeros(len(V)), name="temp\u00e9rature")
+    assert path.read_bytes() == before
 
 
 def test_point_clouds_in_every_format(sphere, tmp_path):
@@ -290,6 +300,19 @@ def test_ply_cut_short_is_an_error_that_says_so(ply_files, tmp_path, where, enco
      b"property float z\nend_header\n", "no vertices"),
     (b"ply\nformat ascii 1.0\nbogus line\nend_header\n", "not valid PLY: 'bogus line'"),
     (b"ply\nformat ascii 1.0\xff\nend_header\n", "not ASCII"),
+    (b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+     b"property float z\nend_header\n0 0 0 1\n0 0\n", "do not all have 3 numbers"),
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+     b"property float z\nelement face 1\nproperty list uchar float vertex_indices\n"
+     b"end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1.7 2\n", "vertex index that is not an integer"),
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+     b"property float z\nelement face 1\nproperty list uchar int vertex_indices\n"
+     b"end_header\n0 0 0\n1 0 0\n0 1 0\n3.9 0 1 2\n", "list length that is not an integer"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float x\n"
+     b"property float z\nend_header\n0 0 0\n", "two properties named 'x'"),
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+     b"property float z\nelement face 1\nproperty int vertex_indices\n"
+     b"end_header\n0 0 0\n1 0 0\n0 1 0\n2\n", "not a list property"),
 ])
 def test_corrupt_ply_is_an_error_that_says_so(tmp_path, content, match):
     path = tmp_path / "corrupt.ply"

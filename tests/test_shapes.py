@@ -265,6 +265,23 @@ def test_read_off(tmp_path):
     np.testing.assert_array_equal(faces, [[0, 1, 2], [0, 2, 3]])
 
 
+def test_read_off_with_face_colours_and_files_with_a_byte_order_mark(tmp_path):
+    # A colour after a face's indices (the OFF format allows it) is not read.
+    path = tmp_path / "coloured.off"
+    path.write_text("OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n1 1 0\n"
+                    "3 0 1 2 255 0 0\n3 1 3 2 0.5 0.5 0.5 1\n")
+    np.testing.assert_array_equal(read_mesh(path)[1], [[0, 1, 2], [1, 3, 2]])
+    # A UTF-8 byte-order mark (some Windows editors write one) is not text of the file.
+    path = tmp_path / "marked.obj"
+    path.write_bytes(b"\xef\xbb\xbfv 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf -3 -2 -1\n")
+    vertices, faces = read_mesh(path)
+    np.testing.assert_array_equal(vertices[0], [0, 0, 0])
+    np.testing.assert_array_equal(faces, [[1, 2, 3]])
+    path = tmp_path / "marked.off"
+    path.write_bytes(b"\xef\xbb\xbfOFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    np.testing.assert_array_equal(read_mesh(path)[1], [[0, 1, 2]])
+
+
 def test_read_ply_with_open3d(tmp_path):
     open3d = pytest.importorskip("open3d", exc_type=ImportError)
     vertices = np.random.default_rng(0).normal(size=(6, 3))
