@@ -29,6 +29,15 @@ __all__ = [
 ]
 
 
+def _check_pose(vertices, name="vertices", allow_missing=False):
+    """Return the one pose ``vertices`` as a float (n_vertices, 3) array (see
+    :func:`_check_poses`)."""
+    shape = np.shape(vertices)
+    if len(shape) != 2 or shape[1] != 3:
+        raise ValueError(f"{name} must be one pose, of shape (n_vertices, 3), got {shape}.")
+    return _check_poses(np.asarray(vertices)[np.newaxis], name, allow_missing)[0]
+
+
 def _check_poses(vertices, name="vertices", allow_missing=False, hint=""):
     """Return ``vertices`` as a finite float (n_poses, n_vertices, 3) array
     (NaN allowed with ``allow_missing``; ``hint`` ends the message about NaN)."""
@@ -197,7 +206,7 @@ def patch_around(vertices, center, fraction=0.15):
     >>> patch_around(vertices, 0, fraction=0.5)
     array([ True, False, False,  True])
     """
-    vertices = _check_poses(np.asarray(vertices)[np.newaxis], "vertices")[0]
+    vertices = _check_pose(vertices)
     n_vertices = len(vertices)
     center = check_int(center, "center", minimum=0, maximum=n_vertices - 1)
     fraction = float(fraction)
@@ -313,8 +322,7 @@ def procrustes_align(vertices, reference=0, *, weights=None, return_transforms=F
             )
         target = vertices[reference]
     else:
-        target = _check_poses(np.asarray(reference)[np.newaxis], "reference",
-                              allow_missing=True)[0]
+        target = _check_pose(reference, "reference", allow_missing=True)
         if target.shape[0] != n_vertices:
             raise ValueError(
                 f"reference must have shape ({n_vertices}, 3) like each pose, "
@@ -387,10 +395,9 @@ def relative_rms_error(vertices, reconstruction, mass=None):
     0.01
     """
     single = np.ndim(vertices) == 2
-    truth = _check_poses(np.asarray(vertices)[np.newaxis] if single else vertices)
-    approx = _check_poses(
-        np.asarray(reconstruction)[np.newaxis] if single else reconstruction, "reconstruction"
-    )
+    truth = _check_pose(vertices)[np.newaxis] if single else _check_poses(vertices)
+    approx = (_check_pose(reconstruction, "reconstruction")[np.newaxis] if single
+              else _check_poses(reconstruction, "reconstruction"))
     if approx.shape != truth.shape:
         raise ValueError(
             f"reconstruction has shape {approx.shape[int(single):]}, "

@@ -423,3 +423,18 @@ def test_read_meshes_of_point_clouds(tmp_path, poses):
     data = read_meshes(paths)
     np.testing.assert_array_equal(data.vertices, poses[:3])
     assert data.faces.shape == (0, 3)
+
+
+def test_functions_of_one_pose_say_so_of_other_shapes():
+    from skrpca import patch_around
+
+    pose = np.random.default_rng(0).normal(size=(50, 3))
+    message = r"must be one pose, of shape \(n_vertices, 3\), got "
+    with pytest.raises(ValueError, match=message + r"\(50, 2\)"):
+        patch_around(pose[:, :2], 0, 0.1)
+    with pytest.raises(ValueError, match=message + r"\(2, 50, 3\)"):
+        patch_around(np.stack([pose, pose]), 0, 0.1)
+    with pytest.raises(ValueError, match="reconstruction " + message + r"\(1, 50, 3\)"):
+        relative_rms_error(pose, pose[None])
+    with pytest.raises(ValueError, match="reference " + message + r"\(\)"):
+        procrustes_align(pose[None], reference=1.0)
