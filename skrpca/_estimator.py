@@ -486,6 +486,12 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 n_wanted = min(limit, 2 * n_wanted)
                 values, Q, used = _dense_parts(solve(n_wanted))
                 ratio = _variance_ratio(Q, G, total_variance)
+            if total_variance > 0 and ratio.sum() < self.n_components:
+                warnings.warn(
+                    f"n_components={self.n_components} needs the complete basis, which "
+                    f"solver={self.solver!r} cannot compute; kept {len(values)} "
+                    f"components, which hold {ratio.sum():.6g} of the variance. Use "
+                    "solver='dense' for the complete basis.", UserWarning, stacklevel=5)
             n_keep = int(np.searchsorted(np.cumsum(ratio), self.n_components, side="right") + 1)
             n_keep = min(n_keep, len(values))
             values, Q, ratio = values[:n_keep], Q[:, :n_keep], ratio[:n_keep]

@@ -133,6 +133,12 @@ def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
         if solver == "dense" or (G is None and n >= n_vertices - n_forced):
             # (the completion at mu = 0 of a problem too small for ARPACK, too)
             return (*_solvers.solve_dense(laplacian, G, t, n, forced), "dense")
+        if n >= n_vertices - n_forced:
+            raise ValueError(
+                f"solver={solver!r} computes fewer functions than the dimension of the "
+                f"problem, {n_vertices - n_forced} (the vertices less {n_forced} fixed "
+                f"ones: the constants kept, or the data span at mu = 0), and {n} were "
+                "asked; use solver='dense' for a complete basis, or fewer components.")
         if solver == "krylov":
             if "basis" not in state:
                 start = _solvers.krylov_start(laplacian, data, _solvers.N_RANDOM, rng)
@@ -142,7 +148,7 @@ def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
             result = state["basis"].solve(G, t, n, forced, tol)
             if result is not None:
                 return (*result, "krylov")
-        if solver == "lanczos":
+        if solver in ("krylov", "lanczos"):  # krylov hands over to lanczos, then ARPACK
             result = _solvers.solve_lanczos(laplacian, G, t, n, forced, tol=tol,
                                             random_state=rng, verbose=verbose)
             if result is not None:

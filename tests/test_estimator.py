@@ -357,7 +357,8 @@ def test_invalid_data():
 
 def test_arpack_needs_fewer_components_than_vertices():
     X = np.random.default_rng(12).normal(size=(5, 6))
-    with pytest.raises(ValueError, match="solver='arpack' needs n_components < 5"):
+    with pytest.raises(ValueError, match="solver='arpack' computes fewer functions than "
+                       "the dimension of the problem, 5"):
         RegularizedPCA(6, mu=1.0, solver="arpack").fit(X)
 
 
@@ -968,3 +969,35 @@ def test_nan_points_to_complete():
             method(partial)
     with pytest.raises(ValueError, match="infinity"):  # not a missing value
         model.transform(np.full((1, 20), np.inf))
+
+
+def test_krylov_hands_over_where_its_start_block_does_not_fit():
+    # 100 rows of 30 vertices: the data span and the random functions outgrow the
+    # basis' capacity (29 vectors), and the fit hands over to block Lanczos.
+    X = np.random.default_rng(4).normal(size=(100, 30))
+    laplacian = path_laplacian(30)
+    model = RegularizedPCA(10, mu=0.1, laplacian=laplacian, keep_constants=False,
+                           solver="krylov", random_state=0).fit(X)
+    reference = RegularizedPCA(10, mu=0.1, laplacian=laplacian, keep_constants=False,
+                               solver="dense").fit(X)
+    assert model.solver_ == "lanczos"
+    np.testing.assert_allclose(model.explained_variance_, reference.explained_variance_,
+                               rtol=1e-8)
+
+
+def test_iterative_solvers_and_a_complete_basis():
+    # Block Lanczos, the Krylov basis and ARPACK compute fewer functions than the
+    # problem's dimension: a complete basis asked of them is an error naming the
+    # solver asked; a variance fraction that only the complete basis holds warns.
+    rng = np.random.default_rng(5)
+    X = rng.normal(size=(50, 10))
+    for solver in ("lanczos", "krylov", "arpack"):
+        with pytest.raises(ValueError, match=f"solver='{solver}' computes fewer functions"):
+            RegularizedPCA(laplacian=path_laplacian(10), solver=solver).fit(X)
+    X = rng.normal(size=(50, 42))
+    with pytest.warns(UserWarning, match="needs the complete basis") as record:
+        model = RegularizedPCA(0.999, mu=100.0, laplacian=path_laplacian(42),
+                               keep_constants=False, solver="lanczos").fit(X)
+    assert record[0].filename == __file__
+    assert model.n_components_ == 41
+    assert model.explained_variance_ratio_.sum() < 0.999

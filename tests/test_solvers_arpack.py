@@ -49,3 +49,14 @@ def test_arpack_failures_raise_convergence_error(problem, monkeypatch):
     big = path_laplacian(1200)
     with pytest.raises(ConvergenceError, match="1 Laplacian eigenpairs"):
         big._lambda_1()
+
+
+def test_arpack_of_the_zero_operator_gives_orthonormal_functions_beside_the_forced():
+    # No data and no prior (a Laplacian without edges at mu = 0): every function is an
+    # eigenfunction of eigenvalue 0, where ARPACK itself has no Krylov space.
+    laplacian = path_laplacian(12)
+    forced = np.linalg.qr(np.random.default_rng(1).normal(size=(12, 3)))[0]
+    values, vectors = arpack.solve_arpack(laplacian, None, 0.0, 4, forced)
+    np.testing.assert_array_equal(values, np.zeros(4))
+    np.testing.assert_allclose(vectors.T @ vectors, np.eye(4), atol=1e-12)
+    assert np.abs(forced.T @ vectors).max() < 1e-12

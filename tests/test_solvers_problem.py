@@ -40,16 +40,19 @@ def test_solve_problem_places_the_kept_constants_first(two_spheres):
     assert used == "dense"
 
 
-@pytest.mark.parametrize("solver, module, capacity", [
-    ("krylov", _solvers, "krylov_capacity"), ("lanczos", lanczos, "lanczos_capacity")])
-def test_a_full_basis_hands_over_to_arpack(problem, monkeypatch, solver, module, capacity):
+@pytest.mark.parametrize("solver, module, capacity, next_solver", [
+    ("krylov", _solvers, "krylov_capacity", "lanczos"),
+    ("lanczos", lanczos, "lanczos_capacity", "arpack")])
+def test_a_full_basis_hands_over_to_the_next_solver(problem, monkeypatch, solver, module,
+                                                   capacity, next_solver):
+    # krylov to lanczos to ARPACK, as the guide says.
     laplacian, _ = problem
     X = np.random.default_rng(3).normal(size=(5, laplacian.n_vertices))
     monkeypatch.setattr(module, capacity, lambda n, k, *block: k + 2)
     model = RegularizedPCA(20, mu=1.0, laplacian=laplacian, solver=solver,
                            random_state=0).fit(X)
     monkeypatch.undo()
-    assert model.solver_ == "arpack"
+    assert model.solver_ == next_solver
     dense = RegularizedPCA(20, mu=1.0, laplacian=laplacian, solver="dense").fit(X)
     np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
                                rtol=1e-8)

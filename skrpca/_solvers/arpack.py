@@ -28,6 +28,14 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
             f"solver='arpack' needs n_components < {n_vertices - n_forced} (the dimension of "
             f"the problem), got {n_components}; use solver='dense'."
         )
+    if t == 0 and (G is None or not np.any(G)):
+        # The zero operator (no data and no prior: W = 0): every function beside the
+        # forced ones is an eigenfunction of eigenvalue 0, and ARPACK's Krylov space
+        # of it is empty. Orthonormal ones, from a fixed seed.
+        rng = np.random.default_rng(0)
+        Z = project_out(forced, rng.standard_normal((n_vertices, n_components)))
+        Q = np.linalg.qr(project_out(forced, Z))[0]
+        return np.zeros(n_components), Q
     if t > 0:
         laplacian._factor()  # factor before the iteration starts
     op = regularized_operator(laplacian, G, t, forced)

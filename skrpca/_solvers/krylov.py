@@ -295,6 +295,8 @@ class KrylovBasis:
         Returns ``(values, vectors)`` like :func:`solve_dense`; with
         ``dense=False`` the vectors are an :class:`InBasis`.
         """
+        if not self.blocks:
+            return None  # the start block did not fit in the capacity
         width = max(self.blocks[-1][1] - self.blocks[-1][0], 1)
         self.extend(max(0, int(np.ceil((3 * n_components - self.size) / width))))
         step = max(1, int(np.ceil(n_components / width / 3)))
