@@ -367,7 +367,10 @@ def _energy_eigenpairs(Q, U_o, indicators, observed):
     if stacked.shape[0] < stacked.shape[1]:
         stacked = np.vstack([stacked, np.zeros((stacked.shape[1] - stacked.shape[0],
                                                 stacked.shape[1]))])
-    _, singular, right = scipy.linalg.svd(stacked, full_matrices=False)
+    # The triangle of a QR first: the singular values and right vectors of a tall
+    # matrix without its left vectors (one per observed vertex).
+    triangle = scipy.linalg.qr(stacked, mode="r", check_finite=False)[0]
+    _, singular, right = scipy.linalg.svd(triangle[:stacked.shape[1]], full_matrices=False)
     tol = max(stacked.shape) * np.finfo(float).eps * max(singular.max(initial=0.0), 1e-300)
     # Null vectors (a, c) of [U_o, -N_o]: U_o a = N_o c. Their a parts (N_o has
     # independent columns, so none is zero) span the flat directions.
