@@ -32,7 +32,9 @@ __all__ = ["knn_laplacian"]
 _GROWTH = 4
 
 # Points closer together than this fraction of the distance to their
-# n_neighbors-th neighbour are merged into one site (as exact duplicates are).
+# n_neighbors-th neighbour, or of the median of that distance over the cloud (for a
+# cluster of more near-duplicates than n_neighbors, whose own neighbours are all in
+# it), are merged into one site (as exact duplicates are).
 _MERGE = 1e-6
 _MERGE_ROUNDS = 3
 
@@ -107,7 +109,8 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     -----
     UserWarning
         If points coincide (or nearly: closer than ``1e-6`` times the
-        distance to their ``n_neighbors``-th neighbour) and are merged, or if
+        distance to their ``n_neighbors``-th neighbour, or than ``1e-6`` times
+        the cloud's median of it) and are merged, or if
         the cloud has no more than ``n_neighbors`` distinct points.
 
     See Also
@@ -355,7 +358,8 @@ def _sites(poses, n_neighbors, workers):
         Q = poses[:, sites]
         tree = cKDTree(Q[0])
         distances, neighbors = _nearest(Q, tree, np.arange(n_sites), k + 1, workers)
-        close = distances[:, 1:] <= _MERGE * distances[:, -1:]
+        reach = np.maximum(distances[:, -1:], np.median(distances[:, -1]))
+        close = distances[:, 1:] <= _MERGE * reach
         if attempt == _MERGE_ROUNDS - 1 or not close.any():
             # Sites still this close after the last round (merging changes the
             # neighbourhoods) are kept apart: their cells are valid, if small.

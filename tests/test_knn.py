@@ -248,6 +248,20 @@ def test_clouds_as_they_come_give_operators_that_fit(name):
     assert np.all(np.isfinite(model.components_))
 
 
+def test_more_near_duplicates_than_neighbours_merge_into_one_site():
+    # Forty copies of one point a billionth apart (a scanner repeating a point): each
+    # copy's 30 nearest neighbours are copies, so its own neighbourhood sets no
+    # scale; the cloud's median one does, and the copies merge into one site.
+    P = sphere_points(600, seed=23)
+    cluster = P[0] + 1e-9 * np.random.default_rng(1).normal(size=(40, 3))
+    with pytest.warns(UserWarning, match="640 points give 600 sites"):
+        lap = knn_laplacian(np.vstack([P, cluster]))
+    clean = knn_laplacian(P)
+    np.testing.assert_allclose(lap.mass.sum(), clean.mass.sum(), rtol=1e-12)
+    np.testing.assert_allclose(lap.mass[600:], clean.mass[0] / 41, rtol=1e-12)
+    assert lap._lambda_1() == pytest.approx(clean._lambda_1(), rel=1e-10)
+
+
 def test_duplicate_points_share_the_cell_of_their_position():
     P = sphere_points(400, seed=6)
     P[70] = P[20]
