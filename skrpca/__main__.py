@@ -106,7 +106,8 @@ def main(argv=None):
             figures=not args.no_figures,
             verbose=not args.quiet,
         )
-    except (ValueError, TypeError, FileNotFoundError, ImportError, ConvergenceError) as exc:
+    except (ValueError, TypeError, OSError, ImportError, ConvergenceError) as exc:
+        # (OSError: a file that cannot be read, an output folder that cannot be made)
         print(f"skrpca demo: error: {exc}", file=sys.stderr)
         return 2
     if args.quiet:

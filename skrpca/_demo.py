@@ -306,11 +306,20 @@ def run_demo(
     ):
         raise ValueError(f"mu_grid must be a non-empty list of positive numbers, got {mu_grid}.")
     mu_grid = np.unique(mu_grid)
+    if output is not None and Path(output).exists() and not Path(output).is_dir():
+        raise ValueError(f"the output {str(output)!r} is a file; give a folder (made if it "
+                         "does not exist).")
 
     data = _pose_set(dataset) if meshes is None else Bunch(
         **read_meshes(meshes), title="your meshes", view=None, default_test=None
     )
     names = [str(name) for name in data.names]
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise ValueError(
+            f"poses are named by their file names, and {repeated} name more than one "
+            "file: rename the files so that each has a name of its own (the outputs are "
+            "written under these names).")
     vertices = np.asarray(data.vertices, dtype=np.float64)
     if vertices.ndim != 3 or len(names) != len(vertices):
         raise ValueError(
@@ -328,9 +337,11 @@ def run_demo(
             "cross-validation by pose needs at least two training poses, got "
             f"{len(train_idx)}."
         )
-    if test is None:
-        test = data.default_test
-    if test is None:
+    if test is None and data.default_test is not None:
+        # The set's own test poses, less those chosen for training.
+        test_idx = [i for i in _resolve(data.default_test, names, "test")
+                    if i not in train_idx]
+    elif test is None:
         test_idx = [i for i in range(len(names)) if i not in train_idx]
     else:
         test_idx = _resolve(test, names, "test")

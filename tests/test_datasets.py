@@ -90,6 +90,29 @@ def test_sumner_horse():
     assert np.sum(undirected == 1) == 3 + 16  # the two boundary loops
 
 
+@pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "no faces",
+                                    "faces out of range"])
+def test_a_corrupt_data_file_says_so(monkeypatch, tmp_path, damage):
+    good = _loaders._data_file("tosca").read_bytes()
+    path = tmp_path / "damaged.npz"
+    if damage == "truncated":
+        path.write_bytes(good[:len(good) // 2])
+    elif damage == "garbage":
+        path.write_bytes(b"not an archive at all" * 100)
+    elif damage == "empty":
+        path.write_bytes(b"")
+    else:
+        data = dict(np.load(_loaders._data_file("tosca")))
+        if damage == "no faces":
+            del data["faces"]
+        else:
+            data["faces"] = data["faces"] + 10**6
+        np.savez(path, **data)
+    monkeypatch.setattr(_loaders, "_data_file", lambda name: path)
+    with pytest.raises(ValueError, match="pose set's file .* is corrupt: .* Reinstall skrpca"):
+        load_tosca_horse()
+
+
 def test_missing_data_file_says_what_to_do(monkeypatch, tmp_path):
     monkeypatch.setattr(_loaders, "_data_file", lambda name: tmp_path / "absent.npz")
     assert not _loaders._is_available("tosca")

@@ -181,6 +181,11 @@ def test_sumner_tests_on_the_gallop_frames():
     data = _demo._pose_set("sumner")
     assert len(data.default_test) == 24
     assert all(name.startswith("gallop-") for name in data.default_test)
+    # Training on two of them tests on the other 22.
+    result = _demo.run_demo("sumner", train=["gallop-0001", "gallop-0012"], n_components=10,
+                            mu_grid=[0.01], output=None, figures=False, verbose=False)
+    assert len(result.test_names) == 22
+    assert not {"gallop-0001", "gallop-0012"} & set(result.test_names)
 
 
 @pytest.mark.parametrize(
@@ -244,10 +249,22 @@ def test_cli_on_mesh_files(shape, tmp_path, capsys):
     assert (tmp_path / "out" / "errors.csv").is_file()
 
 
-def test_cli_reports_bad_input(tmp_path, capsys):
+def test_cli_reports_bad_input(shape, tmp_path, capsys):
     status = cli.main(["demo", "--meshes", str(tmp_path / "absent.obj"), "--quiet"])
     assert status == 2
     assert "skrpca demo: error: no such mesh file" in capsys.readouterr().err
+    # An output that is a file, and files of one name in several folders.
+    (tmp_path / "a-file").write_text("")
+    status = cli.main(["demo", "--dataset", "synthetic", "--output", str(tmp_path / "a-file"),
+                       "--quiet"])
+    assert status == 2
+    assert "is a file; give a folder" in capsys.readouterr().err
+    files = []
+    for k, pose in enumerate(shape.vertices[:4]):
+        (tmp_path / f"d{k}").mkdir()
+        files.append(write_obj(tmp_path / f"d{k}" / "pose.obj", pose, shape.faces))
+    assert cli.main(["demo", "--meshes", *files, "--quiet"]) == 2
+    assert "['pose'] name more than one file" in capsys.readouterr().err
 
 
 def test_cli_without_command_prints_help(capsys):

@@ -2,6 +2,8 @@
 
 from importlib import resources
 
+import zipfile
+
 import numpy as np
 from sklearn.utils import Bunch
 
@@ -56,11 +58,28 @@ def _load(name, descr):
             "skrpca; reinstall the package with its data, or use "
             "skrpca.datasets.make_articulated() for a synthetic pose set."
         )
-    with path.open("rb") as stream, np.load(stream, allow_pickle=False) as archive:
-        vertices = archive["vertices"].astype(np.float64)
-        faces = archive["faces"].astype(np.intp)
-        names = archive["names"].astype(str)
+    try:
+        with path.open("rb") as stream, np.load(stream, allow_pickle=False) as archive:
+            vertices = archive["vertices"].astype(np.float64)
+            faces = archive["faces"].astype(np.intp)
+            names = archive["names"].astype(str)
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as exc:
+        raise _corrupt(name, path, f"it cannot be read ({type(exc).__name__}: {exc})") from None
+    if vertices.ndim != 3 or vertices.shape[2] != 3 or not np.all(np.isfinite(vertices)):
+        raise _corrupt(name, path, f"its vertices have shape {vertices.shape} or are not "
+                       "all finite, where (n_poses, n_vertices, 3) finite numbers are stored")
+    if (faces.ndim != 2 or faces.shape[1] != 3 or faces.size == 0
+            or faces.min() < 0 or faces.max() >= vertices.shape[1]):
+        raise _corrupt(name, path, "its faces are not triangles of its vertices")
+    if names.shape != (vertices.shape[0],):
+        raise _corrupt(name, path, f"it names {names.size} poses for {vertices.shape[0]}")
     return Bunch(vertices=vertices, faces=faces, names=names, DESCR=descr)
+
+
+def _corrupt(name, path, reason):
+    return ValueError(
+        f"the {name} pose set's file {path} is corrupt: {reason}. Reinstall skrpca to "
+        "restore it, or use skrpca.datasets.make_articulated() for a synthetic pose set.")
 
 
 def load_tosca_horse():
