@@ -18,6 +18,7 @@ from scipy.sparse.csgraph import breadth_first_order
 from sklearn.utils.validation import check_is_fitted
 
 from ._estimator import RegularizedPCA, _squared_errors
+from ._laplacian import Laplacian
 from ._validation import check_int
 
 __all__ = ["log_likelihood_score", "generalization_score", "explained_variance_score",
@@ -38,6 +39,19 @@ def _final_step(estimator, X):
         )
     check_is_fitted(final)
     return final, X
+
+
+def _complete_rows(model, X, why=""):
+    """``X`` as float64 rows of the model's features, finite, at least one."""
+    X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or X.shape[1] != model.n_features_in_ or X.shape[0] == 0:
+        raise ValueError(
+            f"X must have shape (n_samples, {model.n_features_in_}) with n_samples >= 1, "
+            f"got {X.shape}.")
+    if not np.all(np.isfinite(X)):
+        raise ValueError(f"X must be complete (finite){why}; it has NaN or infinite "
+                         "entries.")
+    return X
 
 
 def _weighted_squared_norms(rows, mass):
@@ -193,11 +207,7 @@ def specificity_score(estimator, X, y=None, *, n_draws=200, random_state=0):
     """
     model, X = _final_step(estimator, X)
     n_draws = check_int(n_draws, "n_draws", minimum=1)
-    X = np.asarray(X, dtype=np.float64)
-    if X.ndim != 2 or X.shape[1] != model.n_features_in_:
-        raise ValueError(
-            f"X must have shape (n_samples, {model.n_features_in_}), got {X.shape}."
-        )
+    X = _complete_rows(model, X)
     draws = model.sample(n_draws, random_state=random_state)
     mass = model.laplacian_.mass
     # ||d - x||_A^2 = ||d||_A^2 - 2 d^T A x + ||x||_A^2, for all pairs at once.
@@ -235,6 +245,12 @@ def completion_mask(laplacian, n_groups, *, fraction=0.15, random_state=0):
     >>> completion_mask(path_laplacian(10), 1, fraction=0.3, random_state=0).astype(int)
     array([[0, 0, 0, 0, 0, 0, 0, 1, 1, 1]])
     """
+    if not isinstance(laplacian, Laplacian):
+        raise TypeError(f"laplacian must be a Laplacian, got {type(laplacian).__name__}.")
+    n_groups = check_int(n_groups, "n_groups", minimum=0)
+    if (not isinstance(fraction, Real) or isinstance(fraction, bool)
+            or not 0 < fraction < 1):
+        raise ValueError(f"fraction must be a number in (0, 1), got {fraction!r}.")
     n_vertices = laplacian.n_vertices
     size = max(1, int(round(fraction * n_vertices)))
     rng = np.random.default_rng(random_state)
@@ -298,12 +314,7 @@ def completion_score(estimator, X, y=None, *, rows_per_shape=1, fraction=0.15,
     rows_per_shape = check_int(rows_per_shape, "rows_per_shape", minimum=1)
     if not isinstance(fraction, Real) or not 0 < fraction < 1:
         raise ValueError(f"fraction must be a number in (0, 1), got {fraction!r}.")
-    X = np.asarray(X, dtype=np.float64)
-    if X.ndim != 2 or X.shape[1] != model.n_features_in_:
-        raise ValueError(
-            f"X must have shape (n_samples, {model.n_features_in_}), got {X.shape}.")
-    if not np.all(np.isfinite(X)):
-        raise ValueError("X must be complete (finite): the score hides its patches itself.")
+    X = _complete_rows(model, X, " (the score hides its patches itself)")
     if X.shape[0] % rows_per_shape:
         raise ValueError(
             f"rows_per_shape={rows_per_shape} must divide the {X.shape[0]} rows of X.")
@@ -311,7 +322,13 @@ def completion_score(estimator, X, y=None, *, rows_per_shape=1, fraction=0.15,
     mask = completion_mask(model.laplacian_, n_groups, fraction=fraction,
                            random_state=random_state)
     hidden = np.repeat(mask, rows_per_shape, axis=0)
-    completed = model.complete(np.where(hidden, np.nan, X), covariance=covariance)
+    partial = np.where(hidden, np.nan, X)
+    if hasattr(model, "feature_names_in_"):
+        # Named as the model's columns, as its input was (no warning of missing names).
+        import pandas as pd
+
+        partial = pd.DataFrame(partial, columns=model.feature_names_in_)
+    completed = model.complete(partial, covariance=covariance)
     mass = model.laplacian_.mass
     squared = ((completed - X) ** 2 * mass).reshape(n_groups, rows_per_shape, -1).sum(axis=1)
     area = mask @ mass

@@ -82,8 +82,15 @@ def mu_between_scores(cv_results, *, scores=("likelihood", "reconstruction"), mu
             f"{param} scored by two metrics named {list(scores)}; its metrics are {metrics} "
             f"and its parameters {params}. Pass scores=(first, second) and param=name to "
             "name them.")
-    mus = np.asarray(cv_results[key], dtype=float)
-    ranks = [np.asarray(cv_results[f"rank_test_{name}"]) for name in scores]
+    # Candidates with no value of the parameter (a list of grids, one without it) are
+    # masked in cv_results: they take no part.
+    column = np.ma.asarray(cv_results[key])
+    searched = ~np.ma.getmaskarray(column)
+    if not searched.any():
+        raise ValueError(f"no candidate of cv_results has a value of {param!r}.")
+    mus = np.where(searched, np.ma.filled(column.astype(float), np.nan), np.nan)
+    ranks = [np.where(searched, np.asarray(cv_results[f"rank_test_{name}"], dtype=float),
+                      np.inf) for name in scores]
     first, second = (mus[int(np.argmin(rank))] for rank in ranks)
     low, high = min(first, second), max(first, second)
     inside = np.unique(mus[(mus >= low) & (mus <= high)])

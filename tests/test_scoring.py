@@ -107,6 +107,10 @@ def test_scorers_reject_other_estimators_and_bad_input(fitted):
         specificity_score(model, X[:, :10])
     with pytest.raises(ValueError, match="n_draws must be >= 1"):
         specificity_score(model, X, n_draws=0)
+    with pytest.raises(ValueError, match="must be complete"):
+        specificity_score(model, np.where(np.eye(len(X), X.shape[1]) > 0, np.nan, X))
+    with pytest.raises(ValueError, match="n_samples >= 1"):
+        specificity_score(model, X[:0])
 
 
 # --- completion ---------------------------------------------------------------------
@@ -185,6 +189,33 @@ def test_completion_score_rejects_bad_input(fitted):
         completion_score(model, np.where(np.eye(len(X), X.shape[1]) > 0, np.nan, X))
     with pytest.raises(ValueError, match=r"X must have shape \(n_samples, 40\)"):
         completion_score(model, X[:, :10])
+    from skrpca import completion_mask
+
+    laplacian = model.laplacian_
+    for bad in (-1, 2, np.nan, True):
+        with pytest.raises(ValueError, match=r"fraction must be a number in \(0, 1\)"):
+            completion_mask(laplacian, 2, fraction=bad)
+    with pytest.raises(ValueError, match="n_groups must be >= 0"):
+        completion_mask(laplacian, -1)
+    with pytest.raises(TypeError, match="laplacian must be a Laplacian"):
+        completion_mask(np.eye(3), 1)
+
+
+def test_completion_score_of_a_model_fitted_on_a_data_frame_does_not_warn(fitted):
+    pd = pytest.importorskip("pandas")
+    import warnings
+
+    from skrpca import completion_score
+
+    model, X, _ = fitted
+    columns = [f"v{i}" for i in range(X.shape[1])]
+    named = RegularizedPCA(3, mu=0.1, laplacian=model.laplacian_).fit(
+        pd.DataFrame(X, columns=columns))
+    plain = RegularizedPCA(3, mu=0.1, laplacian=model.laplacian_).fit(X)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        score = completion_score(named, pd.DataFrame(X, columns=columns))
+    assert score == completion_score(plain, X)
 
 
 @pytest.mark.parametrize("covariance", ["exact", "truncated"])

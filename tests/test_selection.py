@@ -80,3 +80,15 @@ def test_bad_arguments_are_refused():
     for mu in (0.0, -1.0, np.inf, np.nan):
         with pytest.raises(ValueError, match="mu must be finite and > 0"):
             mu_between_scores(cv_results, mu=mu)
+
+
+def test_candidates_without_a_value_of_mu_take_no_part():
+    # GridSearchCV over a list of grids, one without mu: those candidates are masked
+    # in param_mu and are never chosen, whatever their ranks.
+    cv_results = results(MUS + [0.0, 0.0], [4, 3, 2, 1, 9, 8], [1, 2, 3, 4, 9, 8])
+    cv_results["param_mu"] = np.ma.MaskedArray(MUS + [0.0, 0.0],
+                                               mask=[False] * 4 + [True] * 2, dtype=object)
+    assert mu_between_scores(cv_results) == 1
+    cv_results["param_mu"].mask = True
+    with pytest.raises(ValueError, match="no candidate of cv_results has a value of 'mu'"):
+        mu_between_scores(cv_results)
