@@ -1,5 +1,7 @@
 """Drawing meshes with matplotlib (optional: the ``plot`` extra)."""
 
+from numbers import Real
+
 import numpy as np
 
 __all__ = ["plot_mesh"]
@@ -19,6 +21,9 @@ def _view_frame(view):
     right, up = (np.asarray(axis, dtype=np.float64) for axis in view)
     if right.shape != (3,) or up.shape != (3,):
         raise ValueError("view must be a pair of 3-vectors (right, up).")
+    if not (np.all(np.isfinite(right)) and np.all(np.isfinite(up)) and np.any(right)):
+        raise ValueError(f"view must be a pair of finite 3-vectors (right, up), the right "
+                         f"one not zero; got {right.tolist()}, {up.tolist()}.")
     right = right / np.linalg.norm(right)
     up = up - (up @ right) * right
     norm = np.linalg.norm(up)
@@ -43,6 +48,9 @@ def _front_faces(x, y, depth, corners):
     cell = float(np.median(edges))
     if len(depth) < 1000 or not np.isfinite(cell) or cell <= 0:
         return np.ones(len(depth), dtype=bool)
+    # At most 2048 cells a side (a stray vertex far away would otherwise ask for a
+    # grid of its distance in edges squared); larger cells only keep more faces.
+    cell = max(cell, max(float(np.ptp(x)), float(np.ptp(y))) / 2048)
     i = np.floor((x - x.min()) / cell).astype(np.int64)
     j = np.floor((y - y.min()) / cell).astype(np.int64)
     nearest = np.full((i.max() + 1, j.max() + 1), -np.inf)
@@ -123,8 +131,15 @@ def plot_mesh(
         raise ValueError(f"vertices must have shape (n_vertices, 3), got {vertices.shape}.")
     if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer):
         raise ValueError(f"faces must be an integer array of shape (n_faces, 3), got {faces.shape}.")
-    if faces.size and (faces.min() < 0 or faces.max() >= len(vertices)):
+    if not len(faces):
+        raise ValueError("faces must hold at least one triangle.")
+    if faces.min() < 0 or faces.max() >= len(vertices):
         raise ValueError(f"faces index vertices outside [0, {len(vertices)}).")
+    if not np.all(np.isfinite(vertices[faces])):
+        raise ValueError("vertices of the faces must be finite (NaN or infinite found).")
+    if (not isinstance(shading, Real) or isinstance(shading, bool)
+            or not 0 <= shading <= 1):
+        raise ValueError(f"shading must be a number in [0, 1], got {shading!r}.")
     right, up, toward = _view_frame(view)
     if ax is None:
         import matplotlib.pyplot as plt
@@ -145,12 +160,16 @@ def plot_mesh(
             raise ValueError(
                 f"values must have shape ({len(vertices)},), one per vertex, got {values.shape}."
             )
+        finite = values[np.isfinite(values)]
         norm = mcolors.Normalize(
-            vmin=values.min() if vmin is None else vmin,
-            vmax=values.max() if vmax is None else vmax,
+            vmin=(finite.min() if finite.size else 0.0) if vmin is None else vmin,
+            vmax=(finite.max() if finite.size else 1.0) if vmax is None else vmax,
         )
         colormap = matplotlib.colormaps[cmap] if isinstance(cmap, str) else cmap
-        rgb = colormap(norm(values[faces].mean(axis=1)))[:, :3]
+        means = values[faces].mean(axis=1)
+        rgb = colormap(norm(means))[:, :3]
+        # A triangle with a NaN corner has no value: it gets the surface colour.
+        rgb[~np.isfinite(means)] = mcolors.to_rgb(color)
     shaded = rgb * brightness[:, None]
 
     centroids = corners.mean(axis=1)

@@ -32,6 +32,15 @@ def test_far_triangles_are_drawn_first():
     np.testing.assert_allclose(colors[1, :3], colormap(1.0)[:3])
 
 
+def test_a_triangle_with_a_nan_value_gets_the_surface_colour():
+    values = np.array([0.0, 0.0, 0.0, np.nan, 1.0, 1.0])
+    _, collection = draw(values=values, color="red")
+    colors = collection.get_facecolors()
+    np.testing.assert_allclose(colors[1, :3], [1.0, 0.0, 0.0])  # the near one, with the NaN
+    # The other keeps the colour map, its range from the finite values.
+    np.testing.assert_allclose(colors[0, :3], matplotlib.colormaps["viridis"](0.0)[:3])
+
+
 def test_shading_darkens_triangles_seen_edge_on():
     vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [1, 0, 0], [0, 0, 1.0]])
     ax = Figure().subplots()
@@ -58,6 +67,11 @@ def test_axes_limits_cover_the_projection():
         (VERTICES, FACES, {"values": np.zeros(5)}, r"values must have shape \(6,\)"),
         (VERTICES, FACES, {"view": ((1, 0), (0, 1))}, "pair of 3-vectors"),
         (VERTICES, FACES, {"view": ((1, 0, 0), (2, 0, 0))}, "parallel"),
+        (VERTICES, FACES, {"view": ((0, 0, 0), (0, 0, 1))}, "the right one not zero"),
+        (VERTICES, FACES[:0], {}, "at least one triangle"),
+        (np.where(np.arange(18).reshape(6, 3) == 4, np.nan, VERTICES), FACES, {},
+         "must be finite"),
+        (VERTICES, FACES, {"shading": 1.5}, r"shading must be a number in \[0, 1\]"),
     ],
 )
 def test_plot_mesh_rejects(vertices, faces, kwargs, match):
@@ -90,3 +104,15 @@ def test_hidden_faces_are_left_out_without_changing_the_picture(monkeypatch):
     n_all, full = render()
     assert n_all == len(shape.faces) and n_culled < 0.8 * n_all
     assert np.mean(np.any(culled != full, axis=2)) < 1e-3
+
+
+def test_a_stray_vertex_far_away_does_not_blow_up_the_culling_grid():
+    # One triangle to a vertex 30,000 edges away: the grid of the hidden-face test
+    # stays at most 2048 cells a side (it asked for tens of GiB).
+    from skrpca.datasets import make_icosphere
+
+    V, F = make_icosphere(3)
+    V = np.vstack([V, [[3e4, 0.0, 3e4]]])
+    F = np.vstack([F, [[0, 1, len(V) - 1]]])
+    collection = plot_mesh(V, F, ax=Figure().subplots(), view=((1, 0, 0), (0, 0, 1)))
+    assert 0 < len(collection.get_paths()) <= len(F)
