@@ -219,6 +219,7 @@ def test_size_grows_with_resolution():
         ({"max_angle": -1.0}, ValueError, "max_angle must be finite and >= 0"),
         ({"detail": float("nan")}, ValueError, "detail must be finite"),
         ({"detail": "high"}, TypeError, "detail must be a real number"),
+        ({"include_rest": "no"}, TypeError, "include_rest must be True or False"),
     ],
 )
 def test_make_articulated_rejects(kwargs, error, match):
@@ -256,6 +257,8 @@ def test_icosphere_bumps_are_seeded_and_radial():
     ({"level": 1.5}, TypeError, "level must be an integer"),
     ({"level": 1, "bumps": 1.0}, ValueError, r"bumps must be in \[0, 1\)"),
     ({"level": 1, "bumps": np.nan}, ValueError, r"bumps must be in \[0, 1\)"),
+    ({"level": 1, "bumps": "0.1"}, TypeError, "bumps must be a real number"),
+    ({"level": 1, "bumps": None}, TypeError, "bumps must be a real number"),
 ])
 def test_icosphere_rejects(kwargs, error, match):
     with pytest.raises(error, match=match):

@@ -56,6 +56,8 @@ def make_icosphere(level, *, bumps=0.0, random_state=None):
     ((162, 3), (320, 3))
     """
     level = check_int(level, "level", minimum=0, maximum=9)
+    if isinstance(bumps, bool) or not isinstance(bumps, (int, float, np.number)):
+        raise TypeError(f"bumps must be a real number, got {type(bumps).__name__}.")
     if not np.isfinite(bumps) or not 0 <= bumps < 1:
         raise ValueError(f"bumps must be in [0, 1), got {bumps}.")
     V, F = _icosahedron()

@@ -223,7 +223,8 @@ def make_articulated(
         faces : ndarray of shape (n_faces, 3)
             Triangles, outward oriented, shared by all poses.
         names : ndarray of shape (n_poses,)
-            ``"rest"`` (if ``include_rest``), then ``"pose-1"``, ``"pose-2"``...
+            ``"rest"``, ``"pose-1"``, ``"pose-2"``... with ``include_rest``,
+            else ``"pose-0"``, ``"pose-1"``...
         rest_vertices : ndarray of shape (n_vertices, 3)
             The unposed surface.
         skinning_weights : ndarray of shape (n_vertices, n_bones)
@@ -251,6 +252,9 @@ def make_articulated(
     """
     n_poses = check_int(n_poses, "n_poses", minimum=1)
     resolution = check_int(resolution, "resolution", minimum=3)
+    if not isinstance(include_rest, (bool, np.bool_)):
+        raise TypeError(
+            f"include_rest must be True or False, got {type(include_rest).__name__}.")
     for value, name in ((max_angle, "max_angle"), (detail, "detail")):
         if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
             raise TypeError(f"{name} must be a real number, got {type(value).__name__}.")
