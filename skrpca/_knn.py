@@ -386,29 +386,44 @@ def _nearest(Q, tree, centers, k, workers):
     in another are far. The result is exact: a site within distance ``r`` in
     every pose is within ``r`` in the first, so the candidates, the nearest
     in the first pose, are enough once the farthest of them in the first
-    pose is at least as far as the ``k``-th nearest found; rows for which it
-    is not get twice as many, until it is. Returns the distances and the
-    sites (n_centers, k), nearest first, the center itself in column 0.
+    pose is farther than the ``k``-th nearest found; rows for which it is not
+    get twice as many, until it is. Sites at equal distances are ordered by
+    their coordinates in the first pose, not by their indices, so that the
+    order of the points changes nothing (a mesh's vertices have such ties).
+    Returns the distances and the sites (n_centers, k), nearest first, the
+    center itself in column 0.
     """
     n_poses, n_sites = Q.shape[:2]
-    if n_poses == 1:
-        return tree.query(Q[0, centers], k, workers=workers)
     distances = np.empty((centers.size, k))
     neighbors = np.empty((centers.size, k), dtype=np.intp)
     todo = np.arange(centers.size)
-    count = min(2 * k, n_sites)
+    count = min(k + 1 if n_poses == 1 else 2 * k, n_sites)
     while todo.size:
         reach, candidates = tree.query(Q[0, centers[todo]], count, workers=workers)
+        # The same arithmetic for one pose as for several (equal poses give one's).
         offsets = Q[:, candidates] - Q[:, centers[todo], np.newaxis]
         largest = np.sqrt(np.max(np.sum(offsets * offsets, axis=3), axis=0))
-        order = np.argsort(largest, axis=1, kind="stable")[:, :k]
+        order = _by_distance_then_position(largest, candidates, Q[0])[:, :k]
         distances[todo] = np.take_along_axis(largest, order, axis=1)
         neighbors[todo] = np.take_along_axis(candidates, order, axis=1)
         if count == n_sites:
             break
-        todo = todo[reach[:, -1] < distances[todo, -1]]
+        todo = todo[reach[:, -1] <= distances[todo, -1]]
         count = min(2 * count, n_sites)
     return distances, neighbors
+
+
+def _by_distance_then_position(distances, candidates, points):
+    """The order of each row's candidates by distance, equal ones by their ``points``."""
+    order = np.argsort(distances, axis=1, kind="stable")
+    ordered = np.take_along_axis(distances, order, axis=1)
+    tied = np.flatnonzero(np.any(ordered[:, 1:] == ordered[:, :-1], axis=1))
+    if tied.size:
+        position = points[np.take_along_axis(candidates[tied], order[tied], axis=1)]
+        within = np.lexsort((position[..., 2], position[..., 1], position[..., 0],
+                             ordered[tied]), axis=-1)
+        order[tied] = np.take_along_axis(order[tied], within, axis=1)
+    return order
 
 
 def _stretched(Q, centers, neighbors):

@@ -248,6 +248,24 @@ def test_clouds_as_they_come_give_operators_that_fit(name):
     assert np.all(np.isfinite(model.components_))
 
 
+def test_equal_distances_do_not_make_the_order_of_the_points_matter():
+    # A cylinder sampled on a grid: every point has neighbours at exactly equal
+    # distances, which are ordered by position, not by index. Permuted points give
+    # the permuted operator, and two equal poses the operator of one.
+    angle, height = np.meshgrid(np.linspace(0, 2 * np.pi, 40, endpoint=False),
+                                np.linspace(0, 2, 15))
+    P = np.column_stack([np.cos(angle.ravel()), np.sin(angle.ravel()), height.ravel()])
+    perm = np.random.default_rng(7).permutation(len(P))
+    one = knn_laplacian(P)
+    permuted = knn_laplacian(P[perm])
+    W = one.stiffness.tocsr()[perm][:, perm]
+    assert abs(W - permuted.stiffness).max() <= 1e-14 * abs(W).max()
+    np.testing.assert_allclose(permuted.mass, one.mass[perm], rtol=1e-14)
+    twice = knn_laplacian(np.stack([P, P]))
+    assert abs(twice.stiffness - one.stiffness).max() == 0
+    np.testing.assert_array_equal(twice.mass, one.mass)
+
+
 def test_more_near_duplicates_than_neighbours_merge_into_one_site():
     # Forty copies of one point a billionth apart (a scanner repeating a point): each
     # copy's 30 nearest neighbours are copies, so its own neighbourhood sets no
