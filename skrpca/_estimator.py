@@ -912,8 +912,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             warnings.warn(
                 f"{n_dead} row(s) have a connected piece of the surface with no observed "
                 "entry; those pieces were given mean_ (their level is not determined by "
-                "the observed entries), and a standard deviation of inf.", UserWarning,
-                stacklevel=stacklevel)
+                "the observed entries), and a standard deviation of inf where one is "
+                "asked for.", UserWarning, stacklevel=stacklevel)
         return completed, std, draws
 
     def _check_completion(self, X, covariance, noise_variance, fallback=True, stacklevel=3):
