@@ -13,6 +13,10 @@ _BLOCK = 32768
 # fewer than _MIN_KEPT neighbours would be left.
 _STEEP = 1.0
 _MIN_KEPT = 6
+# The distance in the plane of those tests is taken as at least this times the
+# point's 6th-neighbour distance: a neighbour close to the point, whom noise or
+# near-duplication lifts steeply, is on its sheet.
+_STEEP_FLOOR = 0.15
 
 # The tangent plane of a point is that of its nearest this many neighbours
 # (about six bound its cell, so they hold its ring and a few more): a wider
@@ -274,7 +278,8 @@ def _steep_or_past_gap(x, y, z, n_near=None):
     plane above it, or lie past a gap in height (see :func:`_other_sheet`, with
     ``n_near`` passed on); and the middles of the gaps."""
     other, middles = _other_sheet(x, y, z, n_near)
-    return (np.abs(z) > _STEEP * np.hypot(x, y)) | other, middles
+    floor = _STEEP_FLOOR * _reach(np.sqrt(x * x + y * y + z * z))
+    return (np.abs(z) > _STEEP * np.maximum(np.hypot(x, y), floor)) | other, middles
 
 
 def _off_surface(x, y, z, offsets, normals, stretched, n_near=None):
@@ -285,15 +290,18 @@ def _off_surface(x, y, z, offsets, normals, stretched, n_near=None):
     ``normals`` their own normals and ``stretched`` the neighbours whose
     distance changes too much between the poses. A neighbour is off the
     sheet if it rises more than ``_STEEP`` times its distance in the tangent
-    plane above the point's plane, or the point above its plane (a point
+    plane (at least ``_STEEP_FLOOR`` times the point's 6th-neighbour
+    distance) above the point's plane, or the point above its plane (a point
     across a thin gap or around a thin part), or if it is stretched; the gap
     in height of :func:`_other_sheet` is sought among the nearest ``n_near``.
     Returns the marks and the middles of the gaps (see :func:`_other_sheet`).
     """
     steep, middles = _steep_or_past_gap(x, y, z, n_near)
     across = np.abs(np.sum(offsets * normals, axis=2))
-    along2 = np.maximum(np.sum(offsets * offsets, axis=2) - across * across, 0.0)
-    off = steep | stretched | (across * across > _STEEP**2 * along2)
+    squared = np.sum(offsets * offsets, axis=2)
+    along2 = np.maximum(squared - across * across, 0.0)
+    floor = _STEEP_FLOOR * _reach(np.sqrt(squared))
+    off = steep | stretched | (across * across > _STEEP**2 * np.maximum(along2, floor**2))
     # A neighbourhood too curved for the tests (the tip of a thin part) keeps
     # what its own plane accepts, or else every neighbour.
     for fallback in (steep | stretched, np.zeros_like(off)):
