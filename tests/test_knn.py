@@ -266,6 +266,23 @@ def test_equal_distances_do_not_make_the_order_of_the_points_matter():
     np.testing.assert_array_equal(twice.mass, one.mass)
 
 
+def test_close_neighbours_lifted_steeply_stay_on_the_sheet():
+    # Copies of 400 points moved by a thousandth of the spacing in random
+    # directions (not merged: farther than 1e-6 of it): each rises steeply above
+    # its twin's plane, yet is on the sheet. The pairs stay joined and the masses
+    # keep the sphere's area.
+    P = sphere_points(4000, seed=24)
+    rng = np.random.default_rng(2)
+    spacing = np.sqrt(4 * np.pi / len(P))
+    shift = rng.normal(size=(400, 3))
+    copies = P[:400] + 1e-3 * spacing * shift / np.linalg.norm(shift, axis=1, keepdims=True)
+    lap = knn_laplacian(np.vstack([P, copies]))
+    W = lap.stiffness.tocsr()
+    joined = np.asarray(W[np.arange(400), 4000 + np.arange(400)]).ravel() < 0
+    assert joined.all()
+    assert abs(lap.mass.sum() / (4 * np.pi) - 1) < 5e-3
+
+
 def test_more_near_duplicates_than_neighbours_merge_into_one_site():
     # Forty copies of one point a billionth apart (a scanner repeating a point): each
     # copy's 30 nearest neighbours are copies, so its own neighbourhood sets no
