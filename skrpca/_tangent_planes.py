@@ -230,7 +230,7 @@ def _sheet_frames(Q, neighbors, frames, rows):
     return out
 
 
-def _other_sheet(x, y, z, n_near=None):
+def _other_sheet(x, y, z, n_near=None, reach=None):
     """Neighbours beyond a gap in height above or below the point's tangent plane.
 
     Going away from the plane on either side, the heights ``z`` of the
@@ -243,8 +243,11 @@ def _other_sheet(x, y, z, n_near=None):
     where the two sides meet (a rim), whose points fill the gap. Returns the
     marks and the heights of the two middles (n_rows, 2), above and below
     the plane (as positive numbers; infinite where there is no gap).
+    ``reach`` is that neighbour's distance where the caller has it.
     """
-    threshold = _GAP * _reach(np.sqrt(x * x + y * y + z * z))
+    if reach is None:
+        reach = _reach(np.sqrt(x * x + y * y + z * z))
+    threshold = _GAP * reach
     near = z[:, :n_near]
     rows = np.zeros((z.shape[0], 1))
     other = np.zeros(z.shape, dtype=bool)
@@ -277,8 +280,9 @@ def _steep_or_past_gap(x, y, z, n_near=None):
     """Neighbours that rise more than ``_STEEP`` times their distance in the tangent
     plane above it, or lie past a gap in height (see :func:`_other_sheet`, with
     ``n_near`` passed on); and the middles of the gaps."""
-    other, middles = _other_sheet(x, y, z, n_near)
-    floor = _STEEP_FLOOR * _reach(np.sqrt(x * x + y * y + z * z))
+    reach = _reach(np.sqrt(x * x + y * y + z * z))
+    other, middles = _other_sheet(x, y, z, n_near, reach)
+    floor = _STEEP_FLOOR * reach
     return (np.abs(z) > _STEEP * np.maximum(np.hypot(x, y), floor)) | other, middles
 
 
