@@ -9,6 +9,7 @@ vertices, as the paper does: ``poses_to_samples`` stacks the ``x``, ``y`` and
 """
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -484,6 +485,11 @@ def _read_obj(path):
     return vertices, faces, values
 
 
+# The OFF header's prefixes this reader takes ("STCNOFF" and its parts): texture
+# coordinates, colours and normals after each vertex's coordinates.
+_OFF_HEADER = re.compile(r"(ST)?(C)?(N)?OFF")
+
+
 def _read_off(path):
     with open(path, encoding="utf-8-sig", errors="replace") as stream:
         tokens, line_of = [], []  # the line of each token: a face ends with its line
@@ -493,8 +499,10 @@ def _read_off(path):
             line_of.extend([number] * len(words))
     if not tokens or not tokens[0].endswith("OFF"):
         raise ValueError(f"{path}: not an OFF file (no OFF header).")
-    if tokens[0] != "OFF":
-        raise ValueError(f"{path}: only plain OFF is supported, got header {tokens[0]!r}.")
+    header = _OFF_HEADER.fullmatch(tokens[0])
+    if header is None:
+        raise ValueError(f"{path}: unsupported OFF header {tokens[0]!r}; OFF, COFF, NOFF, "
+                         "CNOFF and STOFF (3-D vertices) are supported.")
     try:
         n_vertices, n_faces = int(tokens[1]), int(tokens[2])
         int(tokens[3])
@@ -504,17 +512,23 @@ def _read_off(path):
     if n_vertices < 0 or n_faces < 0:
         raise ValueError(f"{path}: malformed OFF file (negative counts).")
     position = 4
-    try:
-        coordinates = np.array(tokens[position:position + 3 * n_vertices], dtype=np.float64)
-    except ValueError:
-        raise ValueError(f"{path}: malformed OFF file (a vertex coordinate is not a "
-                         "number).") from None
-    if coordinates.size != 3 * n_vertices:
-        raise ValueError(
-            f"{path}: truncated OFF file: its header declares {n_vertices} vertices, the file "
-            f"holds {coordinates.size // 3}."
-        )
-    position += 3 * n_vertices
+    values = {}
+    if header.group(0) == "OFF":
+        try:
+            coordinates = np.array(tokens[position:position + 3 * n_vertices],
+                                   dtype=np.float64)
+        except ValueError:
+            raise ValueError(f"{path}: malformed OFF file (a vertex coordinate is not a "
+                             "number).") from None
+        if coordinates.size != 3 * n_vertices:
+            raise ValueError(
+                f"{path}: truncated OFF file: its header declares {n_vertices} vertices, "
+                f"the file holds {coordinates.size // 3}."
+            )
+        position += 3 * n_vertices
+    else:
+        coordinates, values, position = _off_vertex_lines(path, header, tokens, line_of,
+                                                          n_vertices)
     faces = []
     for face in range(n_faces):
         try:
@@ -538,7 +552,37 @@ def _read_off(path):
         position += 1 + count
         while position < len(tokens) and line_of[position] == last:
             position += 1
-    return coordinates.reshape(n_vertices, 3), faces, {}
+    return coordinates.reshape(n_vertices, 3), faces, values
+
+
+def _off_vertex_lines(path, header, tokens, line_of, n_vertices):
+    """The vertices of a COFF, NOFF, CNOFF or STOFF file, one line each: coordinates,
+    then the normal (N), the colour (C, 3 or 4 numbers) and texture coordinates (ST)."""
+    n_normal = 3 if header.group(3) else 0
+    rows, position = [], 4
+    for vertex in range(n_vertices):
+        if position >= len(tokens):
+            raise ValueError(f"{path}: truncated OFF file: its header declares {n_vertices} "
+                             f"vertices, the file holds {vertex}.")
+        stop = position
+        while stop < len(tokens) and line_of[stop] == line_of[position]:
+            stop += 1
+        words = tokens[position:stop]
+        needed = 3 + n_normal + (3 if header.group(2) else 0)
+        try:
+            numbers = [float(word) for word in words]
+        except ValueError:
+            numbers = []
+        if len(numbers) < needed:
+            raise ValueError(
+                f"{path}:{line_of[position] + 1}: a {header.group(0)} vertex needs at least "
+                f"{needed} numbers on its line, got {words!r} (the file is malformed).")
+        rows.append(numbers[:needed])
+        position = stop
+    rows = np.array(rows, dtype=np.float64).reshape(n_vertices, -1)
+    names = ["nx", "ny", "nz"][:n_normal] + (["red", "green", "blue"] if header.group(2) else [])
+    values = {name: rows[:, 3 + column] for column, name in enumerate(names)}
+    return rows[:, :3].ravel(), values, position
 
 
 def _read_ply(path):
@@ -575,8 +619,10 @@ def read_mesh(path):
         every vertex property of a PLY file but ``x``, ``y`` and ``z`` (the
         properties :func:`write_mesh` writes, colors as ``red``, ``green``,
         ``blue`` in ``[0, 255]``, normals, ...), the colors of an OBJ file's
-        ``v x y z r g b`` lines as ``red``, ``green``, ``blue`` in ``[0, 1]``;
-        empty if there are none.
+        ``v x y z r g b`` lines as ``red``, ``green``, ``blue`` in ``[0, 1]``,
+        the normals and colors of an NOFF, COFF or CNOFF file as ``nx``,
+        ``ny``, ``nz`` and ``red``, ``green``, ``blue`` as written (alpha and
+        texture coordinates are not read); empty if there are none.
     vertices : ndarray of shape (n_vertices, 3)
         Vertex coordinates (float64).
     faces : ndarray of shape (n_faces, 3)

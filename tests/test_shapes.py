@@ -282,6 +282,49 @@ def test_read_off_with_face_colours_and_files_with_a_byte_order_mark(tmp_path):
     np.testing.assert_array_equal(read_mesh(path)[1], [[0, 1, 2]])
 
 
+def test_read_off_with_colours_normals_and_texture_coordinates(tmp_path):
+    # Each vertex line holds its coordinates, then its normal (N), its colour (C,
+    # with or without alpha) and its texture coordinates (ST).
+    vertices = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]])
+    normals = np.array([[0.0, 0, 1], [0, 0, 1], [0, 0, 1], [0, 0.6, 0.8]])
+    colours = np.array([[255.0, 0, 0], [0, 255, 0], [0, 0, 255], [9, 9, 9]])
+    faces = "3 0 1 2\n3 1 3 2 0 0 255\n"
+    lines = {
+        "COFF": [f"{v[0]} {v[1]} {v[2]} {c[0]:g} {c[1]:g} {c[2]:g} 255"
+                 for v, c in zip(vertices, colours)],
+        "NOFF": [" ".join(f"{x:g}" for x in (*v, *n)) for v, n in zip(vertices, normals)],
+        "CNOFF": [" ".join(f"{x:g}" for x in (*v, *n, *c)) for v, n, c in
+                  zip(vertices, normals, colours)],
+        "STCOFF": [" ".join(f"{x:g}" for x in (*v, *c, 0.25, 0.75)) for v, c in
+                   zip(vertices, colours)],
+    }
+    for header, rows in lines.items():
+        path = tmp_path / f"{header}.off"
+        path.write_text(f"{header}\n4 2 0\n" + "\n".join(rows) + "\n" + faces)
+        mesh = read_mesh(path)
+        np.testing.assert_array_equal(mesh.vertices, vertices)
+        np.testing.assert_array_equal(mesh.faces, [[0, 1, 2], [1, 3, 2]])
+        expected = {}
+        if "N" in header:
+            expected.update(zip(("nx", "ny", "nz"), normals.T))
+        if "C" in header:
+            expected.update(zip(("red", "green", "blue"), colours.T))
+        assert sorted(mesh.values) == sorted(expected)
+        for name, column in expected.items():
+            np.testing.assert_array_equal(mesh.values[name], column)
+
+
+def test_read_coloured_off_as_open3d_does(tmp_path):
+    open3d = pytest.importorskip("open3d", exc_type=ImportError)
+    path = tmp_path / "coloured.off"
+    path.write_text("COFF\n4 2 0\n0 0 0 255 0 0 255\n1 0 0 0 255 0 255\n"
+                    "0 1 0 0 0 255 255\n1 1 0.5 9 9 9 255\n3 0 1 2\n3 1 3 2\n")
+    theirs = open3d.io.read_triangle_mesh(str(path))
+    vertices, faces = read_mesh(path)
+    np.testing.assert_allclose(vertices, np.asarray(theirs.vertices))
+    np.testing.assert_array_equal(faces, np.asarray(theirs.triangles))
+
+
 def test_read_ply_with_open3d(tmp_path):
     open3d = pytest.importorskip("open3d", exc_type=ImportError)
     vertices = np.random.default_rng(0).normal(size=(6, 3))
@@ -328,7 +371,13 @@ def test_read_mesh_of_a_point_cloud_has_no_faces(tmp_path):
         ("bad.obj", "v 0 0 0\nv 1 0 0\nf 1 2\n", ValueError, "at least 3 vertices"),
         ("bad.obj", "v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ValueError, "NaN"),
         ("bad.off", "PLY\n", ValueError, "no OFF header"),
-        ("bad.off", "COFF\n3 1 0\n", ValueError, "only plain OFF"),
+        ("bad.off", "4OFF\n3 1 0\n", ValueError, "unsupported OFF header '4OFF'"),
+        ("bad.off", "COFF\n3 1 0\n0 0 0 1 0 0\n", ValueError,
+         "declares 3 vertices, the file holds 1"),
+        ("bad.off", "COFF\n1 0 0\n0 0 0 1 0\n", ValueError,
+         r"bad\.off:3: a COFF vertex needs at least 6 numbers"),
+        ("bad.off", "NOFF\n1 0 0\n0 0 0 0 0 x\n", ValueError,
+         "a NOFF vertex needs at least 6 numbers"),
         ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n", ValueError,
          "declares 3 vertices, the file holds 2"),
         ("bad.off", "OFF\n3 2 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", ValueError,
