@@ -57,6 +57,7 @@ Usage::
     python benchmarks/point_clouds.py --table spectrum
     python benchmarks/point_clouds.py --table hybrid --case tosca-holes
     python benchmarks/point_clouds.py --table crossing  # the edges across parts, with the mesh
+    python benchmarks/point_clouds.py --table strays    # clouds with stray points added
 """
 
 import argparse
@@ -375,6 +376,61 @@ def crossing_table(ratios=(2.0, 3.0, 5.0)):
     print_markdown(header, rows)
 
 
+def strays_table(counts=(0, 10, 30)):
+    """Print the spectrum of clouds with stray points added (markdown).
+
+    The strays are drawn uniformly in the cloud's bounding box enlarged 1.5
+    times, keeping those farther from every point than 5 times the cloud's
+    median nearest-neighbour distance; the reference is the spectrum of the
+    clean cloud's surface (the unit sphere's ``l (l + 1)``, the horse's mesh).
+    ``below`` counts the eigenvalues under half the reference's first.
+    """
+    import warnings
+
+    from scipy.spatial import cKDTree
+    try:
+        import robust_laplacian
+    except ImportError:
+        robust_laplacian = None
+    rng = np.random.default_rng(0)
+    sphere = rng.standard_normal((3000, 3))
+    sphere /= np.linalg.norm(sphere, axis=1, keepdims=True)
+    degrees = np.arange(1, 7)
+    sphere_reference = np.repeat(degrees * (degrees + 1.0), 2 * degrees + 1)[:N_EIGENVALUES]
+    horse = load_tosca_horse()
+    mesh = cotangent_laplacian((horse.vertices[0], horse.faces))
+    subset = horse.vertices[0][np.sort(rng.choice(mesh.n_vertices, mesh.n_vertices // 10,
+                                                  replace=False))]
+    clouds = [("unit sphere", sphere, sphere_reference),
+              ("TOSCA horse, random 10%", subset, spectrum(mesh.stiffness, mesh.mass))]
+    header = ["cloud", "strays", "knn_laplacian %", "below", "robust_laplacian %", "below"]
+    rows = []
+    for name, P, reference in clouds:
+        tree = cKDTree(P)
+        spacing = np.median(tree.query(P, 2)[0][:, 1])
+        low, high = P.min(axis=0), P.max(axis=0)
+        middle, half = (low + high) / 2, 0.75 * (high - low)
+        for count in counts:
+            strays = np.zeros((0, 3))
+            while len(strays) < count:
+                draw = rng.uniform(middle - half, middle + half, (4 * count, 3))
+                strays = np.vstack([strays, draw[tree.query(draw)[0] > 5 * spacing]])
+            cloud = np.vstack([P, strays[:count]])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                lap = knn_laplacian(cloud)
+            ours = spectrum(lap.stiffness, lap.mass)
+            row = [name, str(count), f"{100 * np.mean(np.abs(ours - reference) / reference):.1f}",
+                   str(int(np.sum(ours < 0.5 * reference[0])))]
+            if robust_laplacian is not None:
+                theirs = spectrum(*robust_laplacian.point_cloud_laplacian(cloud))
+                row += [f"{100 * np.mean(np.abs(theirs - reference) / reference):.1f}",
+                        str(int(np.sum(theirs < 0.5 * reference[0])))]
+            rows.append(row)
+            print(" | ".join(row), flush=True)
+    print_markdown(header, rows)
+
+
 def hybrid_table(chosen):
     """Print the hybrid table (markdown) for the cases ``chosen`` (all if None)."""
     all_cases = cases()
@@ -396,10 +452,11 @@ def hybrid_table(chosen):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--table", choices=["spectrum", "hybrid", "both", "crossing"],
+    parser.add_argument("--table", choices=["spectrum", "hybrid", "both", "crossing", "strays"],
                         default="both",
                         help="which table to print (default: both; crossing: what the "
-                             "edges across parts of the horses cost)")
+                             "edges across parts of the horses cost; strays: clouds with "
+                             "stray points added)")
     parser.add_argument("--case", action="append",
                         help="hybrid table: run only this case (repeatable)")
     args = parser.parse_args()
@@ -411,6 +468,8 @@ def main():
         hybrid_table(args.case)
     if args.table == "crossing":
         crossing_table()
+    if args.table == "strays":
+        strays_table()
     print(f"\n{time.perf_counter() - started:.0f} s")
 
 

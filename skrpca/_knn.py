@@ -42,6 +42,21 @@ _MERGE_ROUNDS = 3
 # times its distance in another is not a neighbour on the surface.
 _STRETCH = 2.0
 
+# A site farther from its _ISOLATED_RANK-th nearest neighbour than _ISOLATED times
+# the median of that distance over those neighbours (or than _ISOLATED *
+# _ISOLATED_CLOUD times its median over the cloud: stray points far out may be one
+# another's nearest), and off the plane of the surface there (of the neighbour
+# among them of the smallest such distance, with that one's nearest) by more than
+# its distance along it, is isolated from the cloud: a stray point of a scan, to
+# which no cell of the surface belongs. On random uniform points of a sphere or a
+# square the ratio stays below 2.3, on the shipped horses' vertices and their
+# random subsets below 4.1; a part sampled 10 times more sparsely beside a dense
+# one reaches about 5 (its points lie in the plane of their neighbours besides).
+_ISOLATED = 8.0
+_ISOLATED_RANK = 6
+_ISOLATED_CLOUD = 4.0
+_ISOLATED_PLANE = 10
+
 # The test of a neighbour from its own side (see _ignored) is made unless it
 # would leave fewer than this many neighbours: a point whose own plane is
 # wrong marks few of the other side's points itself, and the planes of those
@@ -111,7 +126,9 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         If points coincide (or nearly: closer than ``1e-6`` times the
         distance to their ``n_neighbors``-th neighbour, or than ``1e-6`` times
         the cloud's median of it) and are merged, or if
-        the cloud has no more than ``n_neighbors`` distinct points.
+        the cloud has no more than ``n_neighbors`` distinct points, or if
+        some points stand off the cloud (stray points of a scan; see the
+        Notes).
 
     See Also
     --------
@@ -214,6 +231,22 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     operator). A single pose, as a 2-D array or of shape ``(1, n_points,
     3)``, gives one operator.
 
+    A stray point of a scan, off the sampled surface, has no cell of the
+    surface: the cell it would get reaches out to the surface, hundreds of
+    times a surface point's and weakly joined to it, which would add an
+    eigenfunction of low frequency at it alone. A point whose 6th nearest
+    neighbour is more than 8 times as far as those neighbours' own (or than
+    32 times the cloud's median of it), and which stands off the plane of
+    the surface there (of the one of those 6 whose own 6th is nearest) by more
+    than its distance along it, is taken for one, with a warning: it gets the
+    median mass and weight sum of its 6 nearest neighbours, joined equally to
+    those of them that are not stray. On the unit sphere of 3000 points with
+    10 stray points 2 to 10 radii away, the first 8 nonzero eigenvalues are
+    then within 0.5% of those without them (the lowest was 0.03, against 2).
+    Random uniform samples, the shipped horses' vertices, their random
+    subsets and a part sampled 10 times more sparsely than the rest have
+    none; a part sampled 100 times more sparsely may have a few.
+
     Degenerate clouds give a finite operator: a collinear cloud gives
     strip-shaped cells as wide as the neighbourhood. A neighbour whose
     projection falls on the point itself (across a thin sheet) is ignored. Of neighbours in one
@@ -311,6 +344,21 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
             f"the cell area of point {i} ({mass[bad][0]:.3g}) is outside the range of double "
             "precision: the points are too closely spaced or too far apart. Rescale them "
             "first, e.g. points / np.abs(points).max()."
+        )
+    isolated = _isolated(Q, neighbors)
+    if isolated.any():
+        mass, rows, cols, weights = _join_isolated(mass, rows, cols, weights, neighbors,
+                                                   isolated)
+        warnings.warn(
+            f"{np.count_nonzero(isolated)} points (the first: point "
+            f"{int(sites[np.flatnonzero(isolated)[0]])}) stand off the cloud: their "
+            f"{_ISOLATED_RANK}th nearest neighbour is more than {_ISOLATED:g} times as far "
+            "as their neighbours' own, and they lie off their neighbours' plane (stray "
+            "points of a scan, off the sampled surface). Each was given the median cell "
+            f"of its {_ISOLATED_RANK} nearest neighbours; remove them first (e.g. with "
+            "open3d's remove_statistical_outlier) for an operator of the surface alone.",
+            UserWarning,
+            stacklevel=2,
         )
     half = sp.csr_matrix((weights, (rows, cols)), shape=(n_sites, n_sites))
     off_diagonal = (half + half.T) * 0.5
@@ -433,6 +481,74 @@ def _stretched(Q, centers, neighbors):
     offsets = Q[:, neighbors] - Q[:, centers, np.newaxis]
     squared = np.sum(offsets * offsets, axis=3)
     return squared.max(axis=0) > _STRETCH**2 * squared.min(axis=0)
+
+
+def _isolated(Q, neighbors):
+    """Sites isolated from the cloud, as ``_ISOLATED`` says, in every pose."""
+    rank = min(_ISOLATED_RANK, neighbors.shape[1])
+    offsets = Q[:, neighbors[:, rank - 1]] - Q
+    reach = np.sqrt(np.max(np.sum(offsets * offsets, axis=2), axis=0))
+    ring = neighbors[:, :rank]
+    isolated = reach > _ISOLATED * np.minimum(np.median(reach[ring], axis=1),
+                                              _ISOLATED_CLOUD * np.median(reach))
+    candidates = np.flatnonzero(isolated)
+    if candidates.size:
+        # The plane of the neighbour of the smallest reach: where the surface is (a
+        # stray point's nearest neighbours may be other stray points).
+        anchor = np.take_along_axis(ring[candidates], np.argmin(
+            reach[ring[candidates]], axis=1)[:, np.newaxis], axis=1)[:, 0]
+        near = Q[:, np.column_stack([anchor, neighbors[anchor, :min(
+            _ISOLATED_PLANE, neighbors.shape[1]) - 1]])]
+        centroid = near.mean(axis=2)
+        spread = near - centroid[:, :, np.newaxis]
+        normal = np.linalg.eigh(np.einsum("pnki,pnkj->pnij", spread, spread))[1][..., 0]
+        offset = Q[:, candidates] - centroid
+        height = np.abs(np.sum(offset * normal, axis=2))
+        across = np.sqrt(np.maximum(np.sum(offset * offset, axis=2) - height**2, 0.0))
+        isolated[candidates] = np.all(height > across, axis=0)
+    return isolated
+
+
+def _join_isolated(mass, rows, cols, weights, neighbors, isolated):
+    """Isolated sites get the median mass and weight sum of their ``_ISOLATED_RANK``
+    nearest neighbours, the weight shared equally among those that are not isolated:
+    a function then varies at them only as fast as elsewhere, and they add no mode
+    of low frequency (their own cells, reaching out to the surface, are large and
+    weakly joined to it)."""
+    n_sites = mass.size
+    ring = neighbors[:, :min(_ISOLATED_RANK, neighbors.shape[1])]
+    degree = np.bincount(rows, weights, minlength=n_sites) + np.bincount(
+        cols, weights, minlength=n_sites)  # twice each site's weight sum
+    centers = np.flatnonzero(isolated)
+    members = ring[centers]
+    # Their medians over the neighbours that are not isolated themselves (a site all
+    # of whose neighbours are is left as it is).
+    usable = np.where(isolated[members], np.nan, 1.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a row of isolated sites
+        new_mass = np.nanmedian(mass[members] * usable, axis=1)
+        new_degree = np.nanmedian(degree[members] * usable, axis=1)
+    found = np.isfinite(new_mass)
+    centers, members, new_degree = centers[found], members[found], new_degree[found]
+    replaced = np.zeros(n_sites, dtype=bool)
+    replaced[centers] = True
+    # Their own cells' weights go; their neighbours' to them stay (a neighbour that
+    # is itself off the surface may have no other).
+    keep = ~replaced[rows]
+    mass = mass.copy()
+    mass[centers] = new_mass[found]
+    # Joined only to neighbours that are not isolated (joined to one another, stray
+    # points far out would join distant parts of the surface), with equal weights:
+    # entries both ways, as two cells' half-weights, each pair gets (w_ij + w_ji) / 2
+    # = share, and the site's weight sum is the median of its neighbours'.
+    joined = ~isolated[members]
+    share = (new_degree / (2 * joined.sum(axis=1)))[:, np.newaxis] * np.ones(members.shape)
+    centers = np.broadcast_to(centers[:, np.newaxis], members.shape)[joined]
+    members, share = members[joined], share[joined]
+    rows = np.concatenate([rows[keep], centers, members])
+    cols = np.concatenate([cols[keep], members, centers])
+    weights = np.concatenate([weights[keep], share, share])
+    return mass, rows, cols, weights
 
 
 def _mean_cells(Q, neighbors, names, tree, workers, exponent):

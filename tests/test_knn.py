@@ -213,6 +213,55 @@ def test_square_sampled_at_two_densities_keeps_its_area():
     assert abs(lap.mass.sum() - 1.0) < 0.02
 
 
+def first_nonzero_eigenvalues(lap, count):
+    values = eigsh(lap.stiffness.tocsc(), k=count + 1, M=sp.diags(lap.mass), sigma=-1e-3,
+                   which="LM")[0]
+    return np.sort(values)[1:]
+
+
+def test_stray_points_off_the_surface_add_no_mode_of_low_frequency():
+    # 3000 points of the unit sphere and 10 stray points, 2 to 10 radii away: their
+    # cells, reaching to the surface, were up to 1900 times a surface point's and
+    # weakly joined to it, which gave eigenvalues of 0.03 to 0.8 below the first of
+    # the sphere (2). Each now gets a cell like its neighbours'.
+    P = sphere_points(3000, seed=3)
+    rng = np.random.default_rng(4)
+    directions = sphere_points(10, seed=5)
+    strays = directions * rng.uniform(2, 10, (10, 1))
+    with pytest.warns(UserWarning, match="10 points .the first: point 3000. stand off"):
+        lap = knn_laplacian(np.vstack([P, strays]))
+    assert_valid_operator(lap)
+    assert sp.csgraph.connected_components(lap.stiffness, directed=False)[0] == 1
+    clean = knn_laplacian(P)
+    ratio = lap.mass[3000:] / np.median(clean.mass)
+    assert ratio.min() > 0.3 and ratio.max() < 3
+    np.testing.assert_allclose(lap.mass[:3000].sum(), clean.mass.sum(), rtol=1e-3)
+    expected = np.repeat([2.0, 6.0], [3, 5])  # l (l + 1), 2l + 1 times
+    np.testing.assert_allclose(first_nonzero_eigenvalues(clean, 8), expected, rtol=0.01)
+    np.testing.assert_allclose(first_nonzero_eigenvalues(lap, 8),
+                               first_nonzero_eigenvalues(clean, 8), rtol=0.01)
+
+
+def test_points_of_a_surface_are_not_taken_for_stray_points():
+    # A density change of 100 times across the square, and sparse subsets of the
+    # horse: the far-apart points lie on the surface, and keep their own cells.
+    from skrpca._knn import _isolated, _sites
+
+    rng = np.random.default_rng(6)
+    dense = rng.random((20000, 2)) * [0.5, 1]
+    sparse = rng.random((200, 2)) * [0.5, 1] + [0.5, 0]
+    square = np.c_[np.vstack([dense, sparse]), np.zeros(20200)]
+    clouds = [square, sphere_points(20000, seed=7)]
+    from skrpca.datasets import load_tosca_horse
+
+    horse = load_tosca_horse().vertices[0]
+    clouds += [horse, horse[rng.random(len(horse)) < 0.1]]
+    for P in clouds:
+        poses = P[np.newaxis] / np.abs(P).max()
+        _, sites, _, neighbors = _sites(poses, 30, 1)
+        assert not _isolated(poses[:, sites], neighbors).any()
+
+
 # --- invalid input ------------------------------------------------------------
 
 
