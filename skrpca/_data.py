@@ -243,7 +243,11 @@ class _Extremes:
 
 
 def _extremes(block):
-    # A block of no rows (a Dask array filtered by rows) gives the identities.
+    # A block of no rows (a Dask array filtered by rows) gives the identities, which
+    # integers do not hold.
+    block = np.asarray(block)
+    if block.dtype.kind not in "fc":
+        block = block.astype(np.float64)
     return _Extremes(np.min(block, axis=0, initial=np.inf).astype(np.float64),
                      np.max(block, axis=0, initial=-np.inf).astype(np.float64))
 

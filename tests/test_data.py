@@ -192,6 +192,18 @@ def test_memory_map_float32_is_read_by_blocks(tmp_path, monkeypatch):
     np.testing.assert_allclose(Z, model.transform(X), rtol=1e-5, atol=1e-4)
 
 
+@pytest.mark.parametrize("dtype", [np.int32, np.int64, np.uint8])
+@pytest.mark.parametrize("center", [True, False])
+def test_integer_memory_maps_and_dask_arrays_fit_as_in_memory(tmp_path, dtype, center):
+    X = np.rint(low_rank(600, 120, rank=6, offset=40.0)).clip(0, 255).astype(dtype)
+    path = tmp_path / "counts.npy"
+    np.save(path, X)
+    reference = RegularizedPCA(5, mu=0.01, center=center, random_state=0).fit(X)
+    for out_of_core in (np.load(path, mmap_mode="r"), da.from_array(X, chunks=(200, -1))):
+        model = RegularizedPCA(5, mu=0.01, center=center, random_state=0).fit(out_of_core)
+        assert_same_fit(model, reference)
+
+
 def test_large_in_memory_arrays_are_read_by_blocks(monkeypatch):
     X = low_rank(4000, 300, rank=12).astype(np.float32)
     model = RegularizedPCA(10, mu=0.01, random_state=0).fit(X)
