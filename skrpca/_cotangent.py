@@ -355,8 +355,6 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         if a mesh file has an unsupported extension or cannot be parsed.
     FileNotFoundError
         If ``mesh`` is a path to no file.
-    ImportError
-        If ``mesh`` is a ``.ply`` file and open3d is not installed.
     RuntimeError
         If the intrinsic Delaunay flips do not finish in 100,000 rounds (a
         guard against a loop; every round flips at least one edge).

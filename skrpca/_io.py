@@ -264,11 +264,16 @@ def _read_ply_header(path, data):
     if match is None:
         raise ValueError(f"{path}: the PLY header has no 'end_header' line: the file is "
                          "truncated or not a PLY file.")
-    try:
-        lines = data[:match.start()].decode("ascii").splitlines()
-    except UnicodeDecodeError:
-        raise ValueError(f"{path}: the PLY header is not ASCII text: the file is corrupt or "
-                         "not a PLY file.") from None
+    lines = []
+    for raw in data[:match.start()].splitlines():
+        if raw.split(None, 1)[:1] in ([b"comment"], [b"obj_info"]):
+            lines.append("comment")  # free text, in any encoding (trimesh writes UTF-8)
+            continue
+        try:
+            lines.append(raw.decode("ascii"))
+        except UnicodeDecodeError:
+            raise ValueError(f"{path}: the PLY header is not ASCII text: the file is corrupt "
+                             "or not a PLY file.") from None
     fmt, elements = None, []
     for number, line in enumerate(lines[1:], start=2):
         tokens = line.split()

@@ -473,6 +473,9 @@ def _read_obj(path):
                     polygon = []
                     for token in tokens[1:]:
                         index = int(token.split("/", 1)[0])
+                        if index == 0:
+                            raise ValueError(f"{path}:{number}: face index 0 (OBJ indices "
+                                             "start at 1, or count back from -1).")
                         polygon.append(index - 1 if index > 0 else len(vertices) + index)
                     faces.extend(_fan(polygon))
             except ValueError as exc:
@@ -653,7 +656,11 @@ def read_mesh(path):
         raise FileNotFoundError(f"no such mesh file: {path}")
     vertex_list, face_list, values = reader(path)
     vertices = np.asarray(vertex_list, dtype=np.float64).reshape(-1, 3)
-    faces = np.asarray(face_list, dtype=np.intp).reshape(-1, 3)
+    try:
+        faces = np.asarray(face_list, dtype=np.intp).reshape(-1, 3)
+    except OverflowError:
+        raise ValueError(f"{path}: a face index is too large for any mesh (the file is "
+                         "corrupt).") from None
     if len(vertices) == 0:
         raise ValueError(f"{path}: the file holds no vertices.")
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):

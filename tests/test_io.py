@@ -365,3 +365,15 @@ def test_ply_header_with_windows_line_ends_and_a_misleading_comment(tmp_path):
     vertices, faces = read_mesh(path)
     np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
     np.testing.assert_array_equal(faces, [[0, 1, 2]])
+
+
+@pytest.mark.parametrize("encoding", ["utf-8", "latin-1"])
+def test_ply_comments_in_any_encoding(tmp_path, encoding):
+    # A comment or obj_info line is free text (trimesh and open3d read these files).
+    text = ("ply\nformat binary_little_endian 1.0\ncomment auteur: René Ørsted\n"
+            "obj_info scanné\nelement vertex 3\nproperty float x\nproperty float y\n"
+            "property float z\nend_header\n")
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.5]], dtype="<f4")
+    path = tmp_path / "accents.ply"
+    path.write_bytes(text.encode(encoding) + vertices.tobytes())
+    np.testing.assert_array_equal(read_mesh(path).vertices, vertices)
