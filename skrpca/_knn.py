@@ -65,13 +65,24 @@ _MIN_KEPT_BOTH_WAYS = 3
 
 
 def _points_of(points):
-    """The (n_points, 3) array of ``points``, reading open3d clouds without importing open3d."""
-    module = type(points).__module__ or ""
-    if module.split(".")[0] == "open3d":
+    """The positions of ``points``: read from a mesh or point-cloud file, or from an
+    open3d, trimesh, meshio or pyvista object (none of them imported)."""
+    if isinstance(points, (str, os.PathLike)):
+        from ._shapes import read_mesh
+
+        return read_mesh(points).vertices
+    module = (type(points).__module__ or "").split(".")[0]
+    if module == "open3d":
         if hasattr(points, "points"):  # open3d.geometry.PointCloud
             return np.asarray(points.points)
         if hasattr(points, "point"):  # open3d.t.geometry.PointCloud
             return points.point.positions.numpy()
+        if hasattr(points, "vertices"):  # open3d.geometry.TriangleMesh
+            return np.asarray(points.vertices)
+    if module == "trimesh" and hasattr(points, "vertices"):  # Trimesh, PointCloud
+        return np.asarray(points.vertices)
+    if module in ("meshio", "pyvista") and hasattr(points, "points"):
+        return np.asarray(points.points)
     return points
 
 
@@ -86,9 +97,13 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
 
     Parameters
     ----------
-    points : array-like of shape (n_points, 3) or (n_poses, n_points, 3), or open3d PointCloud
-        Point positions, or an ``open3d.geometry.PointCloud`` (or
-        ``open3d.t.geometry.PointCloud``; open3d is never imported), or
+    points : array-like of shape (n_points, 3) or (n_poses, n_points, 3), path or point cloud
+        Point positions (``(n_points, 2)``: planar, ``z = 0``); a file that
+        :func:`read_mesh` reads (its vertices; faces are not used); an
+        ``open3d.geometry.PointCloud`` or ``open3d.t.geometry.PointCloud``,
+        or the vertices of an open3d ``TriangleMesh``, a
+        ``trimesh.Trimesh`` or ``trimesh.PointCloud``, a ``meshio.Mesh`` or a
+        ``pyvista`` data set (none of these libraries is imported); or
         several poses of the same points: point ``i`` is the same point of
         the surface in every pose. Several poses tell the points that are
         neighbours on the surface from those that are merely close in one
@@ -114,6 +129,8 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     TypeError
         If ``points`` is not numeric or ``n_neighbors`` or ``n_jobs`` is not
         an integer.
+    FileNotFoundError
+        If ``points`` is a path to no file.
     ValueError
         If ``points`` has the wrong shape (or its poses different numbers of
         points), no pose, is not finite or holds fewer than 3 distinct

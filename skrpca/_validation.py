@@ -236,7 +236,8 @@ def check_point_poses(P):
     """Validate one or several poses of a point cloud; return a (n_poses, n_points, 3) array.
 
     Checks: a 2-D (n_points, 3) array (one pose) or a 3-D (n_poses, n_points,
-    3) array with at least one pose and one point, of finite real numbers.
+    3) array with at least one pose and one point, of finite real numbers;
+    planar points, ``(..., 2)``, are taken as ``z = 0``.
     """
     if isinstance(P, (list, tuple)) and P and all(np.ndim(pose) == 2 for pose in P):
         counts = sorted({np.shape(pose)[0] for pose in P})
@@ -246,6 +247,8 @@ def check_point_poses(P):
                 f"of {', '.join(map(str, counts))} points."
             )
     array = _as_float_array(P, "points")
+    if array.ndim in (2, 3) and array.shape[-1] == 2:  # planar points, as z = 0
+        array = np.concatenate([array, np.zeros(array.shape[:-1] + (1,))], axis=-1)
     if array.ndim == 2:
         return check_points(array)[np.newaxis]
     if array.ndim != 3 or array.shape[2] != 3:

@@ -171,6 +171,38 @@ def test_open3d_point_clouds_give_the_same_matrices():
         np.testing.assert_array_equal(lap.mass, reference.mass)
 
 
+def test_files_meshes_and_planar_points_give_the_matrices_of_their_vertices(tmp_path):
+    from skrpca import write_mesh
+
+    P = sphere_points(400, seed=8)
+    reference = knn_laplacian(P)
+    path = tmp_path / "scan.ply"
+    write_mesh(path, P)
+    sources = [path, str(path)]
+    o3d = pytest.importorskip("open3d")
+    sources.append(o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(P),
+                                             o3d.utility.Vector3iVector(np.zeros((0, 3)))))
+    try:
+        import trimesh
+    except ImportError:
+        pass
+    else:
+        sources += [trimesh.PointCloud(P), trimesh.Trimesh(P, np.zeros((0, 3), int))]
+    for source in sources:
+        lap = knn_laplacian(source)
+        assert abs(lap.stiffness - reference.stiffness).max() == 0, source
+        np.testing.assert_array_equal(lap.mass, reference.mass)
+    with pytest.raises(FileNotFoundError, match="no such mesh file"):
+        knn_laplacian(tmp_path / "missing.ply")
+    # Planar points are taken at z = 0, one pose or several.
+    xy = np.random.default_rng(9).random((300, 2))
+    flat = knn_laplacian(np.c_[xy, np.zeros(300)])
+    for planar in (xy, xy[np.newaxis], [xy, xy]):
+        lap = knn_laplacian(planar)
+        assert abs(lap.stiffness - flat.stiffness).max() == 0
+        np.testing.assert_array_equal(lap.mass, flat.mass)
+
+
 @pytest.mark.parametrize("n_jobs", [-1, -2, -100, 2, 10**6])
 def test_n_jobs_does_not_change_the_result(n_jobs):
     P = sphere_points(500, seed=5)
@@ -433,7 +465,7 @@ def test_invalid_points_raise():
     with pytest.raises(ValueError, match=r"NaN or infinite coordinates \(first at point 5\)"):
         knn_laplacian(P)
     with pytest.raises(ValueError, match=r"points must be a 2-D \(n_points, 3\) array"):
-        knn_laplacian(P[:, :2])
+        knn_laplacian(P[:, :1])
 
 
 @pytest.mark.parametrize("scale", [1e-160, 1e160])
@@ -644,6 +676,6 @@ def test_invalid_poses_raise():
     with pytest.raises(ValueError, match="at least one pose"):
         knn_laplacian(np.zeros((0, 100, 3)))
     with pytest.raises(ValueError, match=r"\(n_poses, n_points, 3\) array"):
-        knn_laplacian(np.zeros((2, 100, 2)))
+        knn_laplacian(np.zeros((2, 100, 4)))
     with pytest.raises(ValueError, match=r"\(n_poses, n_points, 3\) array"):
         knn_laplacian(np.zeros((1, 2, 100, 3)))
