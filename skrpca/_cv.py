@@ -16,12 +16,12 @@ from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import check_cv
 from sklearn.utils import check_random_state
 from sklearn.utils._param_validation import Interval
-from sklearn.utils.validation import check_is_fitted, validate_data
+from sklearn.utils.validation import check_is_fitted
 
 from . import _solvers
 from ._operators import in_sized_pools
 from ._scoring import generalization_score, log_likelihood_score
-from ._estimator import RegularizedPCA
+from ._estimator import RegularizedPCA, _validate
 from ._fitting import (
     _check_laplacian,
     _dense_parts,
@@ -100,7 +100,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         dict) and :func:`~skrpca.generalization_score` are computed from the
         coordinates in the basis; other scorers are called on a fitted
         :class:`RegularizedPCA` per candidate and fold, which forms its
-        components: slower.
+        components: slower. A scorer that raises stops the search (there is
+        no ``error_score``: the folds and candidates share their solves).
     refit : bool, str or callable, default=True
         Refit the best candidate on all of ``X``. With named metrics (a
         ``scoring`` dict, even of one, or a callable that returns a dict),
@@ -246,8 +247,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
 
     def _check_grid(self, n_features):
         ns = np.asarray(self.n_components).ravel()
-        if ns.size == 0 or not all(isinstance(n, Integral) and not isinstance(n, bool)
-                                   for n in ns.tolist()):
+        if ns.size == 0:
+            raise ValueError(
+                f"n_components must be a non-empty sequence of int, got {self.n_components!r}.")
+        if not all(isinstance(n, Integral) and not isinstance(n, bool) for n in ns.tolist()):
             raise TypeError(
                 f"n_components must be a non-empty sequence of int, got {self.n_components!r}.")
         ns = [int(n) for n in ns.tolist()]
@@ -287,7 +290,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         # best_estimator_ after refit=False).
         for name in [name for name in self.__dict__ if name.endswith("_")]:
             del self.__dict__[name]
-        X = validate_data(self, X, dtype=[np.float64, np.float32], reset=True)
+        X = _validate(self, X, reset=True, method="fit")
         n_samples, n_features = X.shape
         laplacian = _check_laplacian(self.laplacian, n_features)
         ns, mus = self._check_grid(n_features)
@@ -720,6 +723,11 @@ def _rank(mean):
 
 def _check_scoring(scoring):
     """Refuse scikit-learn's named scorers, which compare predictions with targets ``y``."""
+    if isinstance(scoring, (list, tuple, set)) and not any(
+            isinstance(value, str) for value in scoring):
+        raise ValueError(
+            f"scoring={scoring!r}: a list of callables has no names for the scores; pass a "
+            "dict of them, {name: callable(estimator, X)}, as GridSearchCV asks.")
     if isinstance(scoring, dict):
         names = [value for value in scoring.values() if isinstance(value, str)]
     elif isinstance(scoring, (str, list, tuple, set)):

@@ -333,7 +333,9 @@ def _check_entries(extremes):
         raise ValueError(NOT_FINITE)
 
 
-NOT_FINITE = "Input X contains NaN or infinity; expected finite values."
+NOT_FINITE = ("Input X contains NaN or infinity; expected finite values. For rows with "
+              "missing entries (NaN where a vertex is not observed) use complete(X) on a "
+              "fitted model.")
 
 
 def _factor(values, vectors, n_rows, n_features):

@@ -253,7 +253,7 @@ def test_the_chosen_model_transforms_like_regularized_pca():
 
 
 @pytest.mark.parametrize("params, error, match", [
-    (dict(n_components=()), TypeError, "n_components must be a non-empty sequence of int"),
+    (dict(n_components=()), ValueError, "n_components must be a non-empty sequence of int"),
     (dict(n_components=(2.5,)), TypeError, "n_components must be a non-empty sequence of int"),
     (dict(n_components=(0, 2)), ValueError, "between 1 and n_features=30"),
     (dict(n_components=(31,)), ValueError, "between 1 and n_features=30"),
@@ -265,6 +265,15 @@ def test_bad_grids_are_refused(params, error, match):
     X = np.random.default_rng(6).normal(size=(9, 30))
     with pytest.raises(error, match=match):
         RegularizedPCACV(**{"n_components": (2,), "mus": (0.1,), **params}).fit(X)
+
+
+def test_messages_for_a_list_of_scorers_and_for_missing_entries():
+    X = np.random.default_rng(6).normal(size=(9, 30))
+    with pytest.raises(ValueError, match="a list of callables has no names .* pass a dict"):
+        RegularizedPCACV((2,), (0.1,), scoring=[generalization_score]).fit(X)
+    X[0, 0] = np.nan
+    with pytest.raises(ValueError, match=r"X contains NaN: fit needs every entry.*complete\(X\)"):
+        RegularizedPCACV((2,), (0.1,)).fit(X)
 
 
 def test_a_laplacian_of_another_size_is_refused():

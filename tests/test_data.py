@@ -324,3 +324,13 @@ def test_fit_and_transform_on_a_local_cluster():
         assert len(client.scheduler_info()["workers"]) == 2
     assert_same_fit(model, reference)
     np.testing.assert_allclose(Z, reference.transform(X), rtol=1e-7, atol=1e-9)
+
+
+def test_missing_entries_out_of_core_point_to_complete(tmp_path):
+    X = low_rank(300, 50)
+    X[7, 3] = np.nan
+    np.save(tmp_path / "holes.npy", X)
+    for out_of_core in (np.load(tmp_path / "holes.npy", mmap_mode="r"),
+                        da.from_array(X, chunks=(100, -1))):
+        with pytest.raises(ValueError, match=r"contains NaN or infinity.*complete\(X\)"):
+            RegularizedPCA(3).fit(out_of_core)
