@@ -192,7 +192,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        an open cloud; such a cell is built again from ``4 * n_neighbors``
        neighbours, which bound it where a closed surface is sparse; if it
        then reaches past its 8th neighbour, into a hole that the larger hull
-       spans, it is clipped to the hull of its nearest ``n_neighbors``.
+       spans, it is clipped to the hull of its nearest ``n_neighbors``,
+       unless a neighbour that bounds it there is twice as far from its own
+       6th neighbour as the point is from its own, and the cell reaches no
+       farther than twice that: a change of sampling density, not a hole.
     3. The mass of ``p_i`` is the cell's area, and
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
@@ -594,11 +597,13 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     mass = np.zeros(n_sites)
     rows, cols, weights = [], [], []
     for p, (area, scale, r, c, w, _) in enumerate(built):
+        # The distance of each site's 6th neighbour: its spacing.
+        reach = np.linalg.norm(Q[p][neighbors[:, min(_GAP_NEIGHBOR, k) - 1]] - Q[p], axis=1)
         if redo.size:
             more_ignored, _ = _ignored(Q[p], redo, more, frames[p], more_stretched, n_near=k,
                                        middles=ignored[p][1])
             redo_area, redo_scale, redo_r, redo_c, redo_w, _ = _cells(
-                Q[p], redo, more, names, frames[p], more_ignored, n_near=k
+                Q[p], redo, more, names, frames[p], more_ignored, n_near=k, spacing=reach
             )
             area[redo], scale[redo] = redo_area, redo_scale
             keep = ~clipped[r]
@@ -607,7 +612,6 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
         coordinates = _frame_coordinates(Q[p], frames[p], r, c)
         lift = _lift(coordinates, r, fits[p])
         area = area * lift
-        reach = np.linalg.norm(Q[p][neighbors[:, min(_GAP_NEIGHBOR, k) - 1]] - Q[p], axis=1)
         w = w * lift[r] * _on_fit(coordinates, r, fits[p], reach)
         with np.errstate(over="ignore"):
             mass += np.ldexp(area, 2 * (scale + exponent)) / n_poses
@@ -656,7 +660,7 @@ def _ignored(Q, centers, neighbors, frames, stretched, n_near=None, middles=None
     return ignored, middles
 
 
-def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None):
+def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None, spacing=None):
     """Cell areas, weight triplets and clipped rows of ``centers``.
 
     ``frames`` are the tangent frames of all sites (from
@@ -664,7 +668,9 @@ def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None):
     cell (from :func:`_ignored`); ``n_near`` is passed on to
     :func:`_local_voronoi`. The areas are returned as ``area * 2**(2 *
     scale)`` in the units of ``Q``, so that none under- or overflows.
-    ``names`` are the point indices of the sites, for messages.
+    ``names`` are the point indices of the sites, for messages; ``spacing``
+    (n_sites,), each site's spacing, tells sparser parts from holes (see
+    :func:`_local_voronoi`).
     """
     n_centers = centers.size
     mass = np.empty(n_centers)
@@ -677,7 +683,7 @@ def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None):
         x, y, _, scale = _tangent_coordinates(Q, Q[own], block, frames[own])
         area, r, c, w, cut = _local_voronoi(
             x, y, block, first=names[own], ignored=ignored[start : start + _BLOCK],
-            n_near=n_near
+            n_near=n_near, spacing=None if spacing is None else (spacing, scale, spacing[own])
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut

@@ -38,6 +38,15 @@ _SECTORS = 6
 # straight side of an open cloud reaches about as far as its 3rd neighbour.)
 _REACH = 8
 
+# Unless the cell is bounded there by a neighbour whose spacing (the distance to
+# its 6th neighbour) is _SPARSER times the point's, and reaches no farther than
+# _DENSITY times that spacing: then the cloud is sparser there, not open. (On
+# the shipped horses with the front half sampled 10 times as densely as the
+# back, the masses summed to 0.968 and 0.975 of the area without this, 0.976
+# and 0.981 with it; random subsets, whose spacings change less, are as before.)
+_SPARSER = 2.0
+_DENSITY = 2.0
+
 
 def _shift(a, count, step):
     """``a[:, (j + step) % count]`` for the first ``count[r]`` entries of each row.
@@ -198,7 +207,7 @@ def _local_hulls(x, y):
     return gx, gy, nx, ny, h, count, solid
 
 
-def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None):
+def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, spacing=None):
     """Voronoi cell of the origin among the projected neighbours, row by row.
 
     The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
@@ -219,9 +228,11 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None):
     it are built again with it; with ``n_near`` (the neighbours are more
     than the cell needs, to bound it where the cloud is sparse), a clipped
     cell that reaches past the ``_REACH``-th neighbour is clipped to the hull
-    of the nearest ``n_near`` instead. Neighbours marked ``ignored`` bound no
-    cell. ``first`` is the point index of row 0, or of every row, for
-    messages.
+    of the nearest ``n_near`` instead, unless ``spacing`` (the spacing of
+    every site, the exponents of the rows' scaling and the rows' own
+    spacings) shows a sparser part there (see ``_SPARSER``). Neighbours
+    marked ``ignored`` bound no cell. ``first`` is the point index of row 0,
+    or of every row, for messages.
 
     Returns the cell areas (n_points,); for every cell edge shared with a
     neighbour, the triplets ``(row, neighbour, weight)`` with weight
@@ -258,7 +269,18 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None):
             # a hole that the hull spans: it is clipped to the hull of the
             # nearest n_near neighbours instead. The margin keeps a cell whose
             # vertex is that neighbour (a hull vertex) from flipping on rounding.
-            far = redo[cells[4] > (1 + 1e-6) * squared[redo, min(_REACH, n_near) - 1]]
+            beyond = cells[4] > (1 + 1e-6) * squared[redo, min(_REACH, n_near) - 1]
+            if spacing is not None:
+                # Unless a neighbour that bounds it is _SPARSER times as far from its
+                # own neighbours as the point, and the cell within _DENSITY times
+                # that: a change of density, not a hole.
+                sites, exponent, own = spacing
+                bound = np.zeros(redo.size)
+                np.maximum.at(bound, cells[1], sites[cells[2]])
+                sparser = bound > _SPARSER * own[redo]
+                reach = np.ldexp(_DENSITY * bound, -exponent[redo])
+                beyond &= ~sparser | (cells[4] > reach * reach)
+            far = redo[beyond]
             if far.size:
                 cells = _hull_clipped_cells(x[far], y[far], neighbors[far], usable[far],
                                             squared[far], radius2[far], first[far],

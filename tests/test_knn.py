@@ -245,6 +245,38 @@ def test_square_sampled_at_two_densities_keeps_its_area():
     assert abs(lap.mass.sum() - 1.0) < 0.02
 
 
+def voronoi_areas_in_the_unit_square(xy):
+    """The areas of the Voronoi cells of planar points clipped to the unit square
+    (the points mirrored across its sides bound the cells there)."""
+    from scipy.spatial import Voronoi
+
+    mirrored = np.vstack([xy, xy * [-1, 1], xy * [1, -1], [2, 0] + xy * [-1, 1],
+                          [0, 2] + xy * [1, -1]])
+    diagram = Voronoi(mirrored)
+    areas = np.empty(len(xy))
+    for i in range(len(xy)):
+        corners = diagram.vertices[diagram.regions[diagram.point_region[i]]]
+        centre = corners.mean(axis=0)
+        corners = corners[np.argsort(np.arctan2(*(corners - centre).T[::-1]))]
+        x, y = corners.T
+        areas[i] = 0.5 * abs(np.sum(x * np.roll(y, -1) - y * np.roll(x, -1)))
+    return areas
+
+
+@pytest.mark.parametrize("seed", [2, 3, 4])
+def test_a_change_of_density_is_no_border(seed):
+    # The unit square, 16 times denser on its left half: the cells along the change
+    # of density are its Voronoi cells, not clipped as if the sparse side were a
+    # hole (they were 0.945 of their area with seed 2).
+    rng = np.random.default_rng(seed)
+    xy = np.vstack([rng.uniform((0, 0), (0.5, 1), (3765, 2)),
+                    rng.uniform((0.5, 0), (1, 1), (235, 2))])
+    lap = knn_laplacian(np.c_[xy, np.zeros(len(xy))])
+    band = (np.abs(xy[:, 0] - 0.5) < 0.1) & (np.abs(xy[:, 1] - 0.5) < 0.4)
+    true = voronoi_areas_in_the_unit_square(xy)
+    assert lap.mass[band].sum() / true[band].sum() > 0.96
+
+
 def first_nonzero_eigenvalues(lap, count):
     values = eigsh(lap.stiffness.tocsc(), k=count + 1, M=sp.diags(lap.mass), sigma=-1e-3,
                    which="LM")[0]
