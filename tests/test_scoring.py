@@ -49,9 +49,10 @@ def test_the_log_likelihood_is_the_models_score(fitted):
     assert sign > 0
     np.testing.assert_allclose(log_likelihood_score(model, X), expected.mean(), rtol=1e-10)
     assert log_likelihood_score(model, X) == model.score(X)
-    shift = FunctionTransformer(lambda Z: Z + 1.0)
+    # A step before the model (a scaling by 2, exact in floating point) is applied.
+    shift = FunctionTransformer(lambda Z: Z * 2.0)
     pipeline = make_pipeline(shift, model)
-    assert log_likelihood_score(pipeline, X - 1.0) == model.score(X)
+    assert log_likelihood_score(pipeline, X / 2.0) == model.score(X)
     with pytest.raises(TypeError, match="expected a fitted RegularizedPCA"):
         log_likelihood_score(shift, X)
 
