@@ -22,10 +22,15 @@ _STEEP_FLOOR = 0.15
 # (about six bound its cell, so they hold its ring and a few more): a wider
 # neighbourhood reaches where the surface has turned away from the plane, as
 # around a leg or an ear. Where that plane is more than 45 degrees (_STEEP)
-# from the plane of all n_neighbors, the nearest lie along a curve rather than
-# on a sheet (one ring of a tube sampled in rings much farther apart than the
-# points of a ring), and the plane of all is taken.
+# from the plane of all n_neighbors, and the nearest lie along a curve rather
+# than on a sheet (one ring of a tube sampled in rings much farther apart than
+# the points of a ring: the neighbourhood reaches farther than the point's 6th
+# neighbour above and below their plane, or their middle variance is below
+# _LINE times the largest), or where they are no sheet (their least variance
+# above _FLAT times the middle one), the plane of all is taken.
 _FRAME_NEIGHBORS = 10
+_LINE = 0.1
+_FLAT = 0.1
 
 # A cell's area and its weights are those of its projection to the tangent
 # plane times the ratio of its local Delaunay triangles' areas on the fitted
@@ -137,8 +142,10 @@ def _tangent_frames(Q, neighbors):
     """The frame of each site from its nearest ``_FRAME_NEIGHBORS`` neighbours, or from all.
 
     The nearest give the frame unless their normal makes an angle above
-    ``arctan(_STEEP)`` with the normal of all the ``neighbors``; then (and
-    where there are no more neighbours than the nearest) all of them do.
+    ``arctan(_STEEP)`` with the normal of all the ``neighbors`` and they are
+    no sheet with another beside it on one side (see ``_FRAME_NEIGHBORS``);
+    then (and where there are no more neighbours than the nearest) all of
+    them do.
     Where the neighbourhood of the nearest is thick, a plane fitted to the
     site's own sheet (see :func:`_sheet_frames`) is taken if it puts
     ``_SHEET_OTHER`` or more of the nearest ``_SHEET_NEIGHBORS`` neighbours
@@ -151,6 +158,20 @@ def _tangent_frames(Q, neighbors):
     near, variances = _frames(Q, neighbors[:, :_FRAME_NEIGHBORS])
     cosine = np.abs(np.sum(near[:, :, 0] * wide[:, :, 0], axis=1))
     curve = cosine < 1.0 / np.sqrt(1.0 + _STEEP**2)
+    # ... unless the nearest lie on a sheet, with a wider neighbourhood that
+    # reaches past it on one side only: a plate two or three spacings thick,
+    # whose other face tilts the plane of all. A curve is no such sheet: the
+    # neighbourhood reaches past their plane on both sides (the rings before and
+    # after), or they lie nearly on a line; nor is a point off the sheet of its
+    # nearest (a stray point, a thin part sampled coarsely), whose least variance
+    # is above _FLAT times the middle one.
+    rows = np.flatnonzero(curve)
+    offsets = Q[neighbors[rows]] - Q[rows, np.newaxis]
+    height = np.einsum("rkc,rc->rk", offsets, near[rows, :, 0])
+    reach = np.linalg.norm(offsets[:, _GAP_NEIGHBOR - 1], axis=1)
+    curve[rows] = ((height.max(axis=1) > reach) & (height.min(axis=1) < -reach)) | (
+        variances[rows, 1] < _LINE * variances[rows, 2]) | (
+        variances[rows, 0] > _FLAT * variances[rows, 1])
     near[curve], variances[curve] = wide[curve], wide_variances[curve]
     # Only a neighbourhood that is thick against its width can hold two sheets.
     rows = np.flatnonzero(variances[:, 0] > _SHEET_THICK * variances[:, 1])

@@ -200,16 +200,16 @@ def test_thin_torus_keeps_the_eigenvalues_along_its_ring():
 
 
 
-def closed_slab(n_points, seed):
+def closed_slab(n_points, seed, spacings=1.0):
     """Uniform random points on the whole surface of the box [0, 1]^2 x [0, h].
 
-    ``h`` is the mean spacing of ``n_points`` points on the two unit faces,
-    ``sqrt(2 / n_points)``; the sides get points in proportion to their area.
-    Returns the points, the face of each (0 bottom, 1 top, 2-5 the sides),
-    ``h`` and the surface's area.
+    ``h`` is ``spacings`` times the mean spacing of ``n_points`` points on the
+    two unit faces, ``sqrt(2 / n_points)``; the sides get points in
+    proportion to their area. Returns the points, the face of each (0
+    bottom, 1 top, 2-5 the sides), ``h`` and the surface's area.
     """
     rng = np.random.default_rng(seed)
-    h = np.sqrt(2.0 / n_points)
+    h = spacings * np.sqrt(2.0 / n_points)
     area = 2.0 + 4.0 * h
     m = int(round(n_points * area / 2.0))
     face = rng.choice(6, m, p=np.array([1.0, 1.0, h, h, h, h]) / area)
@@ -221,6 +221,19 @@ def closed_slab(n_points, seed):
     return P, face, h, area
 
 
+def slab_operator_with_faces_apart(P, face, h):
+    """The operator of a closed slab's points, checked to join no two points of
+    different faces more than 3 spacings from the rims; and each point's distance
+    from the rims."""
+    lap = knn_laplacian(P)
+    W = sp.triu(lap.stiffness, 1).tocoo()
+    rim = np.min(np.minimum(P[:, :2], 1 - P[:, :2]), axis=1)
+    inner = (face < 2) & (rim > 3 * h)
+    joined = inner[W.row] & inner[W.col] & (face[W.row] != face[W.col])
+    assert np.count_nonzero(joined) == 0
+    return lap, rim
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_closed_slab_one_spacing_thick_keeps_its_faces_apart(seed):
     # Half of a point's nearest neighbours are on the other face, one
@@ -230,11 +243,23 @@ def test_closed_slab_one_spacing_thick_keeps_its_faces_apart(seed):
     # cells of each face cover it once: the masses of the points more than
     # 5 spacings from the rims sum to the area of that part of both faces.
     P, face, h, area = closed_slab(3000, seed)
-    lap = knn_laplacian(P)
-    W = sp.triu(lap.stiffness, 1).tocoo()
-    rim = np.min(np.minimum(P[:, :2], 1 - P[:, :2]), axis=1)
-    inner = (face < 2) & (rim > 3 * h)
-    joined = inner[W.row] & inner[W.col] & (face[W.row] != face[W.col])
-    assert np.count_nonzero(joined) == 0
+    lap, rim = slab_operator_with_faces_apart(P, face, h)
     deep = (face < 2) & (rim > 5 * h)
     np.testing.assert_allclose(lap.mass[deep].sum(), 2 * (1 - 10 * h) ** 2, rtol=0.02)
+
+
+@pytest.mark.parametrize("spacings", [2.0, 2.6])
+def test_plates_two_or_three_spacings_thick_keep_their_faces_apart(spacings):
+    # A third of a point's 30 neighbours are on the other face, which tilted the
+    # plane of all of them by more than 45 degrees from that of the nearest 10 (all
+    # on the point's face): taken for a ring of a tube, it joined the faces (152
+    # edges at 2 spacings), and only 79% of the cells away from the rims were
+    # within 5% of their planar Voronoi cells (from 0.05 to 5.2 times them).
+    from test_knn import voronoi_areas_in_the_unit_square
+
+    P, face, h, area = closed_slab(5000, 7, spacings)
+    lap, rim = slab_operator_with_faces_apart(P, face, h)
+    top = face == 1
+    ratio = lap.mass[top] / voronoi_areas_in_the_unit_square(P[top, :2])
+    deep = rim[top] > 0.15
+    assert np.mean(np.abs(ratio[deep] - 1) < 0.05) > 0.97
