@@ -352,10 +352,13 @@ def _binary_element(path, element, data, offset, order):
                     raise _truncated(path, element, row)
                 count = int(np.frombuffer(data, order + count_type, 1, offset)[0])
                 offset += size
+                if count < 0:
+                    raise ValueError(f"{path}: {element.name} {row} has a negative list "
+                                     f"length ({count}): the file is malformed.")
             else:
                 count = 1
             size = np.dtype(item_type).itemsize * count
-            if count < 0 or offset + size > len(data):
+            if offset + size > len(data):
                 raise _truncated(path, element, row)
             items = np.frombuffer(data, order + item_type, count, offset)
             offset += size
@@ -398,8 +401,11 @@ def _ascii_element(path, element, lines, position):
                     raise ValueError(f"{where}: row {number} has a list length that is not "
                                      f"an integer ({tokens[cursor]!r}).")
                 count = int(tokens[cursor])
+                if count < 0:
+                    raise ValueError(f"{where}: row {number} has a negative list length "
+                                     f"({count}): the file is malformed.")
                 items = tokens[cursor + 1:cursor + 1 + count]
-                if count < 0 or len(items) != count:
+                if len(items) != count:
                     raise ValueError(f"{where}: row {number} is cut short: the file is "
                                      "truncated or malformed.")
                 columns[name].append(np.array(items))

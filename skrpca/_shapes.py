@@ -509,6 +509,8 @@ def _read_off(path):
     try:
         n_vertices, n_faces = int(tokens[1]), int(tokens[2])
         int(tokens[3])
+        if not line_of[1] == line_of[2] == line_of[3]:
+            raise ValueError  # the counts are one line
     except (IndexError, ValueError):
         raise ValueError(f"{path}: malformed OFF file (the line after OFF must give the "
                          "numbers of vertices, faces and edges).") from None

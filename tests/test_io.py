@@ -313,6 +313,13 @@ def test_ply_cut_short_is_an_error_that_says_so(ply_files, tmp_path, where, enco
     (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
      b"property float z\nelement face 1\nproperty int vertex_indices\n"
      b"end_header\n0 0 0\n1 0 0\n0 1 0\n2\n", "not a list property"),
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+     b"property float z\nelement face 1\nproperty list char int vertex_indices\n"
+     b"end_header\n0 0 0\n1 0 0\n0 1 0\n-3 0 1 2\n", "negative list length .-3."),
+    (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+     b"property float y\nproperty float z\nelement face 1\n"
+     b"property list char int vertex_indices\nend_header\n" + bytes(36)
+     + b"\xfd" + bytes(12), "face 0 has a negative list length .-3."),
 ])
 def test_corrupt_ply_is_an_error_that_says_so(tmp_path, content, match):
     path = tmp_path / "corrupt.ply"

@@ -391,6 +391,8 @@ def test_read_mesh_of_a_point_cloud_has_no_faces(tmp_path):
         ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1\n", ValueError,
          "declares 1 faces, the file holds 0"),
         ("bad.off", "OFF\n3\n", ValueError, "numbers of vertices, faces and edges"),
+        ("bad.off", "OFF\n3 1\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", ValueError,
+         "numbers of vertices, faces and edges"),
         ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 x\n3 0 1 2\n", ValueError,
          "not a number"),
         ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n2 0 1\n", ValueError,
