@@ -13,6 +13,7 @@ import numpy as np
 
 from . import _data, _operators, _solvers
 from ._laplacian import path_laplacian
+from ._operators import ConvergenceError
 
 
 def _check_laplacian(laplacian, n_features):
@@ -154,8 +155,16 @@ def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
             if result is not None:
                 return (*result, "lanczos")
         v0 = rng.uniform(-1, 1, n_vertices)
-        return (*_solvers.solve_arpack(laplacian, G, t, n, forced, tol=tol, v0=v0,
-                                       verbose=verbose), "arpack")
+        try:
+            return (*_solvers.solve_arpack(laplacian, G, t, n, forced, tol=tol, v0=v0,
+                                           verbose=verbose), "arpack")
+        except ConvergenceError as exc:
+            if solver == "arpack":
+                raise
+            raise ConvergenceError(
+                f"solver={solver!r} could not hold these {n} functions (of a problem of "
+                f"dimension {n_vertices - n_forced}) and handed them to ARPACK: {exc}"
+            ) from exc
 
     return eig
 

@@ -109,3 +109,20 @@ def test_a_laplacian_of_another_size_is_refused(weighted_path):
     assert _check_laplacian(None, 12).n_vertices == 12
     with pytest.raises(ValueError, match="n_features=31 columns but the laplacian has 30"):
         _check_laplacian(weighted_path, 31)
+
+
+def test_a_hand_over_to_arpack_that_fails_names_the_solver_asked(monkeypatch):
+    from skrpca import RegularizedPCA, _solvers
+    from skrpca._operators import ConvergenceError
+
+    def fails(*args, **kwargs):
+        raise ConvergenceError("ARPACK did not converge for 38 eigenpairs (30 converged); "
+                               "raise tol or use solver='dense'.")
+
+    monkeypatch.setattr(_solvers, "solve_arpack", fails)
+    X = np.random.default_rng(3).normal(size=(5, 40))
+    # 38 of 39 functions beside the constant: more than block Lanczos holds.
+    with pytest.raises(ConvergenceError, match=r"solver='lanczos' could not hold these 38 "
+                       r"functions \(of a problem of dimension 39\) and handed them to ARPACK: "
+                       r"ARPACK did not converge"):
+        RegularizedPCA(39, mu=0.1, laplacian=path_laplacian(40), solver="lanczos").fit(X)

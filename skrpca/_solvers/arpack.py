@@ -56,8 +56,9 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
             values, vectors = eigsh(op, k=n_components, which="LA", v0=v0, tol=tol, ncv=ncv)
     except ArpackNoConvergence as exc:
         raise ConvergenceError(
-            f"ARPACK did not converge for {n_components} eigenpairs "
-            f"({len(exc.eigenvalues)} converged); raise tol or use solver='dense'."
+            f"ARPACK did not converge for {n_components} eigenpairs"
+            + (f" beside the {n_forced} fixed functions" if n_forced else "")
+            + f" ({len(exc.eigenvalues)} converged); raise tol or use solver='dense'."
         ) from exc
     if verbose >= 2:
         print(f"[ARPACK] {n_components} pairs, ncv={ncv}: {applications[0]} operator "
