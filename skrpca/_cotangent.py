@@ -485,9 +485,11 @@ def cotangent_laplacian(mesh, *, mass="voronoi", mollify=1e-5, intrinsic_delauna
         if epsilon > 0:
             warnings.warn(
                 f"{int(needy.sum())} triangles are degenerate or nearly so (first: face "
-                f"{int(faces[needy][0])}); every edge was lengthened by {epsilon * unit:.3g} "
-                f"(intrinsic mollification, mollify={mollify:g}), so that every triangle "
-                "inequality holds with a margin of mollify times the mean edge length.",
+                f"{int(faces[needy][0])}): a triangle inequality holds with a margin below "
+                f"mollify={mollify:g} times the mean edge length. Every edge was lengthened "
+                f"by {epsilon * unit:.3g} (intrinsic mollification), so that all hold with "
+                "that margin. If these are well-shaped triangles of a finely graded mesh, "
+                "much smaller than its typical ones, pass mollify=0 to keep their lengths.",
                 UserWarning,
                 stacklevel=2,
             )

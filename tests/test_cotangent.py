@@ -243,7 +243,8 @@ def test_mollified_collinear_triangle_by_hand():
     # Corners (0, 0), (2, 0), (1, 0): opposite edges 1, 1, 2; margin 0, so every
     # length grows by epsilon = 1e-3 x the mean length, 4 / 3.
     V = np.array([[0.0, 0, 0], [2, 0, 0], [1, 0, 0]])
-    with pytest.warns(UserWarning, match=r"1 triangles are degenerate .* lengthened by 0.00133"):
+    with pytest.warns(UserWarning, match=r"1 triangles are degenerate .* lengthened by 0.00133 "
+                      r".* pass mollify=0 to keep their lengths"):
         lap = cotangent_laplacian((V, np.array([[0, 1, 2]])), mollify=1e-3)
     lengths = np.array([1.0, 1.0, 2.0]) + 1e-3 * 4 / 3
     # Angles by the law of cosines, cotangents through arccos and tan.
