@@ -163,10 +163,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        plane, around a leg or an ear), or of all ``n_neighbors`` where
        their plane is more than 45 degrees from that of the nearest 10
        (which then lie along a curve, as one ring of a tube sampled in rings
-       far apart), unless these lie flat on a sheet that the neighbourhood
-       reaches past on one side only, farther than the 6th neighbour: a
-       plate two or three spacings thick, whose other face tilts the plane
-       of all. The neighbours are projected to it, giving planar
+       far apart), unless these lie flat around the point on a sheet that
+       the neighbourhood reaches past on one side only, farther than the 6th
+       neighbour: a plate two or three spacings thick, whose other face
+       tilts the plane of all. The neighbours are projected to it, giving planar
        offsets ``q_j`` from ``p_i``. A neighbour that rises above the plane
        by more than its distance in the plane (45 degrees), or above whose
        own plane ``p_i`` rises so, is ignored: it lies across a thin gap

@@ -162,16 +162,23 @@ def _tangent_frames(Q, neighbors):
     # reaches past it on one side only: a plate two or three spacings thick,
     # whose other face tilts the plane of all. A curve is no such sheet: the
     # neighbourhood reaches past their plane on both sides (the rings before and
-    # after), or they lie nearly on a line; nor is a point off the sheet of its
-    # nearest (a stray point, a thin part sampled coarsely), whose least variance
-    # is above _FLAT times the middle one.
+    # after), they lie nearly on a line, or they leave a gap of more than half a
+    # turn around the point (an arc of the end ring of a tube); nor is a point off
+    # the sheet of its nearest (a stray point, a thin part sampled coarsely), whose
+    # least variance is above _FLAT times the middle one.
     rows = np.flatnonzero(curve)
     offsets = Q[neighbors[rows]] - Q[rows, np.newaxis]
     height = np.einsum("rkc,rc->rk", offsets, near[rows, :, 0])
     reach = np.linalg.norm(offsets[:, _GAP_NEIGHBOR - 1], axis=1)
+    # The nearest surround the point in their plane on a sheet; on one ring of a
+    # tube they lie along it, to one side of its tangent (an arc, at an end ring).
+    along = np.einsum("rkc,rcd->rkd", offsets[:, :_FRAME_NEIGHBORS], near[rows, :, 1:])
+    angle = np.sort(np.arctan2(along[..., 1], along[..., 0]), axis=1)
+    gap = np.max(np.diff(np.concatenate([angle, angle[:, :1] + 2 * np.pi], axis=1), axis=1),
+                 axis=1)
     curve[rows] = ((height.max(axis=1) > reach) & (height.min(axis=1) < -reach)) | (
         variances[rows, 1] < _LINE * variances[rows, 2]) | (
-        variances[rows, 0] > _FLAT * variances[rows, 1])
+        variances[rows, 0] > _FLAT * variances[rows, 1]) | (gap > np.pi)
     near[curve], variances[curve] = wide[curve], wide_variances[curve]
     # Only a neighbourhood that is thick against its width can hold two sheets.
     rows = np.flatnonzero(variances[:, 0] > _SHEET_THICK * variances[:, 1])

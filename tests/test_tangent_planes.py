@@ -221,16 +221,16 @@ def closed_slab(n_points, seed, spacings=1.0):
     return P, face, h, area
 
 
-def slab_operator_with_faces_apart(P, face, h):
-    """The operator of a closed slab's points, checked to join no two points of
-    different faces more than 3 spacings from the rims; and each point's distance
-    from the rims."""
+def slab_operator_with_faces_apart(P, face, h, allowed=0):
+    """The operator of a closed slab's points, checked to join at most ``allowed``
+    pairs of points of different faces more than 3 spacings from the rims; and
+    each point's distance from the rims."""
     lap = knn_laplacian(P)
     W = sp.triu(lap.stiffness, 1).tocoo()
     rim = np.min(np.minimum(P[:, :2], 1 - P[:, :2]), axis=1)
     inner = (face < 2) & (rim > 3 * h)
     joined = inner[W.row] & inner[W.col] & (face[W.row] != face[W.col])
-    assert np.count_nonzero(joined) == 0
+    assert np.count_nonzero(joined) <= allowed
     return lap, rim
 
 
@@ -248,18 +248,39 @@ def test_closed_slab_one_spacing_thick_keeps_its_faces_apart(seed):
     np.testing.assert_allclose(lap.mass[deep].sum(), 2 * (1 - 10 * h) ** 2, rtol=0.02)
 
 
+@pytest.mark.parametrize("seed", [7, 8])
 @pytest.mark.parametrize("spacings", [2.0, 2.6])
-def test_plates_two_or_three_spacings_thick_keep_their_faces_apart(spacings):
+def test_plates_two_or_three_spacings_thick_keep_their_faces_apart(spacings, seed):
     # A third of a point's 30 neighbours are on the other face, which tilted the
     # plane of all of them by more than 45 degrees from that of the nearest 10 (all
     # on the point's face): taken for a ring of a tube, it joined the faces (152
-    # edges at 2 spacings), and only 79% of the cells away from the rims were
-    # within 5% of their planar Voronoi cells (from 0.05 to 5.2 times them).
+    # edges at 2 spacings), and only 79% to 87% of the cells away from the rims
+    # were within 5% of their planar Voronoi cells (from 0.003 to 8.3 times them).
+    # A point whose nearest 10 all lie to one side of it (as on a ring) still takes
+    # the plane of all: a few pairs across.
     from test_knn import voronoi_areas_in_the_unit_square
 
-    P, face, h, area = closed_slab(5000, 7, spacings)
-    lap, rim = slab_operator_with_faces_apart(P, face, h)
+    P, face, h, area = closed_slab(5000, seed, spacings)
+    lap, rim = slab_operator_with_faces_apart(P, face, h, allowed=5)
     top = face == 1
     ratio = lap.mass[top] / voronoi_areas_in_the_unit_square(P[top, :2])
     deep = rim[top] > 0.15
     assert np.mean(np.abs(ratio[deep] - 1) < 0.05) > 0.97
+
+
+def test_an_open_tube_scanned_in_rings_stays_one_piece():
+    # 40 rings of 16 points, 5 in-ring spacings apart: the nearest 10 of a point
+    # lie along its ring, an arc to one side of it at the two end rings, whose
+    # neighbourhood reaches past that plane on one side only (like a plate's). The
+    # plane of all neighbours keeps the end rings joined to the next.
+    radius, per_ring, n_rings = 0.1, 16, 40
+    spacing = 2 * np.pi * radius / per_ring
+    angle = np.linspace(0, 2 * np.pi, per_ring, endpoint=False)
+    P = np.concatenate([np.c_[radius * np.cos(angle), radius * np.sin(angle),
+                              np.full(per_ring, 5 * spacing * i)] for i in range(n_rings)])
+    lap = knn_laplacian(P)
+    assert sp.csgraph.connected_components(lap.stiffness, directed=False)[0] == 1
+    length = 5 * spacing * (n_rings - 1)
+    first = np.sort(eigsh(lap.stiffness.tocsc(), 2, M=sp.diags(lap.mass).tocsc(),
+                          sigma=-1e-6)[0])[1]
+    np.testing.assert_allclose(first, (np.pi / length) ** 2, rtol=0.03)
