@@ -263,7 +263,8 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     the surface there (of the one of those 6 whose own 6th is nearest) by more
     than its distance along it, is taken for one, with a warning: it gets the
     median mass and weight sum of its 6 nearest neighbours, joined equally to
-    those of them that are not stray. On the unit sphere of 3000 points with
+    those of them that are not stray and lie near the nearest of them (so that
+    a stray point between two pieces joins one). On the unit sphere of 3000 points with
     10 stray points 2 to 10 radii away, the first 8 nonzero eigenvalues are
     then within 0.5% of those without them (the lowest was 0.03, against 2).
     Random uniform samples, the shipped horses' vertices, their random
@@ -368,10 +369,10 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
             "precision: the points are too closely spaced or too far apart. Rescale them "
             "first, e.g. points / np.abs(points).max()."
         )
-    isolated = _isolated(Q, neighbors)
+    isolated, reach = _isolated(Q, neighbors)
     if isolated.any():
-        mass, rows, cols, weights = _join_isolated(mass, rows, cols, weights, neighbors,
-                                                   isolated)
+        mass, rows, cols, weights = _join_isolated(mass, rows, cols, weights, Q, neighbors,
+                                                   isolated, reach)
         warnings.warn(
             f"{np.count_nonzero(isolated)} points (the first: point "
             f"{int(sites[np.flatnonzero(isolated)[0]])}) stand off the cloud: their "
@@ -507,7 +508,9 @@ def _stretched(Q, centers, neighbors):
 
 
 def _isolated(Q, neighbors):
-    """Sites isolated from the cloud, as ``_ISOLATED`` says, in every pose."""
+    """Sites isolated from the cloud, as ``_ISOLATED`` says, in every pose, and the
+    distance of each site's ``_ISOLATED_RANK``-th neighbour (its largest over the
+    poses)."""
     rank = min(_ISOLATED_RANK, neighbors.shape[1])
     offsets = Q[:, neighbors[:, rank - 1]] - Q
     reach = np.sqrt(np.max(np.sum(offsets * offsets, axis=2), axis=0))
@@ -529,42 +532,44 @@ def _isolated(Q, neighbors):
         height = np.abs(np.sum(offset * normal, axis=2))
         across = np.sqrt(np.maximum(np.sum(offset * offset, axis=2) - height**2, 0.0))
         isolated[candidates] = np.all(height > across, axis=0)
-    return isolated
+    return isolated, reach
 
 
-def _join_isolated(mass, rows, cols, weights, neighbors, isolated):
-    """Isolated sites get the median mass and weight sum of their ``_ISOLATED_RANK``
-    nearest neighbours, the weight shared equally among those that are not isolated:
-    a function then varies at them only as fast as elsewhere, and they add no mode
-    of low frequency (their own cells, reaching out to the surface, are large and
-    weakly joined to it)."""
+def _join_isolated(mass, rows, cols, weights, Q, neighbors, isolated, reach):
+    """Isolated sites get the median mass and weight sum of the neighbours they are
+    joined to, the weight shared equally among them: a function then varies at them
+    only as fast as elsewhere, and they add no mode of low frequency (their own
+    cells, reaching out to the surface, are large and weakly joined to it). They
+    are joined to those of their ``_ISOLATED_RANK`` nearest neighbours that are not
+    isolated (joined to one another, stray points far out would join distant parts
+    of the surface) and lie within twice the nearest one's ``reach`` of it (a stray
+    point between two pieces joins one of them)."""
     n_sites = mass.size
     ring = neighbors[:, :min(_ISOLATED_RANK, neighbors.shape[1])]
     degree = np.bincount(rows, weights, minlength=n_sites) + np.bincount(
         cols, weights, minlength=n_sites)  # twice each site's weight sum
     centers = np.flatnonzero(isolated)
     members = ring[centers]
-    # Their medians over the neighbours that are not isolated themselves (a site all
-    # of whose neighbours are is left as it is).
-    usable = np.where(isolated[members], np.nan, 1.0)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # a row of isolated sites
-        new_mass = np.nanmedian(mass[members] * usable, axis=1)
-        new_degree = np.nanmedian(degree[members] * usable, axis=1)
-    found = np.isfinite(new_mass)
-    centers, members, new_degree = centers[found], members[found], new_degree[found]
+    joined = ~isolated[members]
+    # A site all of whose neighbours are isolated is left as it is.
+    found = joined.any(axis=1)
+    centers, members, joined = centers[found], members[found], joined[found]
+    nearest = members[np.arange(members.shape[0]), np.argmax(joined, axis=1)]
+    offsets = Q[:, members] - Q[:, nearest, np.newaxis]
+    apart = np.sqrt(np.max(np.sum(offsets * offsets, axis=3), axis=0))
+    joined &= apart <= 2 * reach[nearest, np.newaxis]
+    usable = np.where(joined, 1.0, np.nan)
+    new_mass = np.nanmedian(mass[members] * usable, axis=1)
+    new_degree = np.nanmedian(degree[members] * usable, axis=1)
     replaced = np.zeros(n_sites, dtype=bool)
     replaced[centers] = True
     # Their own cells' weights go; their neighbours' to them stay (a neighbour that
     # is itself off the surface may have no other).
     keep = ~replaced[rows]
     mass = mass.copy()
-    mass[centers] = new_mass[found]
-    # Joined only to neighbours that are not isolated (joined to one another, stray
-    # points far out would join distant parts of the surface), with equal weights:
-    # entries both ways, as two cells' half-weights, each pair gets (w_ij + w_ji) / 2
+    mass[centers] = new_mass
+    # Entries both ways, as two cells' half-weights: each pair gets (w_ij + w_ji) / 2
     # = share, and the site's weight sum is the median of its neighbours'.
-    joined = ~isolated[members]
     share = (new_degree / (2 * joined.sum(axis=1)))[:, np.newaxis] * np.ones(members.shape)
     centers = np.broadcast_to(centers[:, np.newaxis], members.shape)[joined]
     members, share = members[joined], share[joined]

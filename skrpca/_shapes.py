@@ -564,6 +564,7 @@ def _off_vertex_lines(path, header, tokens, line_of, n_vertices):
     """The vertices of a COFF, NOFF, CNOFF or STOFF file, one line each: coordinates,
     then the normal (N), the colour (C, 3 or 4 numbers) and texture coordinates (ST)."""
     n_normal = 3 if header.group(3) else 0
+    needed = 3 + n_normal + (3 if header.group(2) else 0)
     rows, position = [], 4
     for vertex in range(n_vertices):
         if position >= len(tokens):
@@ -573,7 +574,6 @@ def _off_vertex_lines(path, header, tokens, line_of, n_vertices):
         while stop < len(tokens) and line_of[stop] == line_of[position]:
             stop += 1
         words = tokens[position:stop]
-        needed = 3 + n_normal + (3 if header.group(2) else 0)
         try:
             numbers = [float(word) for word in words]
         except ValueError:
@@ -584,7 +584,7 @@ def _off_vertex_lines(path, header, tokens, line_of, n_vertices):
                 f"{needed} numbers on its line, got {words!r} (the file is malformed).")
         rows.append(numbers[:needed])
         position = stop
-    rows = np.array(rows, dtype=np.float64).reshape(n_vertices, -1)
+    rows = np.array(rows, dtype=np.float64).reshape(n_vertices, needed)
     names = ["nx", "ny", "nz"][:n_normal] + (["red", "green", "blue"] if header.group(2) else [])
     values = {name: rows[:, 3 + column] for column, name in enumerate(names)}
     return rows[:, :3].ravel(), values, position

@@ -306,6 +306,17 @@ def test_stray_points_off_the_surface_add_no_mode_of_low_frequency():
                                first_nonzero_eigenvalues(clean, 8), rtol=0.01)
 
 
+def test_a_stray_point_between_two_pieces_joins_one_of_them():
+    # Two unit spheres 10 apart and a stray point midway: its 6 nearest lie on both,
+    # and joined to all of them it made one piece of two (an eigenvalue of 0.086).
+    P = np.vstack([sphere_points(2000, seed=10) - [5, 0, 0],
+                   sphere_points(2000, seed=11) + [5, 0, 0], [[0, 0, 0]]])
+    with pytest.warns(UserWarning, match="1 points .the first: point 4000. stand off"):
+        lap = knn_laplacian(P)
+    assert sp.csgraph.connected_components(lap.stiffness, directed=False)[0] == 2
+    np.testing.assert_allclose(first_nonzero_eigenvalues(lap, 2)[1:], 2.0, rtol=0.01)
+
+
 def test_points_of_a_surface_are_not_taken_for_stray_points():
     # A density change of 100 times across the square, and sparse subsets of the
     # horse: the far-apart points lie on the surface, and keep their own cells.
@@ -323,7 +334,7 @@ def test_points_of_a_surface_are_not_taken_for_stray_points():
     for P in clouds:
         poses = P[np.newaxis] / np.abs(P).max()
         _, sites, _, neighbors = _sites(poses, 30, 1)
-        assert not _isolated(poses[:, sites], neighbors).any()
+        assert not _isolated(poses[:, sites], neighbors)[0].any()
 
 
 # --- invalid input ------------------------------------------------------------

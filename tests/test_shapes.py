@@ -378,6 +378,7 @@ def test_read_mesh_of_a_point_cloud_has_no_faces(tmp_path):
         ("bad.obj", "v 0 0 nan\nv 1 0 0\nv 0 1 0\nf 1 2 3\n", ValueError, "NaN"),
         ("bad.off", "PLY\n", ValueError, "no OFF header"),
         ("bad.off", "4OFF\n3 1 0\n", ValueError, "unsupported OFF header '4OFF'"),
+        ("bad.off", "COFF\n0 0 0\n", ValueError, "the file holds no vertices"),
         ("bad.off", "COFF\n3 1 0\n0 0 0 1 0 0\n", ValueError,
          "declares 3 vertices, the file holds 1"),
         ("bad.off", "COFF\n1 0 0\n0 0 0 1 0\n", ValueError,
