@@ -223,8 +223,14 @@ class Laplacian:
                 return None
             self._factor()  # the one positive-semidefiniteness check
             if prefers_dense(self.n_vertices, 1):
-                value = float(scipy.linalg.eigh(self._dense_operator(), eigvals_only=True,
-                                                subset_by_index=[count, count])[0])
+                # 1 / the largest eigenvalue of L^+, from the factorization of W: to
+                # rounding relative to it, where the smallest of the dense L (whose
+                # entries grow as the masses shrink) is only to rounding relative to
+                # its largest (a mesh graded 1e6 times lost 4e-5).
+                n = self.n_vertices
+                top = scipy.linalg.eigh(dense_pinv(self), eigvals_only=True,
+                                        subset_by_index=[n - 1, n - 1])[0]
+                value = float(1.0 / top) if top > 0 else -np.inf
             else:
                 values, _ = self._pinv_leading(1, return_vectors=False)
                 value = float(1.0 / values[0]) if values[0] > 0 else -np.inf
@@ -275,11 +281,6 @@ class Laplacian:
             return float(np.sum(inverse) + rest / PINV_TRACE_PROBES)
 
         return self._cached("pinv_trace", compute)
-
-    def _dense_operator(self):
-        """``L = A^(-1/2) W A^(-1/2)`` as a dense array (small operators only)."""
-        inv_sqrt = 1.0 / np.sqrt(self._mass)
-        return self._stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
 
     def _pinv_leading(self, k, *, return_vectors=True):
         """The ``k`` largest eigenpairs of ``L^+``, from a fixed start: block Lanczos,
@@ -367,11 +368,14 @@ class Laplacian:
         if n_rest:
             self._factor()
             if prefers_dense(self.n_vertices, k):
-                rest_values, rest = scipy.linalg.eigh(
-                    self._dense_operator(), subset_by_index=[count, count + n_rest - 1])
+                # The largest of the dense L^+, as in _lambda_1.
+                n = self.n_vertices
+                inverse, rest = scipy.linalg.eigh(dense_pinv(self),
+                                                  subset_by_index=[n - n_rest, n - 1])
+                inverse, rest = inverse[::-1], rest[:, ::-1]
             else:
                 inverse, rest = self._pinv_leading(n_rest)
-                rest_values = 1.0 / inverse
+            rest_values = 1.0 / inverse
             values[count:] = rest_values
             vectors[:, count:] = rest / np.sqrt(self._mass)[:, None]
         return values, flip_signs(vectors.T).T

@@ -159,15 +159,62 @@ def test_the_trace_of_the_pseudo_inverse_is_the_operators_alone():
     assert used._pinv_trace() == estimate
 
 
-def test_a_numerically_degenerate_operator_is_refused_at_its_first_eigenvalue():
+def test_a_cloud_of_cells_eleven_orders_apart_has_its_first_eigenvalue_exact():
     # Forty points on a line and one a billionth off it: the cells span eleven
-    # orders of magnitude and the first nonzero eigenvalue comes out at or below 0,
-    # which would make the prior of a fit indefinite.
+    # orders of magnitude. The smallest nonzero eigenvalue of the dense
+    # A^-1/2 W A^-1/2 came out at or below 0; from the factorization of W it is
+    # 1.3e-9, as numpy's dense inverse of the operator says, and a fit is finite.
     from skrpca import knn_laplacian
 
     points = np.r_[np.c_[np.linspace(0, 1, 40), np.zeros(40), np.zeros(40)],
                    [[0.5, 0.0, 1e-9]]]
     laplacian = knn_laplacian(points)
+    root = np.sqrt(laplacian.mass)
+    L = laplacian.stiffness.toarray() / root[:, None] / root[None, :]
+    constant = root / np.linalg.norm(root)
+    pinv = np.linalg.inv(L + np.outer(constant, constant)) - np.outer(constant, constant)
+    expected = 1 / np.linalg.eigvalsh(0.5 * (pinv + pinv.T))[-1]
+    np.testing.assert_allclose(laplacian._lambda_1(), expected, rtol=1e-4)
     X = np.random.default_rng(0).normal(size=(6, 41))
-    with pytest.raises(ValueError, match="numerically degenerate"):
-        RegularizedPCA(3, mu=1.0, laplacian=laplacian).fit(X)
+    model = RegularizedPCA(3, mu=1.0, laplacian=laplacian).fit(X)
+    assert np.all(np.isfinite(model.components_)) and model.prior_scale_ > 0
+
+
+def test_a_first_eigenvalue_that_rounding_makes_nonpositive_is_refused(monkeypatch):
+    # Should rounding ever give a nonpositive first eigenvalue, the prior of a fit
+    # would be indefinite: refused, naming the operator.
+    from skrpca import _laplacian
+
+    monkeypatch.setattr(_laplacian, "dense_pinv", lambda laplacian: -np.eye(
+        laplacian.n_vertices))
+    X = np.random.default_rng(0).normal(size=(6, 12))
+    with pytest.raises(ValueError, match="numerically degenerate .its masses span a ratio"):
+        RegularizedPCA(3, mu=1.0, laplacian=path_laplacian(12)).fit(X)
+
+
+def test_lambda_1_of_a_finely_graded_mesh_is_exact_to_rounding():
+    # A flat 8 x 8 grid whose spacing grows 1e6 times across it (masses over a ratio
+    # of 1e12): the smallest eigenvalues of the dense A^-1/2 W A^-1/2 are only
+    # exact to rounding relative to its largest (lambda_1 was 4e-5 off). Against
+    # 1 / the largest eigenvalue of its pseudo-inverse by numpy's dense inverse.
+    from skrpca import cotangent_laplacian
+
+    n = 8
+    x = np.concatenate([[0.0], np.geomspace(1e-6, 1.0, n - 1)])
+    X, Y = np.meshgrid(x, x)
+    V = np.c_[X.ravel(), Y.ravel(), np.zeros(n * n)]
+    F = [[j * n + i, j * n + i + 1, (j + 1) * n + i + 1] for j in range(n - 1)
+         for i in range(n - 1)]
+    F += [[j * n + i, (j + 1) * n + i + 1, (j + 1) * n + i] for j in range(n - 1)
+          for i in range(n - 1)]
+    lap = cotangent_laplacian((V, np.array(F)), mollify=0.0)
+    root = np.sqrt(lap.mass)
+    L = lap.stiffness.toarray() / root[:, None] / root[None, :]
+    constant = root / np.linalg.norm(root)
+    pinv = np.linalg.inv(L + np.outer(constant, constant)) - np.outer(constant, constant)
+    inverse = np.linalg.eigvalsh(0.5 * (pinv + pinv.T))[::-1][:3]
+    np.testing.assert_allclose(lap._lambda_1(), 1 / inverse[0], rtol=1e-9)
+    values, vectors = lap.eigenbasis(4)
+    np.testing.assert_allclose(values[1:], 1 / inverse, rtol=1e-9)
+    np.testing.assert_allclose(vectors.T @ (lap.mass[:, None] * vectors), np.eye(4),
+                               atol=1e-9)
