@@ -520,6 +520,11 @@ _NO_MODEL = (
     "attributes. Fit it with refit=True, or fit RegularizedPCA with best_params_.")
 
 
+# The held-out residual ||y||^2 - ||z||^2 is formed instead where it is below this
+# fraction of ||y||^2 (the difference keeps about half of its digits at 1e-8).
+_CANCELLED = 1e-8
+
+
 class _Grid:
     """The solver of a grid: every fold and ``mu`` of one ``RegularizedPCACV`` fit."""
 
@@ -603,14 +608,30 @@ class _Grid:
                 # The A-weighted residual of orthonormal components is what they leave
                 # of ||A^(1/2)(x - mean)||^2: no components formed.
                 squared, Z = held_out()
-                captured = np.cumsum(Z**2, axis=1)
+                residual = squared[:, np.newaxis] - np.cumsum(Z**2, axis=1)[:, np.array(ns) - 1]
+                if np.any(residual < _CANCELLED * squared[:, np.newaxis]):
+                    # Rows the components reconstruct to a part in 1e8 or better: the
+                    # difference has lost its digits, and the residual is formed.
+                    residual = self._residuals(solution, prepared[0], X, test, ns)
                 area = self.laplacian.mass.sum()
-                out[name] = [float(-np.mean(np.sqrt(
-                    np.maximum(squared - captured[:, n - 1], 0.0) / area))) for n in ns]
+                out[name] = [float(-np.mean(np.sqrt(np.maximum(residual[:, i], 0.0) / area)))
+                             for i in range(len(ns))]
             else:
                 others[name] = scorer
         if others:
             out.update(self._fitted_scores(solution, prepared, X, train, test, mu, ns, others))
+        return out
+
+    def _residuals(self, solution, mean, X, test, ns):
+        """``||A^(1/2)(x - mean)||^2`` less its projection on the leading ``n``
+        components, formed (n_test, len(ns))."""
+        Y = ((X[test].astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
+        components = _solvers.stack(solution[1])
+        Z = components.T @ Y
+        out = np.empty((Y.shape[1], len(ns)))
+        for i, n in enumerate(ns):
+            left = Y - components[:, :n] @ Z[:n]
+            out[:, i] = np.einsum("ij,ij->j", left, left)
         return out
 
     def _log_likelihoods(self, held_out, solution, prepared, mu, ns):

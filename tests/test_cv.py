@@ -252,6 +252,25 @@ def test_the_chosen_model_transforms_like_regularized_pca():
     assert clone(search).get_params()["mus"] == (0.0, 0.5)
 
 
+@pytest.mark.parametrize("solver", ["dense", "krylov"])
+def test_reconstruction_errors_of_exactly_represented_rows_are_those_of_gridsearchcv(solver):
+    # Rows in the span of three smooth functions, reconstructed to rounding by four
+    # components: ||y||^2 - ||z||^2 has no digit left (it gave an error of 1e-8
+    # against 1e-16), and the residual is formed.
+    n = 300 if solver == "dense" else 1500
+    t = np.linspace(0, 1, n)
+    smooth = np.array([np.ones(n), np.cos(np.pi * t), np.cos(2 * np.pi * t)])
+    X = np.random.default_rng(12).normal(size=(12, 3)) @ smooth
+    laplacian = path_laplacian(n)
+    fast = RegularizedPCACV((4, 6), (0.0, 0.01), laplacian=laplacian, cv=KFold(3),
+                            scoring=generalization_score, solver=solver,
+                            random_state=0).fit(X)
+    slow = grid_search(laplacian, (0.0, 0.01), (4, 6), KFold(3), X,
+                       scoring=generalization_score)
+    np.testing.assert_allclose(fast.cv_results_["mean_test_score"],
+                               slow.cv_results_["mean_test_score"], rtol=1e-6, atol=1e-14)
+
+
 @pytest.mark.parametrize("params, error, match", [
     (dict(n_components=()), ValueError, "n_components must be a non-empty sequence of int"),
     (dict(n_components=(2.5,)), TypeError, "n_components must be a non-empty sequence of int"),
