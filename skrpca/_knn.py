@@ -361,14 +361,7 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
         )
 
     mass, rows, cols, weights = _mean_cells(Q, neighbors, sites, tree, workers, exponent)
-    bad = ~((mass >= np.finfo(np.float64).tiny) & (mass <= np.finfo(np.float64).max))
-    if bad.any():
-        i = int(sites[np.flatnonzero(bad)[0]])
-        raise ValueError(
-            f"the cell area of point {i} ({mass[bad][0]:.3g}) is outside the range of double "
-            "precision: the points are too closely spaced or too far apart. Rescale them "
-            "first, e.g. points / np.abs(points).max()."
-        )
+    # Stray points first: the cells they would get may leave the range of doubles.
     isolated, reach = _isolated(Q, neighbors)
     if isolated.any():
         mass, rows, cols, weights = _join_isolated(mass, rows, cols, weights, Q, neighbors,
@@ -383,6 +376,14 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
             "open3d's remove_statistical_outlier) for an operator of the surface alone.",
             UserWarning,
             stacklevel=2,
+        )
+    bad = ~((mass >= np.finfo(np.float64).tiny) & (mass <= np.finfo(np.float64).max))
+    if bad.any():
+        i = int(sites[np.flatnonzero(bad)[0]])
+        raise ValueError(
+            f"the cell area of point {i} ({mass[bad][0]:.3g}) is outside the range of double "
+            "precision: the points are too closely spaced or too far apart. Rescale them "
+            "first, e.g. points / np.abs(points).max()."
         )
     half = sp.csr_matrix((weights, (rows, cols)), shape=(n_sites, n_sites))
     off_diagonal = (half + half.T) * 0.5

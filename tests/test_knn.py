@@ -306,6 +306,16 @@ def test_stray_points_off_the_surface_add_no_mode_of_low_frequency():
                                first_nonzero_eigenvalues(clean, 8), rtol=0.01)
 
 
+def test_a_stray_point_whose_own_cell_would_overflow():
+    # 1e154 radii out, the cell the stray point would get is past the range of
+    # doubles: it is replaced before the range is checked.
+    P = np.vstack([sphere_points(2000, seed=12), [[1e154, 0, 0]]])
+    with pytest.warns(UserWarning, match="stand off the cloud"):
+        lap = knn_laplacian(P)
+    assert_valid_operator(lap)
+    np.testing.assert_allclose(lap.mass[:-1].sum(), 4 * np.pi, rtol=0.01)
+
+
 def test_a_stray_point_between_two_pieces_joins_one_of_them():
     # Two unit spheres 10 apart and a stray point midway: its 6 nearest lie on both,
     # and joined to all of them it made one piece of two (an eigenvalue of 0.086).
