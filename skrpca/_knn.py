@@ -261,12 +261,13 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
     neighbour is more than 8 times as far as those neighbours' own (or than
     32 times the cloud's median of it), and which stands off the plane of
     the surface there (of the one of those 6 whose own 6th is nearest) by more
-    than its distance along it, is taken for one, with a warning: it gets the
-    median mass and weight sum of its 6 nearest neighbours, joined equally to
-    those of them that are not stray and lie near the nearest of them (so that
-    a stray point between two pieces joins one). On the unit sphere of 3000 points with
-    10 stray points 2 to 10 radii away, the first 8 nonzero eigenvalues are
-    then within 0.5% of those without them (the lowest was 0.03, against 2).
+    than its distance along it, is taken for one, with a warning. It is
+    joined, with equal weights, to those of its 6 nearest neighbours that are
+    not stray and lie near the nearest of them (so that a stray point between
+    two pieces joins one), and gets their median mass and weight sum. On the
+    unit sphere of 3000 points with 10 stray points 2 to 10 radii away, the
+    first 8 nonzero eigenvalues are then within 1% of those without them
+    (the lowest was 0.03, against 2).
     Random uniform samples, the shipped horses' vertices, their random
     subsets and a part sampled 10 times more sparsely than the rest have
     none; a part sampled 100 times more sparsely may have a few.
