@@ -518,7 +518,12 @@ def _read_off(path):
         raise ValueError(f"{path}: malformed OFF file (negative counts).")
     position = 4
     values = {}
-    if header.group(0) == "OFF":
+    # A plain OFF file whose first vertex line holds more than its coordinates (a
+    # colour, as in COFF) is read a vertex to a line; otherwise as a stream of
+    # numbers, which may hold several vertices to a line.
+    by_line = (header.group(0) != "OFF" or n_vertices > 0 and len(tokens) > 7
+               and line_of[4] != line_of[1] and line_of[7] == line_of[4])
+    if not by_line:
         try:
             coordinates = np.array(tokens[position:position + 3 * n_vertices],
                                    dtype=np.float64)
@@ -532,6 +537,8 @@ def _read_off(path):
             )
         position += 3 * n_vertices
     else:
+        # One vertex to a line, what follows its coordinates (a normal, a colour, even
+        # in a plain OFF file) after them.
         coordinates, values, position = _off_vertex_lines(path, header, tokens, line_of,
                                                           n_vertices)
     faces = []

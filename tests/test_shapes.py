@@ -314,6 +314,19 @@ def test_read_off_with_colours_normals_and_texture_coordinates(tmp_path):
             np.testing.assert_array_equal(mesh.values[name], column)
 
 
+def test_plain_off_with_a_colour_after_each_vertex(tmp_path):
+    # Some writers put a colour on a plain OFF file's vertex lines: they were read
+    # as coordinates, and the faces then failed.
+    path = tmp_path / "coloured.off"
+    path.write_text("OFF\n4 2 0\n0 0 0 255 0 0\n1 0 0 0 255 0\n0 1 0 0 0 255\n"
+                    "1 1 0.5 9 9 9\n3 0 1 2\n3 1 3 2\n")
+    vertices, faces = read_mesh(path)
+    np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.5]])
+    np.testing.assert_array_equal(faces, [[0, 1, 2], [1, 3, 2]])
+    path.write_text("OFF 3 1 0 0 0 0 1 0 0 0 1 0 3 0 1 2\n")  # all on one line
+    np.testing.assert_array_equal(read_mesh(path)[1], [[0, 1, 2]])
+
+
 def test_read_coloured_off_as_open3d_does(tmp_path):
     open3d = pytest.importorskip("open3d", exc_type=ImportError)
     path = tmp_path / "coloured.off"
