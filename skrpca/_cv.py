@@ -90,9 +90,11 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         (``fit`` warns when the rows look like poses of the ``laplacian``'s
         surface).
     scoring : callable, dict or None, default=None
-        ``None`` is :meth:`RegularizedPCA.score`, the held-out log-likelihood,
-        which is also the score to choose ``mu`` with few samples (see the
-        user guide); otherwise a ``callable(estimator, X)`` such as
+        ``None`` is :meth:`RegularizedPCA.score`, the held-out log-likelihood
+        (to choose ``mu`` from few poses, score with it and
+        :func:`~skrpca.generalization_score` in a dict and refit with
+        :func:`~skrpca.mu_between_scores`; see the user guide); otherwise a
+        ``callable(estimator, X)`` such as
         :func:`~skrpca.generalization_score`, or a dict of them, as in
         :class:`~sklearn.model_selection.GridSearchCV`. The scorers
         scikit-learn names by strings need targets ``y`` and are refused.

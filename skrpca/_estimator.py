@@ -75,8 +75,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         strongest data direction. On pose sets the error of new shapes is
         flat for ``mu <= 0.01`` and rises past ``0.1``, hence the default;
         noisy samples of smooth fields want more (the prior denoises them).
-        Choose it by cross-validation: :class:`RegularizedPCACV` with its
-        default score, the poses as groups; see the user guide.
+        Choose it by cross-validation: :class:`RegularizedPCACV` with the
+        poses as groups, and from few poses with both the likelihood and
+        :func:`~skrpca.generalization_score` and
+        ``refit=mu_between_scores``; see the user guide.
 
     laplacian : Laplacian or None, default=None
         The operator of the surface the rows of ``X`` live on, with

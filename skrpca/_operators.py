@@ -282,11 +282,11 @@ def set_num_threads(n_threads):
     pool gets ``n_threads``. The pools go back to their own sizes after each
     call, so code outside skrpca is not affected.
 
-    The default, 1, is the fastest measured on two cores, alone or beside
-    busy processes:
-    the products skrpca calls are small or bound by memory, and idle
-    OpenBLAS threads spin, so that beside other busy processes a pool of
-    several threads is much slower than one (see the user guide).
+    The default, 1, is as fast as the libraries' own sizes on two quiet
+    cores and much faster beside busy processes: the products skrpca calls
+    are small or bound by memory, and idle OpenBLAS threads spin, so that
+    beside other busy processes a pool of several threads is much slower
+    than one (see the user guide).
 
     Parameters
     ----------
