@@ -43,7 +43,8 @@ _REACH = 8
 # _DENSITY times that spacing: then the cloud is sparser there, not open. (On
 # the shipped horses with the front half sampled 10 times as densely as the
 # back, the masses summed to 0.968 and 0.975 of the area without this, 0.976
-# and 0.981 with it; random subsets, whose spacings change less, are as before.)
+# and 0.981 with it (as measured then); random subsets, whose spacings change
+# less, are as before.)
 _SPARSER = 2.0
 _DENSITY = 2.0
 

@@ -26,8 +26,9 @@ _STEEP_FLOOR = 0.15
 # than on a sheet (one ring of a tube sampled in rings much farther apart than
 # the points of a ring: the neighbourhood reaches farther than the point's 6th
 # neighbour above and below their plane, or their middle variance is below
-# _LINE times the largest), or where they are no sheet (their least variance
-# above _FLAT times the middle one), the plane of all is taken.
+# _LINE times the largest, or they leave a gap of more than half a turn around
+# the point), or where they are no sheet (their least variance above _FLAT
+# times the middle one), the plane of all is taken.
 _FRAME_NEIGHBORS = 10
 _LINE = 0.1
 _FLAT = 0.1
