@@ -295,6 +295,13 @@ def test_messages_for_a_list_of_scorers_and_for_missing_entries():
         RegularizedPCACV((2,), (0.1,)).fit(X)
 
 
+def test_a_complete_basis_asked_of_krylov_names_krylov():
+    X = np.random.default_rng(6).normal(size=(6, 4))
+    with pytest.raises(ValueError, match="solver='krylov' computes fewer functions than"):
+        RegularizedPCACV((3, 4), (0.1,), laplacian=path_laplacian(4), solver="krylov",
+                         cv=2).fit(X)
+
+
 def test_a_laplacian_of_another_size_is_refused():
     X = np.random.default_rng(7).normal(size=(9, 30))
     with pytest.raises(ValueError, match="the laplacian has 31 vertices"):
