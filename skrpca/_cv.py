@@ -19,7 +19,7 @@ from sklearn.utils._param_validation import Interval
 from sklearn.utils.validation import check_is_fitted
 
 from . import _solvers
-from ._operators import ConvergenceError, in_sized_pools
+from ._operators import in_sized_pools
 from ._scoring import generalization_score, log_likelihood_score
 from ._estimator import RegularizedPCA, _validate
 from ._fitting import (
@@ -561,12 +561,9 @@ class _Grid:
             result = self.basis.solve(data, t, n, forced, self.search.tol, dense=False)
             if result is not None:
                 return (*result, "krylov")
-        if self.solver != "krylov":
-            return self.eig(self.solver, G, t, n, forced)
-        try:  # krylov hands over to lanczos, then ARPACK
-            return self.eig("lanczos", G, t, n, forced)
-        except (ValueError, ConvergenceError) as exc:  # named as the solver asked for
-            raise type(exc)(str(exc).replace("solver='lanczos'", "solver='krylov'", 1)) from None
+        # The grid's basis is krylov's: where it cannot, lanczos, then ARPACK.
+        solver = "lanczos" if self.solver == "krylov" else self.solver
+        return self.eig(solver, G, t, n, forced, asked=self.solver)
 
     def solve(self, prepared, rows, mu, n):
         """The components of the training ``rows`` (indices into ``X``) at ``mu``."""

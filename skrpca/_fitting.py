@@ -123,11 +123,14 @@ class _Log:
 
 
 def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
-    """The eigen solver of one fit: ``eig(solver, G, t, n, forced)``."""
+    """The eigen solver of one fit: ``eig(solver, G, t, n, forced, asked=None)``;
+    errors name ``asked`` (the solver the user chose, if another hands over to
+    ``solver``) or ``solver``."""
     n_vertices = laplacian.n_vertices
     state = {}
 
-    def eig(solver, G, t, n, forced):
+    def eig(solver, G, t, n, forced, asked=None):
+        asked = asked or solver
         n_forced = 0 if forced is None else forced.shape[1]
         if n == 0:
             return np.zeros(0), np.zeros((n_vertices, 0)), solver
@@ -136,7 +139,7 @@ def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
             return (*_solvers.solve_dense(laplacian, G, t, n, forced), "dense")
         if n >= n_vertices - n_forced:
             raise ValueError(
-                f"solver={solver!r} computes fewer functions than the dimension of the "
+                f"solver={asked!r} computes fewer functions than the dimension of the "
                 f"problem, {n_vertices - n_forced} (the vertices less {n_forced} fixed "
                 f"ones: the constants kept, or the data span at mu = 0), and {n} were "
                 "asked; use solver='dense' for a complete basis, or fewer components.")
@@ -159,10 +162,10 @@ def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
             return (*_solvers.solve_arpack(laplacian, G, t, n, forced, tol=tol, v0=v0,
                                            verbose=verbose), "arpack")
         except ConvergenceError as exc:
-            if solver == "arpack":
+            if asked == "arpack":
                 raise
             raise ConvergenceError(
-                f"solver={solver!r} could not hold these {n} functions (of a problem of "
+                f"solver={asked!r} could not hold these {n} functions (of a problem of "
                 f"dimension {n_vertices - n_forced}) and handed them to ARPACK: {exc}"
             ) from exc
 
