@@ -573,10 +573,14 @@ class _Grid:
             self.laplacian, G, mu * scale, n, mu_zero=mu == 0,
             keep_constants=self.search.keep_constants, eig=self._eig, label=self.solver)
 
+    def _held_out(self, X, test, mean):
+        """The held-out rows less ``mean``, in the symmetric frame, as columns."""
+        return ((X[test].astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
+
     def _coordinates(self, solution, mean, X, train, test):
         """``||A^(1/2)(x - mean)||^2`` of the held-out rows and their coordinates along
         the components, from the coordinates in the basis where it has them."""
-        Y = ((X[test].astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
+        Y = self._held_out(X, test, mean)
         squared = np.einsum("ij,ij->j", Y, Y)
         blocks = []
         for part in solution[1]:
@@ -628,7 +632,7 @@ class _Grid:
     def _residuals(self, solution, mean, X, test, ns):
         """``||A^(1/2)(x - mean)||^2`` less its projection on the leading ``n``
         components, formed (n_test, len(ns))."""
-        Y = ((X[test].astype(np.float64, copy=False) - mean) * self.sqrt_mass).T
+        Y = self._held_out(X, test, mean)
         components = _solvers.stack(solution[1])
         Z = components.T @ Y
         out = np.empty((Y.shape[1], len(ns)))
