@@ -372,8 +372,9 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
             f"{int(sites[np.flatnonzero(isolated)[0]])}) stand off the cloud: their "
             f"{_ISOLATED_RANK}th nearest neighbour is more than {_ISOLATED:g} times as far "
             "as their neighbours' own, and they lie off their neighbours' plane (stray "
-            "points of a scan, off the sampled surface). Each was given the median cell "
-            f"of its {_ISOLATED_RANK} nearest neighbours; remove them first (e.g. with "
+            "points of a scan, off the sampled surface). Each was joined to the nearest "
+            f"of its {_ISOLATED_RANK} nearest neighbours on the surface and given their "
+            "median cell; remove them first (e.g. with "
             "open3d's remove_statistical_outlier) for an operator of the surface alone.",
             UserWarning,
             stacklevel=2,
