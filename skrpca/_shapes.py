@@ -568,8 +568,9 @@ def _read_off(path):
 
 
 def _off_vertex_lines(path, header, tokens, line_of, n_vertices):
-    """The vertices of a COFF, NOFF, CNOFF or STOFF file, one line each: coordinates,
-    then the normal (N), the colour (C, 3 or 4 numbers) and texture coordinates (ST)."""
+    """The vertices of an OFF file one line each: coordinates, then the normal (N),
+    the colour (C, 3 or 4 numbers) and texture coordinates (ST) of the header, and
+    anything after what the header names (a colour in a plain OFF file), not read."""
     n_normal = 3 if header.group(3) else 0
     needed = 3 + n_normal + (3 if header.group(2) else 0)
     rows, position = [], 4
