@@ -197,6 +197,10 @@ def green_extension(pinned, indicators, observed, values):
     Returns the extension ``(n, n_columns)`` and ``lam``.
     """
     n, n_pieces = indicators.shape
+    # As 0 and 1 (they are 1 / sqrt(area) on their pieces): a bordered matrix in the
+    # units of the Green's function whatever the mesh's length unit. The extension is
+    # the same; only the scale of ``c`` changes.
+    indicators = indicators / np.maximum(np.abs(indicators).max(axis=0), np.finfo(float).tiny)
     o = np.flatnonzero(observed)
     unit = np.zeros((n, len(o)))
     unit[o, np.arange(len(o))] = 1.0
@@ -361,7 +365,10 @@ def _energy_eigenpairs(Q, U_o, indicators, observed):
         return values, vectors, 0
     N_o = indicators[observed]
     N_o = N_o[:, N_o.any(axis=0)]
-    # In units of U_o, so that the rank decision does not depend on those of X.
+    # In units of U_o, so that the rank decision does not depend on those of X, and
+    # the indicators as 0 and 1, so that it does not depend on the length unit (they
+    # are 1 / sqrt(area) on their pieces).
+    N_o = N_o / np.abs(N_o).max(axis=0)
     scale = np.abs(U_o).max(initial=0.0)
     stacked = np.hstack([U_o / (scale if scale > 0 else 1.0), -N_o])
     if stacked.shape[0] < stacked.shape[1]:

@@ -131,6 +131,31 @@ def test_completion_follows_the_units_of_x(small_mesh, unit):
     np.testing.assert_allclose(std[0, u] / unit, np.sqrt(np.diag(cov_u)), rtol=1e-7)
 
 
+@pytest.mark.filterwarnings("error::scipy.linalg.LinAlgWarning")
+@pytest.mark.parametrize("length", [1e-16, 1e16])
+def test_completion_does_not_follow_the_length_unit_of_the_mesh(small_mesh, length):
+    # W^+ in the A inner product and t = mu * prior_scale_ are free of the mesh's
+    # length unit, so the model is: a patch hidden and all but a few vertices
+    # hidden complete alike, the mean alone and with its standard deviation, and
+    # no system on the way is ill-conditioned by the unit.
+    V, F = small_mesh
+    X = poses(V, 0)
+    x = poses(V, 2, 1)[0]
+    few = np.ones(len(V), dtype=bool)
+    few[::9] = False
+    for missing in (patch_around(V, 7, 0.15), few):
+        partial = np.where(missing, np.nan, x)[None]
+        results = []
+        for scale in (1.0, length):
+            model = RegularizedPCA(4, mu=0.1, laplacian=igl_laplacian(V * scale, F),
+                                   center=False, solver="dense").fit(X)
+            results.append((model.complete(partial), *model.complete(partial,
+                                                                       return_std=True)))
+        for expected, got in zip(results[0], results[1]):
+            np.testing.assert_allclose(got, expected, rtol=1e-10,
+                                       atol=1e-10 * np.abs(expected).max())
+
+
 def test_the_flat_prior_is_the_limit_of_a_large_prior_variance(surface):
     V, laplacian = surface
     X = poses(V, 3)
