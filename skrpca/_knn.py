@@ -20,6 +20,7 @@ from ._tangent_planes import (
     _on_fit,
     _tangent_coordinates,
     _tangent_frames,
+    _turn_to_fits,
 )
 from ._validation import check_int, check_point_poses
 
@@ -193,7 +194,12 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        the cell. The cell is clipped to the convex hull of the point and its
        neighbours, which changes only the cells on or near the boundary of
        an open cloud; such a cell is built again from ``4 * n_neighbors``
-       neighbours, which bound it where a closed surface is sparse; if it
+       neighbours, which bound it where a closed surface is sparse. Where
+       these lie on one side of ``p_i`` (a boundary, where the plane of the
+       nearest tilts towards the inside of a curved surface: on the rim of a
+       tube, by 8.6 degrees at 30 points around), the plane is first turned to
+       that of the height function of step 4, if that function, fitted again
+       over the new plane, is level at ``p_i`` to within 2 degrees. If the cell
        then reaches past its 8th neighbour, into a hole that the larger hull
        spans, it is clipped to the hull of its nearest ``n_neighbors``,
        unless a neighbour that bounds it there is twice as far from its own
@@ -605,6 +611,9 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
     if redo.size:
         more = _nearest(Q, tree, redo, grown + 1, workers)[1][:, 1:]
         more_stretched = _stretched(Q, redo, more)
+        # On a boundary, the planes of the rebuilt cells from their height functions.
+        for p in range(n_poses):
+            _turn_to_fits(Q[p], neighbors, frames[p], fits[p], redo, more)
     mass = np.zeros(n_sites)
     rows, cols, weights = [], [], []
     for p, (area, scale, r, c, w, _) in enumerate(built):

@@ -46,6 +46,13 @@ _MAX_LIFT = 1.2
 # (sqrt(3) / 2) d**2, is k**2 d**2 sqrt(3) / (4 pi); they match at s = 0.74.
 _REACH_OF_FAN = 0.74
 
+# A site whose neighbourhood leaves an angle wider than this around it in its
+# plane lies on a boundary (about pi there; 2 pi / 3 leaves room for the plane's
+# tilt); where the plane of its height function is level with that function's
+# fit again to within _SETTLED degrees, that plane is taken (see _turn_to_fits).
+_ONE_SIDED = 2 * np.pi / 3
+_SETTLED = 2.0
+
 # The height function of a tangent plane is fitted to this many neighbours, and
 # fitted again without those farther from the first fit than this many times the
 # median of their distances to it.
@@ -173,10 +180,7 @@ def _tangent_frames(Q, neighbors):
     reach = np.linalg.norm(offsets[:, _GAP_NEIGHBOR - 1], axis=1)
     # The nearest surround the point in their plane on a sheet; on one ring of a
     # tube they lie along it, to one side of its tangent (an arc, at an end ring).
-    along = np.einsum("rkc,rcd->rkd", offsets[:, :_FRAME_NEIGHBORS], near[rows, :, 1:])
-    angle = np.sort(np.arctan2(along[..., 1], along[..., 0]), axis=1)
-    gap = np.max(np.diff(np.concatenate([angle, angle[:, :1] + 2 * np.pi], axis=1), axis=1),
-                 axis=1)
+    gap = _largest_gap(offsets[:, :_FRAME_NEIGHBORS], near[rows])
     curve[rows] = ((height.max(axis=1) > reach) & (height.min(axis=1) < -reach)) | (
         variances[rows, 1] < _LINE * variances[rows, 2]) | (
         variances[rows, 0] > _FLAT * variances[rows, 1]) | (gap > np.pi)
@@ -193,6 +197,16 @@ def _tangent_frames(Q, neighbors):
         better = (after >= _SHEET_OTHER) & parallel & (turned >= np.cos(np.radians(_SHEET_TURN)))
         near[rows[better]] = sheet[better]
     return near
+
+
+def _largest_gap(offsets, frames):
+    """The widest angle around each site between consecutive ``offsets`` (n, k, 3) of
+    its neighbours, in the plane of its frame (``frames``, n x 3 x 3): about pi where
+    they lie on one side of it, as on a boundary."""
+    along = np.einsum("rkc,rcd->rkd", offsets, frames[:, :, 1:])
+    angle = np.sort(np.arctan2(along[..., 1], along[..., 0]), axis=1)
+    return np.max(np.diff(np.concatenate([angle, angle[:, :1] + 2 * np.pi], axis=1), axis=1),
+                  axis=1)
 
 
 def _count_other_sheet(centers, neighbors, frames, Q):
@@ -343,7 +357,7 @@ def _off_surface(x, y, z, offsets, normals, stretched, n_near=None):
     return off, middles
 
 
-def _height_fits(Q, neighbors, frames):
+def _height_fits(Q, neighbors, frames, centers=None):
     """Quadratic height functions over the sites' tangent planes.
 
     ``z = c0 + u x + v y + a x**2 + b x y + c y**2`` fitted (least squares)
@@ -358,14 +372,15 @@ def _height_fits(Q, neighbors, frames):
     off it by more than the others: the second fit follows the site's own
     sheet, and the weights softened off it (see :func:`_on_fit`) tell the
     other sheet apart. Returns the coefficients (n_sites, 6), NaN where
-    fewer than 8 neighbours are left for the fit.
+    fewer than 8 neighbours are left for the fit; with ``centers``, those of
+    these sites alone (``neighbors`` and ``frames`` then being theirs).
     """
-    n_sites = Q.shape[0]
-    fits = np.full((n_sites, 6), np.nan)
-    for start in range(0, n_sites, _BLOCK):
+    centers = np.arange(Q.shape[0]) if centers is None else centers
+    fits = np.full((centers.size, 6), np.nan)
+    for start in range(0, centers.size, _BLOCK):
         block = slice(start, start + _BLOCK)
         nb = neighbors[block]
-        offsets = Q[nb] - Q[block, None, :]
+        offsets = Q[nb] - Q[centers[block], None, :]
         f = frames[block]
         x = np.sum(offsets * f[:, None, :, 2], axis=2)
         y = np.sum(offsets * f[:, None, :, 1], axis=2)
@@ -384,6 +399,52 @@ def _height_fits(Q, neighbors, frames):
         coef[again] = _fit_quadrics(x[again], y[again], z[again], kept[again])
         fits[block] = coef
     return fits
+
+
+def _turn_to_fits(Q, neighbors, frames, fits, centers, wider):
+    """Turn, in place, the frames of the ``centers`` on a boundary to their height functions.
+
+    A site is taken to be on a boundary where its ``wider`` neighbours (n_centers,
+    m), more than bound its cell, leave an angle wider than ``_ONE_SIDED``
+    around it in its plane (see :func:`_largest_gap`). Its frame is turned to
+    the plane of its height function (see :func:`_fitted_frames`) and the
+    height function fitted again over it, where that new function is level at
+    the site to within ``_SETTLED`` degrees: on a smooth surface up to its
+    boundary the turned plane is its own fit's. Where the surface folds over
+    within the neighbourhood (the tip of a thin part) it is not, and the
+    frame stays.
+    """
+    rows = centers[_largest_gap(Q[wider] - Q[centers, None], frames[centers]) > _ONE_SIDED]
+    turned = _fitted_frames(frames[rows], fits[rows])
+    again = _height_fits(Q, neighbors[rows], turned, centers=rows)
+    settled = np.hypot(again[:, 1], again[:, 2]) <= np.tan(np.radians(_SETTLED))
+    frames[rows[settled]], fits[rows[settled]] = turned[settled], again[settled]
+
+
+def _fitted_frames(frames, fits):
+    """The frames turned to the planes tangent to their height functions at the sites.
+
+    At a site whose neighbourhood lies on one side of it (on the boundary of
+    an open surface) the principal axes of its nearest neighbours tilt the
+    plane where the surface curves: on the rim of a tube, towards the
+    inside of the curve. The height function ``z = c0 + u x + v y + ...``
+    (from :func:`_height_fits`) has its own tangent plane at the site,
+    normal ``(-u, -v, 1)`` in the frame. Frames whose fit is undetermined
+    or steeper than 45 degrees (``_STEEP``) are left as they are.
+    """
+    u, v = fits[:, 1], fits[:, 2]
+    turn = np.isfinite(u) & np.isfinite(v) & (u * u + v * v <= _STEEP**2)
+    out = frames.copy()
+    f = frames[turn]
+    normal = f[:, :, 0] - u[turn, None] * f[:, :, 2] - v[turn, None] * f[:, :, 1]
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    # The largest axis of the plane, made orthogonal to the new normal, and the
+    # third axis orthogonal to both: an orthonormal frame with the same layout.
+    major = f[:, :, 2] - np.sum(f[:, :, 2] * normal, axis=1, keepdims=True) * normal
+    major /= np.linalg.norm(major, axis=1, keepdims=True)
+    middle = np.cross(normal, major)
+    out[turn] = np.stack([normal, middle, major], axis=2)
+    return out
 
 
 def _fit_quadrics(x, y, z, use):

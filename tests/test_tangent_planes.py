@@ -7,9 +7,10 @@ from scipy.sparse.linalg import eigsh
 from scipy.spatial import cKDTree
 from test_knn import triangular_lattice
 
-from skrpca import knn_laplacian
+from skrpca import cotangent_laplacian, knn_laplacian
 from skrpca._tangent_planes import (
     _fit_quadrics,
+    _fitted_frames,
     _frame_coordinates,
     _height_fits,
     _on_fit,
@@ -284,3 +285,62 @@ def test_an_open_tube_scanned_in_rings_stays_one_piece():
     first = np.sort(eigsh(lap.stiffness.tocsc(), 2, M=sp.diags(lap.mass).tocsc(),
                           sigma=-1e-6)[0])[1]
     np.testing.assert_allclose(first, (np.pi / length) ** 2, rtol=0.03)
+
+
+def open_tube(n_around, n_rings, radius=1.0, length=2.0):
+    """A tube sampled in rings, with its cotangent mesh: points and faces."""
+    angle = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
+    height = np.linspace(0, length, n_rings)
+    A, H = np.meshgrid(angle, height, indexing="ij")
+    P = np.column_stack([radius * np.cos(A.ravel()), radius * np.sin(A.ravel()), H.ravel()])
+    index = np.arange(n_around * n_rings).reshape(n_around, n_rings)
+    a, b = index[:, :-1], np.roll(index, -1, axis=0)[:, :-1]
+    c, d = np.roll(index, -1, axis=0)[:, 1:], index[:, 1:]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3),
+                            np.stack([a, c, d], -1).reshape(-1, 3)])
+    return P, faces
+
+
+@pytest.mark.parametrize("n_around, n_rings", [(30, 15), (30, 30)])
+def test_rims_of_an_open_tube_get_half_cells(n_around, n_rings):
+    # On the rim of a tube the nearest neighbours lie on one side, and their plane
+    # tilts towards the inside of the curve (by 8.6 degrees at 30 x 15): the hull
+    # of the projected neighbourhood then reaches past the rim, and the rim's cells
+    # came out 2.3 to 2.9 times the mesh's half cells, the first eigenvalue along
+    # the tube 23% low (30 x 15). In the plane of the height function the rim's
+    # cells are the half cells and the spectrum that of the tube,
+    # k**2 / r**2 + (pi n / h)**2, as the mesh's is.
+    P, faces = open_tube(n_around, n_rings)
+    mesh = cotangent_laplacian((P, faces))
+    lap = knn_laplacian(P)
+    rim = (P[:, 2] == 0) | (P[:, 2] == 2)
+    np.testing.assert_allclose(lap.mass[rim] / mesh.mass[rim], 1.0, atol=0.2)
+    np.testing.assert_allclose(lap.mass.sum(), mesh.mass.sum(), rtol=0.005)
+    # k around (twice for k > 0: cos and sin), n along.
+    exact = np.sort([k**2 + (np.pi * n / 2) ** 2 for k in range(4) for n in range(4)
+                     for _ in range(1 if k == 0 else 2)])[:8]
+    np.testing.assert_allclose(lap.eigenbasis(8)[0][1:], exact[1:], rtol=0.02)
+
+
+def test_fitted_frames_are_tangent_to_the_height_function():
+    # A frame 10 degrees off the plane z = 0.2 x + 0.1 y (in world coordinates),
+    # with the height function of that plane in the frame's coordinates: the
+    # turned frame's normal is the plane's, and it is orthonormal.
+    normal = np.array([-0.2, -0.1, 1.0]) / np.linalg.norm([-0.2, -0.1, 1.0])
+    tilt = np.radians(10)
+    rotation = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)],
+                         [0, np.sin(tilt), np.cos(tilt)]])
+    major = np.cross([0.0, 1.0, 0.0], normal)
+    major /= np.linalg.norm(major)
+    true = np.column_stack([normal, np.cross(normal, major), major])
+    frame = rotation @ true
+    offsets = np.random.default_rng(0).uniform(-1, 1, (40, 2)) @ true[:, [2, 1]].T
+    x, y, z = (offsets @ frame[:, axis] for axis in (2, 1, 0))
+    coef = _fit_quadrics(x[None], y[None], z[None], np.ones((1, 40), dtype=bool))
+    turned = _fitted_frames(frame[None], coef)[0]
+    np.testing.assert_allclose(turned.T @ turned, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(abs(turned[:, 0] @ normal), 1.0, atol=1e-12)
+    # A height function steeper than 45 degrees leaves the frame as it is.
+    steep = coef.copy()
+    steep[0, 1] = 1.5
+    np.testing.assert_array_equal(_fitted_frames(frame[None], steep)[0], frame)
