@@ -409,6 +409,21 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         """
         return self._best().inverse_transform(X)
 
+    def get_feature_names_out(self, input_features=None):
+        """Names of the chosen model's output features: ``regularizedpcacv0``, ... .
+
+        Parameters
+        ----------
+        input_features : None
+            Ignored (as by :class:`sklearn.decomposition.PCA`).
+
+        Returns
+        -------
+        feature_names_out : ndarray of str
+        """
+        self._best()  # refit=False keeps no model: say so, not "not fitted"
+        return super().get_feature_names_out(input_features)
+
     def score_samples(self, X):
         """Per-sample score of the chosen model (see :meth:`RegularizedPCA.score_samples`).
 

@@ -141,8 +141,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         - ``"krylov"``: Rayleigh-Ritz in the block Krylov space
           ``span{S, L^+ S, (L^+)^2 S, ...}`` of the span ``S`` of this
           fit's data and a few random functions, with each pair accepted on
-          the same kind of bound (``tol=0`` meaning ``1e-10``); ARPACK takes
-          over if that fails within ``max(8 n_components, 800)`` vectors.
+          the same kind of bound (``tol=0`` meaning ``1e-10``);
+          ``"lanczos"`` (then ARPACK) takes over if that fails within
+          ``max(8 n_components, 800)`` vectors.
           The same space serves every ``mu``, which is what
           :class:`RegularizedPCACV` uses; for one fit it is slower than
           ``"lanczos"``.

@@ -26,7 +26,16 @@ __all__ = ["log_likelihood_score", "generalization_score", "explained_variance_s
 
 
 def _final_step(estimator, X):
-    """The RegularizedPCA at the end of a pipeline, and ``X`` as it reaches it."""
+    """The RegularizedPCA at the end of a pipeline (or of the one a fitted search chose),
+    and ``X`` as it reaches it."""
+    if not isinstance(estimator, RegularizedPCA) and hasattr(estimator, "cv_results_"):
+        # A fitted search scores as the model it chose, as its own score() does: a
+        # scorer of a nested cross-validation.
+        if not hasattr(estimator, "best_estimator_"):
+            raise ValueError(
+                f"this {type(estimator).__name__} was fitted with refit=False, which keeps "
+                "no model to score; fit it with refit=True.")
+        estimator = estimator.best_estimator_
     final = estimator
     if hasattr(estimator, "steps"):
         final = estimator[-1]
@@ -34,8 +43,8 @@ def _final_step(estimator, X):
             X = estimator[:-1].transform(X)
     if not isinstance(final, RegularizedPCA):
         raise TypeError(
-            f"expected a fitted RegularizedPCA (or a pipeline ending in one), got "
-            f"{type(final).__name__}."
+            f"expected a fitted RegularizedPCA (or a pipeline ending in one, or a fitted "
+            f"search over one), got {type(final).__name__}."
         )
     check_is_fitted(final)
     return final, X
@@ -68,7 +77,8 @@ def log_likelihood_score(estimator, X, y=None):
     Parameters
     ----------
     estimator : RegularizedPCA or Pipeline ending in one
-        Fitted.
+        Fitted; or a fitted search over one (:class:`~skrpca.RegularizedPCACV`,
+        ``GridSearchCV``), scored as the model it chose.
     X : array-like of shape (n_samples, n_features)
         Held-out functions.
     y : None
@@ -104,7 +114,8 @@ def generalization_score(estimator, X, y=None):
     Parameters
     ----------
     estimator : RegularizedPCA or Pipeline ending in one
-        Fitted.
+        Fitted; or a fitted search over one (:class:`~skrpca.RegularizedPCACV`,
+        ``GridSearchCV``), scored as the model it chose.
     X : array-like of shape (n_samples, n_features)
         Held-out functions.
     y : None
@@ -140,7 +151,8 @@ def explained_variance_score(estimator, X, y=None):
     Parameters
     ----------
     estimator : RegularizedPCA or Pipeline ending in one
-        Fitted.
+        Fitted; or a fitted search over one (:class:`~skrpca.RegularizedPCACV`,
+        ``GridSearchCV``), scored as the model it chose.
     X : array-like of shape (n_samples, n_features)
         Functions, held out or not.
     y : None
@@ -181,7 +193,8 @@ def specificity_score(estimator, X, y=None, *, n_draws=200, random_state=0):
     Parameters
     ----------
     estimator : RegularizedPCA or Pipeline ending in one
-        Fitted.
+        Fitted; or a fitted search over one (:class:`~skrpca.RegularizedPCACV`,
+        ``GridSearchCV``), scored as the model it chose.
     X : array-like of shape (n_samples, n_features)
         Real functions (training or held out).
     y : None
@@ -280,8 +293,9 @@ def completion_score(estimator, X, y=None, *, rows_per_shape=1, fraction=0.15,
 
     Parameters
     ----------
-    estimator : RegularizedPCA
-        Fitted.
+    estimator : RegularizedPCA or Pipeline ending in one
+        Fitted; or a fitted search over one (:class:`~skrpca.RegularizedPCACV`,
+        ``GridSearchCV``), scored as the model it chose.
     X : array-like of shape (n_samples, n_features)
         Held-out functions, complete.
     y : None

@@ -451,6 +451,8 @@ def test_without_refit_the_error_says_so():
         with pytest.raises(NotFittedError, match="fitted with refit=False, which keeps no "
                                                   "model"):
             method(X)
+    with pytest.raises(NotFittedError, match="fitted with refit=False, which keeps no model"):
+        search.get_feature_names_out()
     with pytest.raises(AttributeError, match="refit=False, which keeps no model"):
         search.components_
     assert not hasattr(search, "noise_variance_")

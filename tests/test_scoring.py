@@ -2,13 +2,14 @@
 
 import numpy as np
 import pytest
-from sklearn.model_selection import GridSearchCV, GroupKFold
+from sklearn.model_selection import GridSearchCV, GroupKFold, cross_val_score
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer
 
 from skrpca import (
     Laplacian,
     RegularizedPCA,
+    RegularizedPCACV,
     explained_variance_score,
     generalization_score,
     log_likelihood_score,
@@ -96,6 +97,33 @@ def test_scorers_accept_a_pipeline_and_drive_a_grid_search(fitted):
     direct = generalization_score(fitted_pipe[-1], 2.0 * data)
     assert generalization_score(fitted_pipe, data) == pytest.approx(direct)
     assert set(search.cv_results_) >= {"mean_test_gen", "mean_test_ev", "mean_test_spec"}
+
+
+def test_scorers_score_a_fitted_search_as_its_chosen_model(fitted):
+    # As a search's own score() does, so that a nested cross-validation can use them.
+    model, X, _ = fitted
+    rng = np.random.default_rng(5)
+    data = np.vstack([X + 0.05 * rng.normal(size=X.shape) for _ in range(4)])
+    groups = np.repeat(np.arange(4), len(X))
+    cv = RegularizedPCACV([2, 3], [0.01, 1.0], laplacian=model.laplacian_, cv=GroupKFold(3))
+    grid = GridSearchCV(RegularizedPCA(3, laplacian=model.laplacian_), {"mu": [0.01, 1.0]},
+                        cv=GroupKFold(3))
+    for search in (cv, grid):
+        search.fit(data, groups=groups)
+        for scorer in (log_likelihood_score, generalization_score, explained_variance_score):
+            assert scorer(search, X) == scorer(search.best_estimator_, X)
+    assert log_likelihood_score(cv, X) == cv.score(X)
+    nested = cross_val_score(cv, data, groups=groups, cv=GroupKFold(4),
+                             scoring=generalization_score, params={"groups": groups},
+                             error_score="raise")
+    for score, (train, test) in zip(nested, GroupKFold(4).split(data, groups=groups)):
+        inner = RegularizedPCACV([2, 3], [0.01, 1.0], laplacian=model.laplacian_,
+                                 cv=GroupKFold(3)).fit(data[train], groups=groups[train])
+        assert score == generalization_score(inner.best_estimator_, data[test])
+    unrefitted = RegularizedPCACV([2], [0.1], laplacian=model.laplacian_, cv=GroupKFold(3),
+                                  refit=False).fit(data, groups=groups)
+    with pytest.raises(ValueError, match="refit=False"):
+        generalization_score(unrefitted, X)
 
 
 def test_scorers_reject_other_estimators_and_bad_input(fitted):
