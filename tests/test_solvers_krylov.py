@@ -141,3 +141,36 @@ def test_krylov_gives_up_when_its_basis_is_full(problem):
     basis = krylov_basis(laplacian, G, constants=True, capacity=25)
     assert basis.solve(G, 1.0, 20, laplacian._null_basis()) is None
     assert basis.exhausted
+
+
+def test_an_ill_conditioned_block_stays_orthogonal_to_the_basis():
+    # Poses of a bumpy sphere made from its 40 smoothest eigenfunctions, not centred:
+    # a block of L^+ B whose part beside the basis has a condition number near 1e7.
+    # Its QR multiplies what is left of the basis in it by that number (1e-9 of
+    # orthogonality lost, then the data seemed to stand outside the basis and the
+    # residual bounds stalled at 7 times the tolerance up to 793 vectors, before
+    # lanczos took over). Made orthogonal once more, the basis stays orthonormal
+    # and krylov converges within 91 vectors.
+    from skrpca import cotangent_laplacian, poses_to_samples
+    from skrpca.datasets import make_icosphere
+
+    V, F = make_icosphere(4, bumps=0.1, random_state=0)
+    laplacian = cotangent_laplacian((V, F))
+    _, modes = laplacian.eigenbasis(40)
+    modes = modes / np.abs(modes).max(axis=0)
+    rng = np.random.default_rng(1)
+    poses = [V + modes @ (rng.normal(scale=0.1, size=(40, 3)) / (1 + np.arange(40))[:, None])
+             for _ in range(6)][3:]
+    X = poses_to_samples(np.array(poses))
+    model = RegularizedPCA(8, mu=0.1, laplacian=laplacian, center=False, solver="krylov",
+                           random_state=0).fit(X)
+    dense = RegularizedPCA(8, mu=0.1, laplacian=laplacian, center=False,
+                           solver="dense").fit(X)
+    assert model.solver_ == "krylov"
+    np.testing.assert_allclose(model.explained_variance_, dense.explained_variance_,
+                               rtol=1e-10)
+    G = (X * np.sqrt(laplacian.mass)).T
+    basis = krylov_basis(laplacian, G, constants=True)
+    basis.extend(12)
+    B = basis.B[:, :basis.size]
+    np.testing.assert_allclose(B.T @ B, np.eye(basis.size), rtol=0, atol=1e-13)

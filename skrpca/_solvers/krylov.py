@@ -19,6 +19,11 @@ from ._blocks import (
 # A forced subspace counts as inside the basis when its part outside is at most this.
 _INSIDE_RTOL = 1e-12
 
+# A new block whose columns, once orthogonal to the basis, have a condition number
+# above this is made orthogonal to it once more after its QR, which multiplies
+# what is left of the basis in it by that number (1e-9 of it at 1e7).
+_REORTHOGONALIZE = 1e4
+
 
 def krylov_capacity(n_vertices, n_components):
     """The most vectors a basis may hold for ``n_components`` pairs."""
@@ -136,7 +141,15 @@ class KrylovBasis:
             # Rounding would otherwise carry the constants into the basis, where the
             # solves (which take it to be orthogonal to them) magnify them.
             remove_span(self.null, W, scratch)
-        Q = _orthonormal_columns(W, scale, scratch)
+        Q, condition = _orthonormal_columns(W, scale, scratch)
+        if condition > _REORTHOGONALIZE and Q.shape[1]:
+            # Q = W R^-1 is as far from orthogonal to the basis as W was, times the
+            # condition of R: once more against the basis, then orthonormal again.
+            Q = np.array(Q, order="F")
+            remove_span(self.B[:, :p], Q, np.empty_like(Q))
+            if self.null is not None:
+                remove_span(self.null, Q, np.empty_like(Q))
+            Q, _ = _orthonormal_columns(Q, 1.0, np.empty_like(Q))
         width = Q.shape[1]
         if width == 0 or p + width > self.capacity:
             self.exhausted = True
@@ -332,7 +345,8 @@ def _blocks_to_converge(tried, width):
 
 def _orthonormal_columns(W, scale, scratch):
     """An orthonormal basis of the columns of ``W`` (column-major) less those a
-    pivoted QR finds below ``_DROP_RTOL * scale``.
+    pivoted QR finds below ``_DROP_RTOL * scale``, and the condition number of
+    the kept part of ``W``.
 
     Cholesky QR twice where the block's smallest singular value is above that
     (every diagonal entry of a triangular ``R`` is at least it, so the pivoted QR
@@ -341,11 +355,16 @@ def _orthonormal_columns(W, scale, scratch):
     """
     out = np.empty(W.shape, order="F")
     R = _cholesky_qr(W, out, scratch)
-    if R is not None and np.linalg.svd(R, compute_uv=False)[-1] > _DROP_RTOL * scale:
-        return out
+    if R is not None:
+        singular = np.linalg.svd(R, compute_uv=False)
+        if singular[-1] > _DROP_RTOL * scale:
+            return out, singular[0] / singular[-1]
     Q, R, _ = scipy.linalg.qr(W, mode="economic", pivoting=True)
     # The pivoted diagonal does not grow: the kept columns lead (a view, column-major).
-    return Q[:, :np.count_nonzero(np.abs(np.diag(R)) > _DROP_RTOL * scale)]
+    diagonal = np.abs(np.diag(R))
+    kept = np.count_nonzero(diagonal > _DROP_RTOL * scale)
+    condition = diagonal[0] / diagonal[kept - 1] if kept else 1.0
+    return Q[:, :kept], condition
 
 
 class RowSelection:
