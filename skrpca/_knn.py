@@ -32,6 +32,13 @@ __all__ = ["knn_laplacian"]
 # open cloud a hull closer to the cloud's own.
 _GROWTH = 4
 
+# A disc that a regrown cell's local triangulation leaves empty spans a hole
+# where the sites within this many times its radius of its centre leave no angle
+# around it wider than _SURROUNDED; on the outside of an open cloud's boundary
+# they lie on one side of it.
+_AROUND = 1.25
+_SURROUNDED = np.pi / 2
+
 # Points closer together than this fraction of the distance to their
 # n_neighbors-th neighbour, or of the median of that distance over the cloud (for a
 # cluster of more near-duplicates than n_neighbors, whose own neighbours are all in
@@ -205,6 +212,11 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        unless a neighbour that bounds it there is twice as far from its own
        6th neighbour as the point is from its own, and the cell reaches no
        farther than twice that: a change of sampling density, not a hole.
+       Last, where two neighbours that bound the cell in turn, less than a
+       half turn apart, form with ``p_i`` a triangle whose circumcircle is
+       more than twice the largest 6th-neighbour distance of the three in
+       radius and is surrounded by the cloud, the triangle spans a hole, and
+       the cell is cut along the line through their midpoints.
     3. The mass of ``p_i`` is the cell's area, and
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
@@ -680,6 +692,33 @@ def _ignored(Q, centers, neighbors, frames, stretched, n_near=None, middles=None
     return ignored, middles
 
 
+def _surrounded_discs(Q, frames, centers, scale):
+    """The test of :func:`_local_voronoi`'s ``holes`` for the rows ``centers`` (sites of
+    ``Q``, their coordinates scaled by ``2**-scale``): whether the sites within
+    ``_AROUND`` times a disc's radius of its centre lie all around it, leaving no
+    angle wider than ``_SURROUNDED`` in the row's plane. The KD-tree of ``Q`` is
+    built at the first call."""
+    tree = []
+
+    def surrounded(rows, vx, vy):
+        if not tree:
+            tree.append(cKDTree(Q))
+        site = centers[rows]
+        along_x, along_y = frames[site, :, 2], frames[site, :, 1]
+        dx, dy = np.ldexp(vx, scale[rows]), np.ldexp(vy, scale[rows])
+        centre = Q[site] + dx[:, None] * along_x + dy[:, None] * along_y
+        reach = _AROUND * np.hypot(dx, dy)
+        out = np.zeros(rows.size, dtype=bool)
+        for i, near in enumerate(tree[0].query_ball_point(centre, reach, return_sorted=False)):
+            offsets = Q[near] - centre[i]
+            angle = np.sort(np.arctan2(offsets @ along_y[i], offsets @ along_x[i]))
+            if angle.size >= 3:
+                out[i] = np.max(np.diff(np.append(angle, angle[0] + 2 * np.pi))) < _SURROUNDED
+        return out
+
+    return surrounded
+
+
 def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None, spacing=None):
     """Cell areas, weight triplets and clipped rows of ``centers``.
 
@@ -703,7 +742,8 @@ def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None, spacing=N
         x, y, _, scale = _tangent_coordinates(Q, Q[own], block, frames[own])
         area, r, c, w, cut = _local_voronoi(
             x, y, block, first=names[own], ignored=ignored[start : start + _BLOCK],
-            n_near=n_near, spacing=None if spacing is None else (spacing, scale, spacing[own])
+            n_near=n_near, spacing=None if spacing is None else (spacing, scale, spacing[own]),
+            holes=None if spacing is None else _surrounded_discs(Q, frames, own, scale),
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut

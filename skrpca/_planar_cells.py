@@ -48,6 +48,14 @@ _REACH = 8
 _SPARSER = 2.0
 _DENSITY = 2.0
 
+# The triangle of a regrown cell's point with two neighbours that bound the cell
+# in turn spans a hole where its circumcircle is more than this times the largest
+# spacing of the three (the distance of each to its 6th neighbour) in radius, and
+# the cloud surrounds it (see _hole_chords). In a uniform random sampling a disc
+# of twice the distance to the 6th neighbour holds about 24 points: empty, it does
+# not occur.
+_HOLE = 2.0
+
 
 def _shift(a, count, step):
     """``a[:, (j + step) % count]`` for the first ``count[r]`` entries of each row.
@@ -208,7 +216,8 @@ def _local_hulls(x, y):
     return gx, gy, nx, ny, h, count, solid
 
 
-def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, spacing=None):
+def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, spacing=None,
+                   holes=None):
     """Voronoi cell of the origin among the projected neighbours, row by row.
 
     The cell is the intersection of the half-planes ``{z : 2 q . z <= |q|^2}``
@@ -231,9 +240,12 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, spacing=
     cell that reaches past the ``_REACH``-th neighbour is clipped to the hull
     of the nearest ``n_near`` instead, unless ``spacing`` (the spacing of
     every site, the exponents of the rows' scaling and the rows' own
-    spacings) shows a sparser part there (see ``_SPARSER``). Neighbours
-    marked ``ignored`` bound no cell. ``first`` is the point index of row 0,
-    or of every row, for messages.
+    spacings) shows a sparser part there (see ``_SPARSER``); with
+    ``spacing``, the part of such a cell that spans a hole is cut (see
+    :func:`_hole_chords`) where ``holes(rows, vx, vy)`` says that the cloud
+    surrounds the disc centred at ``(vx, vy)`` (in the plane of each row)
+    through the origin. Neighbours marked ``ignored`` bound no cell.
+    ``first`` is the point index of row 0, or of every row, for messages.
 
     Returns the cell areas (n_points,); for every cell edge shared with a
     neighbour, the triplets ``(row, neighbour, weight)`` with weight
@@ -261,10 +273,14 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, spacing=
     clipped = np.zeros(n_points, dtype=bool)
     redo = np.flatnonzero(~_inside_neighbourhood_hull(x, y, usable, squared, reach2))
     if redo.size:
+        holes = holes if n_near is not None and spacing is not None else None
         cells = _hull_clipped_cells(x[redo], y[redo], neighbors[redo], usable[redo],
-                                    squared[redo], radius2[redo], first[redo], None)
+                                    squared[redo], radius2[redo], first[redo], None,
+                                    corners=holes is not None)
         area, rows, cols, weight, clipped = _replace_rows(
-            (area, rows, cols, weight, clipped), redo, cells)
+            (area, rows, cols, weight, clipped), redo, cells[:6])
+        # (rows, hull size, corners) of the cells as they are now.
+        built = [(redo, None, cells[6] if holes is not None else None)]
         if n_near is not None:
             # A clipped cell reaching past the _REACH-th neighbour reaches into
             # a hole that the hull spans: it is clipped to the hull of the
@@ -285,10 +301,98 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, spacing=
             if far.size:
                 cells = _hull_clipped_cells(x[far], y[far], neighbors[far], usable[far],
                                             squared[far], radius2[far], first[far],
-                                            n_near)
+                                            n_near, corners=holes is not None)
                 area, rows, cols, weight, clipped = _replace_rows(
-                    (area, rows, cols, weight, clipped), far, cells)
+                    (area, rows, cols, weight, clipped), far, cells[:6])
+                built = [(redo[~beyond], None, _corners_of(built[0][2], ~beyond)),
+                         (far, n_near, cells[6] if holes is not None else None)]
+        if holes is not None:
+            for group, n_hull, group_corners in built:
+                chords = _hole_chords(x, y, neighbors, group, group_corners, spacing, usable,
+                                      holes)
+                if chords is None:
+                    continue
+                cut, extra = chords
+                cells = _hull_clipped_cells(x[cut], y[cut], neighbors[cut], usable[cut],
+                                            squared[cut], radius2[cut], first[cut], n_hull,
+                                            extra=extra)
+                area, rows, cols, weight, clipped = _replace_rows(
+                    (area, rows, cols, weight, clipped), cut, cells)
     return area, rows, cols, weight, clipped
+
+
+def _corners_of(corners, keep):
+    """The ``corners`` (of :func:`_cells_from_half_planes`) of the rows ``keep`` (a mask),
+    their rows numbered among those kept."""
+    if corners is None:
+        return None
+    row, *rest = corners
+    chosen = keep[row]
+    return ((np.cumsum(keep) - 1)[row[chosen]], *(a[chosen] for a in rest))
+
+
+def _hole_chords(x, y, neighbors, group, corners, spacing, usable, surrounded):
+    """The half-planes that cut the parts of the cells of ``group`` spanning a hole.
+
+    Two neighbours ``q_a`` and ``q_b`` whose cell edges follow each other
+    around a cell (less than a half turn apart) form with the point a
+    triangle of its local Delaunay triangulation; its circumcentre is the
+    cell's vertex between them, unless the hull cuts the cell first. Farther
+    from the point than ``_HOLE`` times the largest spacing of the three,
+    the triangle spans an empty disc that no sampling of the surface leaves:
+    a hole of an open surface, reaching inside the hull of the neighbourhood
+    where its rim curves (an annulus' inner rim). A mesh through the points
+    has no such triangle; the cell is cut along the line through the
+    midpoints of ``q_a`` and ``q_b``, where the cell edges towards them then
+    end, as a mesh's boundary edges get half a cell edge. The disc must be
+    surrounded by the cloud (``surrounded(rows, vx, vy)``, see
+    :func:`_local_voronoi`): on a boundary that is straight but for the
+    sampling, a sliver's disc reaches out of the cloud. Only cells whose
+    neighbours are all ``usable`` (none ignored as off the point's sheet)
+    are cut.
+
+    Returns the rows of ``x`` to cut and their half-planes ``(nx, ny, h,
+    kept)``, or None where no cell spans a hole.
+    """
+    if corners is None or not corners[0].size:
+        return None
+    row, vx, vy, a, b = corners
+    sites, exponent, own = spacing
+    rows = group[row]
+    # Only on a single sheet: where neighbours were ignored (the other side of a thin
+    # part, a contact) the gaps they leave in the plane are no holes.
+    single = usable[rows].all(axis=1)
+    vx, vy, a, b, rows = (v[single] for v in (vx, vy, a, b, rows))
+    largest = np.maximum(own[rows], np.maximum(sites[neighbors[rows, a]],
+                                               sites[neighbors[rows, b]]))
+    largest = np.ldexp(largest, -exponent[rows])
+    spans = vx * vx + vy * vy > (_HOLE * largest) ** 2
+    rows, a, b = rows[spans], a[spans], b[spans]
+    # The line through q_a / 2 and q_b / 2, its normal pointing away from the point.
+    ax, ay, bx, by = 0.5 * x[rows, a], 0.5 * y[rows, a], 0.5 * x[rows, b], 0.5 * y[rows, b]
+    nx, ny = by - ay, ax - bx
+    h = nx * ax + ny * ay
+    flip = np.where(h < 0, -1.0, 1.0)
+    nx, ny, h = nx * flip, ny * flip, h * flip
+    # ... where points of the cloud surround the disc: a hole, not the outside of a
+    # boundary that is straight but for the sampling (a sliver whose disc reaches
+    # out of the cloud).
+    hole = surrounded(rows, vx[spans], vy[spans]) if rows.size else np.zeros(0, dtype=bool)
+    if not hole.any():
+        return None
+    rows, nx, ny, h = rows[hole], nx[hole], ny[hole], h[hole]
+    # One row per cell to cut, its half-planes side by side.
+    cut, slot = np.unique(rows, return_inverse=True)
+    order = np.argsort(slot, kind="stable")
+    position = np.empty(rows.size, dtype=np.intp)
+    position[order] = np.arange(rows.size) - np.searchsorted(slot[order], slot[order])
+    width = int(position.max()) + 1
+    planes = [np.zeros((cut.size, width)) for _ in range(3)]
+    kept = np.zeros((cut.size, width), dtype=bool)
+    for plane, value in zip(planes, (nx, ny, h)):
+        plane[slot, position] = value
+    kept[slot, position] = h > 0
+    return cut, (*planes, kept)
 
 
 def _replace_rows(cells, redo, new):
@@ -309,17 +413,24 @@ def _replace_rows(cells, redo, new):
             np.concatenate([weight[keep], new_weight]), clipped)
 
 
-def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull):
+def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull, extra=None,
+                        corners=False):
     """The cells of :func:`_local_voronoi` clipped to the hull of the first ``n_hull`` neighbours.
 
-    Returns the areas, the weight triplets (rows numbered from 0), the
-    squared distance of the farthest cell vertex from the origin and the
-    rows whose cell has an edge on the hull.
+    ``extra`` are more half-planes ``(nx, ny, h, kept)`` (n_rows, m) that
+    bound the cells as the hull's edges do. Returns the areas, the weight
+    triplets (rows numbered from 0), the squared distance of the farthest
+    cell vertex from the origin, the rows whose cell has an edge on the hull
+    (or on one of ``extra``) and, with ``corners``, the vertices of
+    :func:`_cells_from_half_planes`.
     """
     # Neighbours off the sheet (see _off_surface) tell nothing of where it ends.
     gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(
         np.where(usable, x, 0.0)[:, :n_hull], np.where(usable, y, 0.0)[:, :n_hull])
     in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
+    if extra is not None:
+        hx, hy, hh, in_hull = (np.concatenate([a, b], axis=1)
+                               for a, b in zip((hx, hy, hh, in_hull), extra))
     # Distance of the origin from the hull's boundary, and of the nearest neighbour.
     with np.errstate(divide="ignore", invalid="ignore"):
         margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
@@ -330,6 +441,7 @@ def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull
     return _cells_from_half_planes(
         x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
         (towards * gx)[:, None], (towards * gy)[:, None], first, clipped=True,
+        corners=corners,
     )
 
 
@@ -365,14 +477,18 @@ def _inside_neighbourhood_hull(x, y, usable, squared, reach2):
 
 
 def _cells_from_half_planes(x, y, neighbors, usable, squared, radius2, hull, cx, cy, first,
-                            clipped=False):
+                            clipped=False, corners=False):
     """The cells of :func:`_local_voronoi`, with the hull half-planes given.
 
     ``hull`` is ``(hx, hy, hh, in_hull)``, the half-planes ``hx * zx + hy *
     zy <= hh`` where ``in_hull``; ``(cx, cy)`` (n_rows, 1) the points the
     duals are taken around. Returns the areas, the weight triplets, the
     squared distance of the farthest cell vertex from the origin and, with
-    ``clipped``, the rows whose cell has an edge on the hull.
+    ``clipped``, the rows whose cell has an edge on the hull; with
+    ``corners``, also the pairs of neighbours whose cell edges follow each
+    other around the cell (with hull edges between them or not) less than a
+    half turn apart: their rows, the circumcentres of their triangles with
+    the origin and their columns.
     """
     n_points, n_neighbors = x.shape
     hx, hy, hh, in_hull = hull
@@ -386,6 +502,7 @@ def _cells_from_half_planes(x, y, neighbors, usable, squared, radius2, hull, cx,
         [np.where(usable, 1.0 / np.sqrt(np.where(usable, squared, 1.0)), 0.0),
          np.zeros(hx.shape), np.zeros((n_points, 4))], axis=1)
     label = np.concatenate([neighbors, np.full(hx.shape, -1), np.full((n_points, 4), -2)], axis=1)
+    column = np.broadcast_to(np.arange(label.shape[1]), label.shape)
     offset = h - (nx * cx + ny * cy)
     outside = np.flatnonzero(np.any(kept & ~(offset > 0), axis=1))
     if outside.size:
@@ -396,13 +513,13 @@ def _cells_from_half_planes(x, y, neighbors, usable, squared, radius2, hull, cx,
         offset[outside] = h[outside]
     with np.errstate(divide="ignore"):
         scale = np.where(kept, 1.0 / np.where(kept, offset, 1.0), 0.0)
-    ax, ay, label, inverse_distance = _sort_by_angle(
-        scale * nx, scale * ny, kept, (label, inverse_distance)
+    ax, ay, label, inverse_distance, column = _sort_by_angle(
+        scale * nx, scale * ny, kept, (label, inverse_distance, column)
     )
     count = kept.sum(axis=1)
-    arrays = (ax, ay, label, inverse_distance)
+    arrays = (ax, ay, label, inverse_distance, column)
     arrays, count = _prune(arrays, count, _same_ray)
-    (ax, ay, label, inverse_distance), count = _prune(arrays, count, _not_convex)
+    (ax, ay, label, inverse_distance, column), count = _prune(arrays, count, _not_convex)
 
     # Vertex k of the cell is where the lines of hull points k and k + 1 meet.
     valid = np.arange(ax.shape[1]) < count[:, None]
@@ -428,7 +545,32 @@ def _cells_from_half_planes(x, y, neighbors, usable, squared, radius2, hull, cx,
         raise _cell_error(first, row, "its area or an edge length is not a finite positive number")
     # Cell vertices relative to the origin of the tangent plane.
     reach2 = np.max(np.where(valid, (vx + cx) ** 2 + (vy + cy) ** 2, 0.0), axis=1)
-    if not clipped:
-        return area, rows, label[shared], weight, reach2
-    return area, rows, label[shared], weight, reach2, np.any(valid & (label == -1), axis=1)
+    out = (area, rows, label[shared], weight, reach2)
+    if clipped:
+        out += (np.any(valid & (label == -1), axis=1),)
+    if corners:
+        out += (_consecutive_neighbours(x, y, column, valid & (column < n_neighbors)),)
+    return out
+
+
+def _consecutive_neighbours(x, y, column, bounding):
+    """The pairs of :func:`_cells_from_half_planes`' ``corners``.
+
+    ``column`` (n_rows, width) are the columns of the half-planes of each
+    cell in order around it and ``bounding`` those of neighbours.
+    """
+    (column,), count = _compact((column,), bounding)
+    following = _shift(column, count, 1)
+    pair = (np.arange(column.shape[1]) < count[:, None]) & (count[:, None] > 1)
+    rows = np.nonzero(pair)[0]
+    a, b = column[pair], following[pair]
+    ax, ay, bx, by = x[rows, a], y[rows, a], x[rows, b], y[rows, b]
+    det = ax * by - ay * bx
+    # Less than a half turn from a to b: their triangle with the origin is on the
+    # side of the cell between them (on a straight or convex boundary it is not).
+    turn = det > 0
+    rows, a, b, ax, ay, bx, by, det = (v[turn] for v in (rows, a, b, ax, ay, bx, by, det))
+    # The point equidistant from the origin, q_a and q_b: 2 q . v = |q|^2 for both.
+    ha, hb = 0.5 * (ax * ax + ay * ay), 0.5 * (bx * bx + by * by)
+    return rows, (ha * by - hb * ay) / det, (ax * hb - bx * ha) / det, a, b
 

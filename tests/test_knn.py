@@ -10,7 +10,7 @@ from scipy.spatial import ConvexHull
 from conftest import assert_valid_laplacian, fuzz, random_positions
 from test_cotangent import sphere_spectrum_error
 
-from skrpca import Laplacian, RegularizedPCA, knn_laplacian
+from skrpca import Laplacian, RegularizedPCA, cotangent_laplacian, knn_laplacian
 
 
 def sphere_points(n_points, seed):
@@ -732,3 +732,51 @@ def test_invalid_poses_raise():
         knn_laplacian(np.zeros((2, 100, 4)))
     with pytest.raises(ValueError, match=r"\(n_poses, n_points, 3\) array"):
         knn_laplacian(np.zeros((1, 2, 100, 3)))
+
+
+def annulus_grid(n_rings, n_around, inner=0.5, outer=1.0):
+    """Points of the annulus on rings, and the faces of its mesh."""
+    r, t = np.meshgrid(np.linspace(inner, outer, n_rings),
+                       np.linspace(0, 2 * np.pi, n_around, endpoint=False), indexing="ij")
+    P = np.column_stack([(r * np.cos(t)).ravel(), (r * np.sin(t)).ravel(), np.zeros(r.size)])
+    index = np.arange(r.size).reshape(n_rings, n_around)
+    a, b = index[:-1], np.roll(index, -1, axis=1)[:-1]
+    c, d = np.roll(index, -1, axis=1)[1:], index[1:]
+    faces = np.concatenate([np.stack([a, d, c], -1).reshape(-1, 3),
+                            np.stack([a, c, b], -1).reshape(-1, 3)])
+    return P, faces
+
+
+@pytest.mark.parametrize("n_rings, n_around", [(6, 30), (15, 80), (30, 160)])
+def test_a_hole_with_a_curved_rim_is_not_filled(n_rings, n_around):
+    # The hull of a point's neighbours on the rim of a round hole spans part of the
+    # hole, and the Voronoi cell reached into it: the inner rim's cells came out 3.6,
+    # 2.3 and 3.7 times the mesh's, the first 10 eigenvalues 15%, 2.5% and 2.7% off
+    # the mesh's. Where the triangle of the point with two of its neighbours spans an
+    # empty disc that the cloud surrounds, the cell is cut as a mesh without that
+    # triangle is.
+    P, faces = annulus_grid(n_rings, n_around)
+    mesh = cotangent_laplacian((P, faces))
+    lap = knn_laplacian(P)
+    rim = np.isclose(np.hypot(P[:, 0], P[:, 1]), 0.5)
+    np.testing.assert_allclose(lap.mass[rim] / mesh.mass[rim], 1.0, atol=0.1)
+    np.testing.assert_allclose(lap.mass.sum(), mesh.mass.sum(), rtol=0.005)
+    expected = mesh.eigenbasis(11)[0][1:]
+    np.testing.assert_allclose(lap.eigenbasis(11)[0][1:], expected, rtol=0.01)
+
+
+def test_a_straight_side_sampled_at_random_is_not_cut_as_a_hole(monkeypatch):
+    # On the side of a random square the triangles of a point with two neighbours
+    # along the side are slivers with large empty discs too, but those reach out of
+    # the cloud: the cells keep their area up to the hull. Cut as holes, the square
+    # loses 0.7% of its area.
+    import skrpca._knn as knn_module
+
+    P = square_points(2000, seed=2000)
+    hull = ConvexHull(P[:, :2]).volume
+    kept = knn_laplacian(P).mass.sum()
+    monkeypatch.setattr(knn_module, "_surrounded_discs",
+                        lambda *args: lambda rows, vx, vy: np.ones(rows.size, dtype=bool))
+    cut = knn_laplacian(P).mass.sum()
+    assert kept > 0.995 * hull
+    assert cut < kept - 0.004 * hull
