@@ -25,20 +25,25 @@ __all__ = ["log_likelihood_score", "generalization_score", "explained_variance_s
            "specificity_score", "completion_score", "completion_mask"]
 
 
+def _chosen(estimator):
+    """The model a fitted search chose (a scorer of a nested cross-validation scores
+    it, as the search's own score() does), or ``estimator`` itself."""
+    if isinstance(estimator, RegularizedPCA) or not hasattr(estimator, "cv_results_"):
+        return estimator
+    if not hasattr(estimator, "best_estimator_"):
+        raise ValueError(
+            f"this {type(estimator).__name__} was fitted with refit=False, which keeps "
+            "no model to score; fit it with refit=True.")
+    return estimator.best_estimator_
+
+
 def _final_step(estimator, X):
     """The RegularizedPCA at the end of a pipeline (or of the one a fitted search chose),
     and ``X`` as it reaches it."""
-    if not isinstance(estimator, RegularizedPCA) and hasattr(estimator, "cv_results_"):
-        # A fitted search scores as the model it chose, as its own score() does: a
-        # scorer of a nested cross-validation.
-        if not hasattr(estimator, "best_estimator_"):
-            raise ValueError(
-                f"this {type(estimator).__name__} was fitted with refit=False, which keeps "
-                "no model to score; fit it with refit=True.")
-        estimator = estimator.best_estimator_
+    estimator = _chosen(estimator)
     final = estimator
     if hasattr(estimator, "steps"):
-        final = estimator[-1]
+        final = _chosen(estimator[-1])
         if len(estimator.steps) > 1:
             X = estimator[:-1].transform(X)
     if not isinstance(final, RegularizedPCA):

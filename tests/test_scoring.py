@@ -113,6 +113,11 @@ def test_scorers_score_a_fitted_search_as_its_chosen_model(fitted):
         for scorer in (log_likelihood_score, generalization_score, explained_variance_score):
             assert scorer(search, X) == scorer(search.best_estimator_, X)
     assert log_likelihood_score(cv, X) == cv.score(X)
+    # A search at the end of a pipeline, too.
+    pipe = make_pipeline(FunctionTransformer(lambda x: 2.0 * x), cv).fit(
+        data / 2.0, regularizedpcacv__groups=groups)
+    assert generalization_score(pipe, X / 2.0) == generalization_score(
+        pipe[-1].best_estimator_, X)
     nested = cross_val_score(cv, data, groups=groups, cv=GroupKFold(4),
                              scoring=generalization_score, params={"groups": groups},
                              error_score="raise")
