@@ -38,6 +38,8 @@ _GROWTH = 4
 # they lie on one side of it.
 _AROUND = 1.25
 _SURROUNDED = np.pi / 2
+# A site closer to the disc's centre than this times its radius lies inside it.
+_EMPTY = 1 - 1e-6
 
 # Points closer together than this fraction of the distance to their
 # n_neighbors-th neighbour, or of the median of that distance over the cloud (for a
@@ -215,8 +217,9 @@ def knn_laplacian(points, *, n_neighbors=30, n_jobs=None):
        Last, where two neighbours that bound the cell in turn, less than a
        half turn apart, form with ``p_i`` a triangle whose circumcircle is
        more than twice the largest 6th-neighbour distance of the three in
-       radius and is surrounded by the cloud, the triangle spans a hole, and
-       the cell is cut along the line through their midpoints.
+       radius, holds no point and is surrounded by the cloud near the plane,
+       the triangle spans a hole, and the cell is cut along the line through
+       their midpoints.
     3. The mass of ``p_i`` is the cell's area, and
        ``w_ij = (length of the cell edge shared with q_j) / |q_j|``, which
        is ``(cot(alpha) + cot(beta)) / 2`` of the Delaunay triangulation of
@@ -694,23 +697,34 @@ def _ignored(Q, centers, neighbors, frames, stretched, n_near=None, middles=None
 
 def _surrounded_discs(Q, frames, centers, scale):
     """The test of :func:`_local_voronoi`'s ``holes`` for the rows ``centers`` (sites of
-    ``Q``, their coordinates scaled by ``2**-scale``): whether the sites within
-    ``_AROUND`` times a disc's radius of its centre lie all around it, leaving no
-    angle wider than ``_SURROUNDED`` in the row's plane. The KD-tree of ``Q`` is
-    built at the first call."""
+    ``Q``, their coordinates scaled by ``2**-scale``).
+
+    A disc centred at ``(vx, vy)`` in a row's plane, through its site, is a hole
+    where no site lies inside it and the sites within ``_AROUND`` times its
+    radius of its centre, and within ``band`` of the row's plane (another sheet
+    below an open boundary is none of the rim), lie all around it, leaving no
+    angle wider than ``_SURROUNDED``. The KD-tree of ``Q`` is built at the first
+    call.
+    """
     tree = []
 
-    def surrounded(rows, vx, vy):
+    def surrounded(rows, vx, vy, band):
         if not tree:
             tree.append(cKDTree(Q))
         site = centers[rows]
-        along_x, along_y = frames[site, :, 2], frames[site, :, 1]
+        normal, along_y, along_x = (frames[site, :, axis] for axis in range(3))
         dx, dy = np.ldexp(vx, scale[rows]), np.ldexp(vy, scale[rows])
+        band = np.ldexp(band, scale[rows])
         centre = Q[site] + dx[:, None] * along_x + dy[:, None] * along_y
-        reach = _AROUND * np.hypot(dx, dy)
+        radius = np.hypot(dx, dy)
         out = np.zeros(rows.size, dtype=bool)
-        for i, near in enumerate(tree[0].query_ball_point(centre, reach, return_sorted=False)):
-            offsets = Q[near] - centre[i]
+        near = tree[0].query_ball_point(centre, _AROUND * radius, return_sorted=False)
+        for i in range(rows.size):
+            offsets = Q[near[i]] - centre[i]
+            # Its own three sites lie on its circle, up to rounding.
+            if np.any(np.einsum("ij,ij->i", offsets, offsets) < (_EMPTY * radius[i]) ** 2):
+                continue
+            offsets = offsets[np.abs(offsets @ normal[i]) <= band[i]]
             angle = np.sort(np.arctan2(offsets @ along_y[i], offsets @ along_x[i]))
             if angle.size >= 3:
                 out[i] = np.max(np.diff(np.append(angle, angle[0] + 2 * np.pi))) < _SURROUNDED

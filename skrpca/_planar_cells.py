@@ -242,9 +242,10 @@ def _local_voronoi(x, y, neighbors, first=0, ignored=None, n_near=None, spacing=
     every site, the exponents of the rows' scaling and the rows' own
     spacings) shows a sparser part there (see ``_SPARSER``); with
     ``spacing``, the part of such a cell that spans a hole is cut (see
-    :func:`_hole_chords`) where ``holes(rows, vx, vy)`` says that the cloud
-    surrounds the disc centred at ``(vx, vy)`` (in the plane of each row)
-    through the origin. Neighbours marked ``ignored`` bound no cell.
+    :func:`_hole_chords`) where ``holes(rows, vx, vy, band)`` says that the
+    disc centred at ``(vx, vy)`` (in the plane of each row) through the
+    origin is empty and that the cloud within ``band`` of the plane surrounds
+    it. Neighbours marked ``ignored`` bound no cell.
     ``first`` is the point index of row 0, or of every row, for messages.
 
     Returns the cell areas (n_points,); for every cell edge shared with a
@@ -345,9 +346,12 @@ def _hole_chords(x, y, neighbors, group, corners, spacing, usable, surrounded):
     has no such triangle; the cell is cut along the line through the
     midpoints of ``q_a`` and ``q_b``, where the cell edges towards them then
     end, as a mesh's boundary edges get half a cell edge. The disc must be
-    surrounded by the cloud (``surrounded(rows, vx, vy)``, see
-    :func:`_local_voronoi`): on a boundary that is straight but for the
-    sampling, a sliver's disc reaches out of the cloud. Only cells whose
+    empty and surrounded by the cloud within ``_HOLE`` spacings of the row's
+    plane (``surrounded(rows, vx, vy, band)``, see :func:`_local_voronoi`):
+    on a boundary that is straight but for the sampling, a sliver's disc
+    reaches out of the cloud; a triangle of neighbours that bound the cell
+    only with hull edges between them need not be Delaunay, and its disc
+    may hold points. Only cells whose
     neighbours are all ``usable`` (none ignored as off the point's sheet)
     are cut.
 
@@ -367,7 +371,7 @@ def _hole_chords(x, y, neighbors, group, corners, spacing, usable, surrounded):
                                                sites[neighbors[rows, b]]))
     largest = np.ldexp(largest, -exponent[rows])
     spans = vx * vx + vy * vy > (_HOLE * largest) ** 2
-    rows, a, b = rows[spans], a[spans], b[spans]
+    rows, a, b, largest = rows[spans], a[spans], b[spans], largest[spans]
     # The line through q_a / 2 and q_b / 2, its normal pointing away from the point.
     ax, ay, bx, by = 0.5 * x[rows, a], 0.5 * y[rows, a], 0.5 * x[rows, b], 0.5 * y[rows, b]
     nx, ny = by - ay, ax - bx
@@ -377,7 +381,8 @@ def _hole_chords(x, y, neighbors, group, corners, spacing, usable, surrounded):
     # ... where points of the cloud surround the disc: a hole, not the outside of a
     # boundary that is straight but for the sampling (a sliver whose disc reaches
     # out of the cloud).
-    hole = surrounded(rows, vx[spans], vy[spans]) if rows.size else np.zeros(0, dtype=bool)
+    hole = (surrounded(rows, vx[spans], vy[spans], _HOLE * largest) if rows.size
+            else np.zeros(0, dtype=bool))
     if not hole.any():
         return None
     rows, nx, ny, h = rows[hole], nx[hole], ny[hole], h[hole]
@@ -428,9 +433,6 @@ def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull
     gx, gy, hx, hy, hh, hull_count, solid = _local_hulls(
         np.where(usable, x, 0.0)[:, :n_hull], np.where(usable, y, 0.0)[:, :n_hull])
     in_hull = solid[:, None] & (np.arange(hx.shape[1]) < hull_count[:, None])
-    if extra is not None:
-        hx, hy, hh, in_hull = (np.concatenate([a, b], axis=1)
-                               for a, b in zip((hx, hy, hh, in_hull), extra))
     # Distance of the origin from the hull's boundary, and of the nearest neighbour.
     with np.errstate(divide="ignore", invalid="ignore"):
         margin = np.min(np.where(in_hull, hh / np.hypot(hx, hy), np.inf), axis=1)
@@ -438,6 +440,17 @@ def _hull_clipped_cells(x, y, neighbors, usable, squared, radius2, first, n_hull
     step = 0.25 * nearest
     moved = solid & (margin < step)
     towards = np.where(moved, np.minimum(1.0, step / np.maximum(np.hypot(gx, gy), 1e-300)), 0.0)
+    if extra is not None:
+        # The point the duals are taken around stays inside the extra half-planes,
+        # at most halfway to each (the origin is inside them): moved across one, the
+        # cell would lose its hull and be left to the square.
+        ex, ey, eh, ekept = extra
+        rise = ex * gx[:, None] + ey * gy[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            limit = np.where(ekept & (rise > 0), 0.5 * eh / rise, np.inf)
+        towards = np.minimum(towards, np.min(limit, axis=1, initial=np.inf))
+        hx, hy, hh, in_hull = (np.concatenate([a, b], axis=1)
+                               for a, b in zip((hx, hy, hh, in_hull), extra))
     return _cells_from_half_planes(
         x, y, neighbors, usable, squared, radius2, (hx, hy, hh, in_hull),
         (towards * gx)[:, None], (towards * gy)[:, None], first, clipped=True,

@@ -776,7 +776,37 @@ def test_a_straight_side_sampled_at_random_is_not_cut_as_a_hole(monkeypatch):
     hull = ConvexHull(P[:, :2]).volume
     kept = knn_laplacian(P).mass.sum()
     monkeypatch.setattr(knn_module, "_surrounded_discs",
-                        lambda *args: lambda rows, vx, vy: np.ones(rows.size, dtype=bool))
+                        lambda *args: lambda rows, vx, vy, band: np.ones(rows.size, dtype=bool))
     cut = knn_laplacian(P).mass.sum()
     assert kept > 0.995 * hull
     assert cut < kept - 0.004 * hull
+
+
+@pytest.mark.parametrize("n_neighbors", [4, 6, 12, 30])
+def test_a_cloud_without_holes_has_no_cell_cut_as_one(monkeypatch, n_neighbors):
+    # With few neighbours the cell of a point clipped to the hull of its nearest is
+    # bounded by neighbours with hull edges between them, whose triangle with it is
+    # no Delaunay triangle: its circle may hold points (42 of them at 12 neighbours),
+    # and such cells were cut as if at a hole. A hole's disc is empty.
+    import skrpca._knn as knn_module
+
+    P = square_points(1000, seed=1)
+    cut = knn_laplacian(P, n_neighbors=n_neighbors).mass
+    monkeypatch.setattr(knn_module, "_surrounded_discs",
+                        lambda *args: lambda rows, vx, vy, band: np.zeros(rows.size, bool))
+    np.testing.assert_array_equal(cut, knn_laplacian(P, n_neighbors=n_neighbors).mass)
+
+
+def test_another_sheet_below_an_open_boundary_is_not_its_rim(monkeypatch):
+    # A square flap 12 spacings above a larger plane: the slivers of the flap's
+    # boundary have discs reaching out of the flap, and the plane below, seen in
+    # the flap's plane, surrounded them (4 cells were cut, to 0.13 of their size).
+    import skrpca._knn as knn_module
+
+    rng = np.random.default_rng(1)
+    flap = np.column_stack([rng.uniform(-1, 1, (2000, 2)), np.zeros(2000)])
+    below = np.column_stack([rng.uniform(-2, 2, (8000, 2)), np.full(8000, -12 * np.sqrt(4 / 2000))])
+    both = knn_laplacian(np.vstack([flap, below])).mass[:2000]
+    monkeypatch.setattr(knn_module, "_surrounded_discs",
+                        lambda *args: lambda rows, vx, vy, band: np.zeros(rows.size, bool))
+    np.testing.assert_array_equal(both, knn_laplacian(np.vstack([flap, below])).mass[:2000])

@@ -114,3 +114,33 @@ def test_a_point_whose_neighbours_all_project_onto_it_raises():
     area, *_ = _local_voronoi(x[:1], y[:1], neighbors[:1])
     np.testing.assert_allclose(area, 1.0, rtol=1e-12)
 
+
+
+def test_a_cut_through_the_point_of_the_duals_does_not_grow_the_cell():
+    # A point on the straight side of its neighbourhood (the x axis) has its duals
+    # taken around a point moved towards the neighbourhood's centroid; a half-plane
+    # y <= 0.01 just above it (the cut of a hole) must keep it inside: moved across
+    # it, the cell lost its hull and was left to the square of the neighbourhood.
+    from skrpca._planar_cells import _hull_clipped_cells
+
+    rng = np.random.default_rng(3)
+    angle, radius = rng.uniform(0.2, np.pi - 0.2, 28), rng.uniform(0.3, 2.0, 28)
+    x = np.concatenate([[0.4, -0.4], radius * np.cos(angle)])[None]
+    y = np.concatenate([[0.0, 0.0], radius * np.sin(angle)])[None]
+    squared = x * x + y * y
+    args = (x, y, np.arange(1, 31)[None], np.ones_like(x, dtype=bool), squared,
+            squared.max(axis=1, keepdims=True), np.zeros(1, dtype=int), None)
+    plain = _hull_clipped_cells(*args)[0]
+    extra = (np.array([[0.0]]), np.array([[1.0]]), np.array([[0.01]]),
+             np.array([[True]]))
+    cut = _hull_clipped_cells(*args, extra=extra)[0]
+    # Against the intersection of the half-planes: the neighbours' bisectors, the
+    # hull's edge along the axis (y >= 0) and the cut.
+    from scipy.spatial import ConvexHull, HalfspaceIntersection
+
+    q = np.column_stack([x[0], y[0]])
+    planes = np.vstack([np.column_stack([q, -0.5 * np.sum(q * q, axis=1)]),
+                        [[0.0, -1.0, 0.0], [0.0, 1.0, -0.01]]])
+    corners = HalfspaceIntersection(planes, np.array([0.0, 0.005])).intersections
+    np.testing.assert_allclose(cut[0], ConvexHull(corners).volume, rtol=1e-10)
+    assert cut[0] < 0.1 * plain[0]
