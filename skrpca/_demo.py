@@ -8,6 +8,7 @@ the training poses only. ``python -m skrpca demo`` runs it.
 """
 
 import csv
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -160,6 +161,22 @@ def _pose_set(dataset):
     )
 
 
+def _check_output(folder):
+    """Refuse, before any work, an output folder that cannot be made or written to."""
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"the output {str(folder)!r} is a file; give a folder (made if it "
+                         "does not exist).")
+    existing = folder
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"the output {str(folder)!r} cannot be made: {str(existing)!r} is a "
+                         "file, not a folder.")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise ValueError(f"the output {str(folder)!r} cannot be written: {str(existing)!r} is "
+                         "not writable.")
+
+
 def _resolve(tokens, names, what):
     """Pose indices from names or integer positions."""
     lookup = {str(name): i for i, name in enumerate(names)}
@@ -270,7 +287,9 @@ def run_demo(
     output : path-like or None, default="skrpca-demo"
         Folder for ``errors.csv``, the figures, and ``meshes/``: each test
         pose's reconstruction by each method as a PLY mesh with the error per
-        vertex (a scalar property ``error``); ``None`` writes nothing.
+        vertex (a scalar property ``error``); ``None`` writes nothing. It is
+        made if missing, and checked before any work; files in it from an
+        earlier run that this one does not write are counted in a message.
     figures : bool, default=True
         Draw the PNG figures (needs matplotlib; skipped with a message
         when it is not installed).
@@ -306,9 +325,11 @@ def run_demo(
     ):
         raise ValueError(f"mu_grid must be a non-empty list of positive numbers, got {mu_grid}.")
     mu_grid = np.unique(mu_grid)
-    if output is not None and Path(output).exists() and not Path(output).is_dir():
-        raise ValueError(f"the output {str(output)!r} is a file; give a folder (made if it "
-                         "does not exist).")
+    earlier = set()
+    if output is not None:
+        _check_output(Path(output))
+        if Path(output).is_dir():
+            earlier = {path for path in Path(output).rglob("*") if path.is_file()}
 
     data = _pose_set(dataset) if meshes is None else Bunch(
         **read_meshes(meshes), title="your meshes", view=None, default_test=None
@@ -331,7 +352,9 @@ def run_demo(
             f"the demo needs at least three poses (two to train on, one to test), got "
             f"{len(names)}."
         )
-    train_idx = _resolve(train if train is not None else [0, 1], names, "training")
+    # The default is the first two poses given, whatever their names (files named "1",
+    # "2", ... would otherwise be taken by name).
+    train_idx = [0, 1] if train is None else _resolve(train, names, "training")
     if len(train_idx) < 2:
         raise ValueError(
             "cross-validation by pose needs at least two training poses, got "
@@ -476,6 +499,10 @@ def run_demo(
         others = [str(path) for path in result.files if path.suffix != ".ply"]
         _print(verbose, "wrote " + ", ".join(others) + f" and {len(meshes)} meshes (PLY, "
                         f"with the error per vertex) in {folder / 'meshes'}")
+        stale = sorted(earlier - {Path(path) for path in result.files})
+        if stale:
+            _print(verbose, f"{len(stale)} files in {folder} are from an earlier run and were "
+                            f"not written by this one (the first: {stale[0]})")
     timings["total"] = time.perf_counter() - started
     _print(verbose, f"done in {timings['total']:.1f} s")
     return result

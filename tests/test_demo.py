@@ -222,6 +222,40 @@ def test_run_demo_rejects_bad_data(shape):
         )
 
 
+def test_the_default_training_poses_are_the_first_two_whatever_their_names(shape):
+    # Poses named "1", "2", ... (files 1.ply, 2.ply, ...): the default [0, 1] was
+    # resolved by name first, and "1" named the first pose, as 0 did by position.
+    data = {"vertices": shape.vertices[:4], "faces": shape.faces, "names": ["1", "2", "3", "4"]}
+    result = _demo.run_demo(data, n_components=5, mu_grid=[0.1], output=None, verbose=False)
+    assert result.train_names == ["1", "2"]
+    data["names"] = ["2", "0", "1", "3"]
+    result = _demo.run_demo(data, n_components=5, mu_grid=[0.1], output=None, verbose=False)
+    assert result.train_names == ["2", "0"]
+
+
+def test_an_output_that_cannot_be_made_is_refused_before_any_work(shape, tmp_path,
+                                                                  monkeypatch):
+    (tmp_path / "afile").write_text("")
+
+    def fail(*args, **kwargs):
+        raise AssertionError("the data were read before the output was checked")
+
+    monkeypatch.setattr(_demo, "_pose_set", fail)
+    with pytest.raises(ValueError, match="cannot be made: .*afile.* is a file"):
+        _demo.run_demo(shape, output=tmp_path / "afile" / "results", verbose=False)
+
+
+def test_files_of_an_earlier_run_are_named(shape, tmp_path, capsys):
+    kwargs = {"n_components": 5, "mu_grid": [0.1], "output": tmp_path, "figures": False}
+    _demo.run_demo(shape, **kwargs)
+    capsys.readouterr()
+    _demo.run_demo(shape, test=["pose-2"], **kwargs)
+    out = capsys.readouterr().out
+    assert "files in " in out and "are from an earlier run" in out
+    _demo.run_demo(shape, test=["pose-2"], **kwargs)
+    assert "earlier run" in capsys.readouterr().out  # the other poses' meshes remain
+
+
 # --- command line --------------------------------------------------------------------------
 
 
