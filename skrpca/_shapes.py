@@ -10,6 +10,7 @@ vertices, as the paper does: ``poses_to_samples`` stacks the ``x``, ``y`` and
 
 import os
 import re
+from numbers import Real
 from pathlib import Path
 
 import numpy as np
@@ -129,6 +130,8 @@ def poses_to_samples(vertices, *, allow_missing=False):
            [ 7., 10.],
            [ 8., 11.]])
     """
+    if not isinstance(allow_missing, (bool, np.bool_)):
+        raise TypeError(f"allow_missing must be True or False, got {allow_missing!r}.")
     vertices = _check_poses(
         vertices, allow_missing=allow_missing,
         hint="; if NaN marks vertices that are not observed (a partial scan), pass "
@@ -168,7 +171,7 @@ def samples_to_poses(X):
     True
     """
     X = np.asarray(X)
-    if X.dtype == object or not np.issubdtype(X.dtype, np.number):
+    if X.dtype == object or not np.issubdtype(X.dtype, np.number) or np.iscomplexobj(X):
         raise TypeError(f"X must hold real numbers, got dtype {X.dtype}.")
     if X.ndim != 2:
         raise ValueError(f"X must be 2-D of shape (3 * n_poses, n_vertices), got {X.shape}.")
@@ -210,6 +213,8 @@ def patch_around(vertices, center, fraction=0.15):
     vertices = _check_pose(vertices)
     n_vertices = len(vertices)
     center = check_int(center, "center", minimum=0, maximum=n_vertices - 1)
+    if isinstance(fraction, bool) or not isinstance(fraction, Real):
+        raise TypeError(f"fraction must be a number in (0, 1], got {fraction!r}.")
     fraction = float(fraction)
     if not 0 < fraction <= 1:
         raise ValueError(f"fraction must be in (0, 1], got {fraction}.")
@@ -405,12 +410,15 @@ def relative_rms_error(vertices, reconstruction, mass=None):
             f"expected {truth.shape[int(single):]} like vertices."
         )
     weights = _check_weights(mass, truth.shape[1])
-    squared = np.sum((truth.astype(np.float64) - approx) ** 2, axis=2)
-    rms = np.sqrt(squared @ weights / weights.sum())
-    diagonal = np.linalg.norm(truth.max(axis=1) - truth.min(axis=1), axis=1)
-    if np.any(diagonal == 0):
+    truth = truth.astype(np.float64)
+    extent = truth.max(axis=1) - truth.min(axis=1)
+    # In units of each pose's largest extent, so that no square overflows or underflows.
+    unit = extent.max(axis=1)
+    if np.any(unit == 0):
         raise ValueError("a pose has a bounding box of zero size (all vertices coincide).")
-    error = rms / diagonal
+    squared = np.sum(((truth - approx) / unit[:, None, None]) ** 2, axis=2)
+    rms = np.sqrt(squared @ weights / weights.sum())
+    error = rms / np.linalg.norm(extent / unit[:, None], axis=1)
     return float(error[0]) if single else error
 
 

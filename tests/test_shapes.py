@@ -66,6 +66,12 @@ def test_poses_to_samples_rejects(value, error, match):
         poses_to_samples(value)
 
 
+def test_poses_to_samples_takes_allow_missing_as_a_boolean():
+    # A string is no flag: "no" would have let the NaN through.
+    with pytest.raises(TypeError, match="allow_missing must be True or False, got 'no'"):
+        poses_to_samples(np.full((1, 2, 3), np.nan), allow_missing="no")
+
+
 @pytest.mark.parametrize(
     "value, error, match",
     [
@@ -73,6 +79,7 @@ def test_poses_to_samples_rejects(value, error, match):
         (np.zeros((0, 5)), ValueError, "multiple of 3"),
         (np.zeros(6), ValueError, "2-D"),
         (np.array([["a"] * 3] * 3), TypeError, "real numbers"),
+        (np.ones((3, 4)) + 1j, TypeError, "real numbers"),
     ],
 )
 def test_samples_to_poses_rejects(value, error, match):
@@ -216,6 +223,10 @@ def test_relative_rms_error_by_hand():
     assert relative_rms_error(box, shifted, mass) == pytest.approx(np.sqrt(0.5) / 13)
     both = relative_rms_error(np.stack([box, box]), np.stack([box, shifted]), mass)
     np.testing.assert_allclose(both, [0.0, np.sqrt(0.5) / 13])
+    # In any unit: the squares of coordinates near 1e160 overflowed to NaN.
+    for unit in (1e-160, 1e160):
+        assert relative_rms_error(unit * box, unit * shifted, mass) == pytest.approx(
+            np.sqrt(0.5) / 13, rel=1e-14)
 
 
 @pytest.mark.parametrize(
@@ -470,6 +481,9 @@ def test_patch_around_takes_the_nearest_vertices():
     assert patch_around(V, 0, fraction=1.0).all()
     with pytest.raises(ValueError, match=r"fraction must be in \(0, 1\]"):
         patch_around(V, 0, fraction=0.0)
+    for value in (True, "0.5", None):
+        with pytest.raises(TypeError, match=r"fraction must be a number in \(0, 1\]"):
+            patch_around(V, 0, fraction=value)
     with pytest.raises(ValueError, match="center"):
         patch_around(V, 200)
 
