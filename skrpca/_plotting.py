@@ -18,7 +18,10 @@ def _require_matplotlib():
 
 def _view_frame(view):
     """Orthonormal (right, up, toward the viewer) axes from a (right, up) pair."""
-    right, up = (np.asarray(axis, dtype=np.float64) for axis in view)
+    try:
+        right, up = (np.asarray(axis, dtype=np.float64) for axis in view)
+    except (TypeError, ValueError):
+        raise ValueError(f"view must be a pair of 3-vectors (right, up), got {view!r}.") from None
     if right.shape != (3,) or up.shape != (3,):
         raise ValueError("view must be a pair of 3-vectors (right, up).")
     if not (np.all(np.isfinite(right)) and np.all(np.isfinite(up)) and np.any(right)):
@@ -130,7 +133,8 @@ def plot_mesh(
     if vertices.ndim != 2 or vertices.shape[1] != 3:
         raise ValueError(f"vertices must have shape (n_vertices, 3), got {vertices.shape}.")
     if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer):
-        raise ValueError(f"faces must be an integer array of shape (n_faces, 3), got {faces.shape}.")
+        raise ValueError(f"faces must be an integer array of shape (n_faces, 3), got "
+                         f"{faces.dtype} of shape {faces.shape}.")
     if not len(faces):
         raise ValueError("faces must hold at least one triangle.")
     if faces.min() < 0 or faces.max() >= len(vertices):
@@ -141,10 +145,20 @@ def plot_mesh(
             or not 0 <= shading <= 1):
         raise ValueError(f"shading must be a number in [0, 1], got {shading!r}.")
     right, up, toward = _view_frame(view)
+    if isinstance(cmap, str):
+        if cmap not in matplotlib.colormaps:
+            raise ValueError(f"cmap must be a matplotlib colormap or its name, got {cmap!r}.")
+        cmap = matplotlib.colormaps[cmap]
+    elif not isinstance(cmap, mcolors.Colormap):
+        raise TypeError(f"cmap must be a matplotlib colormap or its name, got {cmap!r}.")
+    if vmin is not None and vmax is not None and not vmin <= vmax:
+        raise ValueError(f"vmin must be at most vmax, got vmin={vmin!r} and vmax={vmax!r}.")
     if ax is None:
         import matplotlib.pyplot as plt
 
         ax = plt.gca()
+    elif not hasattr(ax, "add_collection"):
+        raise TypeError(f"ax must be a matplotlib Axes, got {type(ax).__name__}.")
 
     corners = vertices[faces]
     normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
@@ -165,9 +179,8 @@ def plot_mesh(
             vmin=(finite.min() if finite.size else 0.0) if vmin is None else vmin,
             vmax=(finite.max() if finite.size else 1.0) if vmax is None else vmax,
         )
-        colormap = matplotlib.colormaps[cmap] if isinstance(cmap, str) else cmap
         means = values[faces].mean(axis=1)
-        rgb = colormap(norm(means))[:, :3]
+        rgb = cmap(norm(means))[:, :3]
         # A triangle with a NaN corner has no value: it gets the surface colour.
         rgb[~np.isfinite(means)] = mcolors.to_rgb(color)
     shaded = rgb * brightness[:, None]

@@ -62,7 +62,7 @@ def test_axes_limits_cover_the_projection():
     [
         (VERTICES[:, :2], FACES, {}, r"vertices must have shape \(n_vertices, 3\)"),
         (VERTICES, FACES[:, :2], {}, r"faces must be an integer array"),
-        (VERTICES, FACES.astype(float), {}, r"faces must be an integer array"),
+        (VERTICES, FACES.astype(float), {}, r"faces must be an integer array .*got float64"),
         (VERTICES, FACES + 4, {}, r"outside \[0, 6\)"),
         (VERTICES, FACES, {"values": np.zeros(5)}, r"values must have shape \(6,\)"),
         (VERTICES, FACES, {"view": ((1, 0), (0, 1))}, "pair of 3-vectors"),
@@ -72,11 +72,24 @@ def test_axes_limits_cover_the_projection():
         (np.where(np.arange(18).reshape(6, 3) == 4, np.nan, VERTICES), FACES, {},
          "must be finite"),
         (VERTICES, FACES, {"shading": 1.5}, r"shading must be a number in \[0, 1\]"),
+        (VERTICES, FACES, {"view": 1}, "pair of 3-vectors"),
+        (VERTICES, FACES, {"view": ((1, 0, 0), (0, 1, 0), (0, 0, 1))}, "pair of 3-vectors"),
+        (VERTICES, FACES, {"cmap": "nope"}, "cmap must be a matplotlib colormap"),
+        (VERTICES, FACES, {"values": np.arange(6.0), "vmin": 1, "vmax": 0},
+         "vmin must be at most vmax"),
     ],
 )
 def test_plot_mesh_rejects(vertices, faces, kwargs, match):
     with pytest.raises(ValueError, match=match):
         plot_mesh(vertices, faces, ax=Figure().subplots(), **kwargs)
+
+
+@pytest.mark.parametrize("kwargs, match", [({"cmap": None}, "cmap must be a matplotlib"),
+                                           ({"ax": "x"}, "ax must be a matplotlib Axes")])
+def test_plot_mesh_rejects_types(kwargs, match):
+    kwargs = {"ax": Figure().subplots(), **kwargs}
+    with pytest.raises(TypeError, match=match):
+        plot_mesh(VERTICES, FACES, **kwargs)
 
 
 def test_missing_matplotlib_says_how_to_install(monkeypatch):
