@@ -352,6 +352,11 @@ def run_demo(
             f"the demo needs at least three poses (two to train on, one to test), got "
             f"{len(names)}."
         )
+    if not len(np.asarray(data.faces).reshape(-1, 3)):
+        raise ValueError(
+            "the demo needs triangle meshes, and these poses have no faces (point clouds): "
+            "build their operator in Python with knn_laplacian(vertices) and fit "
+            "RegularizedPCA(laplacian=...) on it.")
     # The default is the first two poses given, whatever their names (files named "1",
     # "2", ... would otherwise be taken by name).
     train_idx = [0, 1] if train is None else _resolve(train, names, "training")

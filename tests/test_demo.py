@@ -216,6 +216,10 @@ def test_run_demo_rejects_bad_data(shape):
     with pytest.raises(ValueError, match="one name per pose; got 2 names"):
         _demo.run_demo({"vertices": shape.vertices, "faces": shape.faces, "names": ["a", "b"]},
                        output=None, verbose=False)
+    with pytest.raises(ValueError, match="needs triangle meshes, and these poses have no "
+                                         "faces .*knn_laplacian"):
+        _demo.run_demo({"vertices": shape.vertices, "faces": np.zeros((0, 3), dtype=int)},
+                       output=None, verbose=False)
     with pytest.raises(ValueError, match="at least three poses"):
         _demo.run_demo(
             {"vertices": shape.vertices[:2], "faces": shape.faces}, output=None, verbose=False
