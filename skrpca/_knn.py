@@ -637,8 +637,10 @@ def _mean_cells(Q, neighbors, names, tree, workers, exponent):
         if redo.size:
             more_ignored, _ = _ignored(Q[p], redo, more, frames[p], more_stretched, n_near=k,
                                        middles=ignored[p][1])
+            # The KD-tree of the sites is that of the first pose's.
             redo_area, redo_scale, redo_r, redo_c, redo_w, _ = _cells(
-                Q[p], redo, more, names, frames[p], more_ignored, n_near=k, spacing=reach
+                Q[p], redo, more, names, frames[p], more_ignored, n_near=k, spacing=reach,
+                tree=tree if p == 0 else None,
             )
             area[redo], scale[redo] = redo_area, redo_scale
             keep = ~clipped[r]
@@ -695,7 +697,7 @@ def _ignored(Q, centers, neighbors, frames, stretched, n_near=None, middles=None
     return ignored, middles
 
 
-def _surrounded_discs(Q, frames, centers, scale):
+def _surrounded_discs(Q, frames, centers, scale, tree):
     """The test of :func:`_local_voronoi`'s ``holes`` for the rows ``centers`` (sites of
     ``Q``, their coordinates scaled by ``2**-scale``).
 
@@ -703,10 +705,9 @@ def _surrounded_discs(Q, frames, centers, scale):
     where no site lies inside it and the sites within ``_AROUND`` times its
     radius of its centre, and within ``band`` of the row's plane (another sheet
     below an open boundary is none of the rim), lie all around it, leaving no
-    angle wider than ``_SURROUNDED``. The KD-tree of ``Q`` is built at the first
-    call.
+    angle wider than ``_SURROUNDED``. ``tree`` is a list holding the KD-tree of
+    ``Q``, or empty: the tree is then built at the first call and kept in it.
     """
-    tree = []
 
     def surrounded(rows, vx, vy, band):
         if not tree:
@@ -733,7 +734,8 @@ def _surrounded_discs(Q, frames, centers, scale):
     return surrounded
 
 
-def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None, spacing=None):
+def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None, spacing=None,
+           tree=None):
     """Cell areas, weight triplets and clipped rows of ``centers``.
 
     ``frames`` are the tangent frames of all sites (from
@@ -743,8 +745,10 @@ def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None, spacing=N
     scale)`` in the units of ``Q``, so that none under- or overflows.
     ``names`` are the point indices of the sites, for messages; ``spacing``
     (n_sites,), each site's spacing, tells sparser parts from holes (see
-    :func:`_local_voronoi`).
+    :func:`_local_voronoi`), and with it holes are cut; ``tree`` is the KD-tree
+    of ``Q`` if there is one (one is built where a hole needs it otherwise).
     """
+    trees = [] if tree is None else [tree]  # shared by the blocks
     n_centers = centers.size
     mass = np.empty(n_centers)
     exponent = np.empty(n_centers, dtype=np.intp)
@@ -757,7 +761,7 @@ def _cells(Q, centers, neighbors, names, frames, ignored, n_near=None, spacing=N
         area, r, c, w, cut = _local_voronoi(
             x, y, block, first=names[own], ignored=ignored[start : start + _BLOCK],
             n_near=n_near, spacing=None if spacing is None else (spacing, scale, spacing[own]),
-            holes=None if spacing is None else _surrounded_discs(Q, frames, own, scale),
+            holes=None if spacing is None else _surrounded_discs(Q, frames, own, scale, trees),
         )
         mass[start : start + _BLOCK], exponent[start : start + _BLOCK] = area, scale
         clipped[start : start + _BLOCK] = cut
