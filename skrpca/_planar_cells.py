@@ -372,12 +372,11 @@ def _hole_chords(x, y, neighbors, group, corners, spacing, usable, surrounded):
     largest = np.ldexp(largest, -exponent[rows])
     spans = vx * vx + vy * vy > (_HOLE * largest) ** 2
     rows, a, b, largest = rows[spans], a[spans], b[spans], largest[spans]
-    # The line through q_a / 2 and q_b / 2, its normal pointing away from the point.
+    # The line through q_a / 2 and q_b / 2, its normal pointing away from the point:
+    # q_b is less than a half turn from q_a, so h = det(q_a, q_b) / 4 > 0.
     ax, ay, bx, by = 0.5 * x[rows, a], 0.5 * y[rows, a], 0.5 * x[rows, b], 0.5 * y[rows, b]
     nx, ny = by - ay, ax - bx
     h = nx * ax + ny * ay
-    flip = np.where(h < 0, -1.0, 1.0)
-    nx, ny, h = nx * flip, ny * flip, h * flip
     # ... where points of the cloud surround the disc: a hole, not the outside of a
     # boundary that is straight but for the sampling (a sliver whose disc reaches
     # out of the cloud).
@@ -396,7 +395,7 @@ def _hole_chords(x, y, neighbors, group, corners, spacing, usable, surrounded):
     kept = np.zeros((cut.size, width), dtype=bool)
     for plane, value in zip(planes, (nx, ny, h)):
         plane[slot, position] = value
-    kept[slot, position] = h > 0
+    kept[slot, position] = True
     return cut, (*planes, kept)
 
 
