@@ -765,18 +765,23 @@ def test_a_hole_with_a_curved_rim_is_not_filled(n_rings, n_around):
     np.testing.assert_allclose(lap.eigenbasis(11)[0][1:], expected, rtol=0.01)
 
 
+def every_disc_a_hole(answer, monkeypatch):
+    """Make the builder's test for holes answer ``answer`` for every disc."""
+    import skrpca._knn as knn_module
+
+    monkeypatch.setattr(knn_module, "_surrounded_discs",
+                        lambda *args: lambda rows, vx, vy, band: np.full(rows.size, answer))
+
+
 def test_a_straight_side_sampled_at_random_is_not_cut_as_a_hole(monkeypatch):
     # On the side of a random square the triangles of a point with two neighbours
     # along the side are slivers with large empty discs too, but those reach out of
     # the cloud: the cells keep their area up to the hull. Cut as holes, the square
     # loses 0.7% of its area.
-    import skrpca._knn as knn_module
-
     P = square_points(2000, seed=2000)
     hull = ConvexHull(P[:, :2]).volume
     kept = knn_laplacian(P).mass.sum()
-    monkeypatch.setattr(knn_module, "_surrounded_discs",
-                        lambda *args: lambda rows, vx, vy, band: np.ones(rows.size, dtype=bool))
+    every_disc_a_hole(True, monkeypatch)
     cut = knn_laplacian(P).mass.sum()
     assert kept > 0.995 * hull
     assert cut < kept - 0.004 * hull
@@ -788,12 +793,9 @@ def test_a_cloud_without_holes_has_no_cell_cut_as_one(monkeypatch, n_neighbors):
     # bounded by neighbours with hull edges between them, whose triangle with it is
     # no Delaunay triangle: its circle may hold points (42 of them at 12 neighbours),
     # and such cells were cut as if at a hole. A hole's disc is empty.
-    import skrpca._knn as knn_module
-
     P = square_points(1000, seed=1)
     cut = knn_laplacian(P, n_neighbors=n_neighbors).mass
-    monkeypatch.setattr(knn_module, "_surrounded_discs",
-                        lambda *args: lambda rows, vx, vy, band: np.zeros(rows.size, bool))
+    every_disc_a_hole(False, monkeypatch)
     np.testing.assert_array_equal(cut, knn_laplacian(P, n_neighbors=n_neighbors).mass)
 
 
@@ -801,12 +803,9 @@ def test_another_sheet_below_an_open_boundary_is_not_its_rim(monkeypatch):
     # A square flap 12 spacings above a larger plane: the slivers of the flap's
     # boundary have discs reaching out of the flap, and the plane below, seen in
     # the flap's plane, surrounded them (4 cells were cut, to 0.13 of their size).
-    import skrpca._knn as knn_module
-
     rng = np.random.default_rng(1)
     flap = np.column_stack([rng.uniform(-1, 1, (2000, 2)), np.zeros(2000)])
     below = np.column_stack([rng.uniform(-2, 2, (8000, 2)), np.full(8000, -12 * np.sqrt(4 / 2000))])
     both = knn_laplacian(np.vstack([flap, below])).mass[:2000]
-    monkeypatch.setattr(knn_module, "_surrounded_discs",
-                        lambda *args: lambda rows, vx, vy, band: np.zeros(rows.size, bool))
+    every_disc_a_hole(False, monkeypatch)
     np.testing.assert_array_equal(both, knn_laplacian(np.vstack([flap, below])).mass[:2000])
