@@ -28,7 +28,13 @@ __all__ = ["log_likelihood_score", "generalization_score", "explained_variance_s
 def _chosen(estimator):
     """The model a fitted search chose (a scorer of a nested cross-validation scores
     it, as the search's own score() does), or ``estimator`` itself."""
-    if isinstance(estimator, RegularizedPCA) or not hasattr(estimator, "cv_results_"):
+    if isinstance(estimator, RegularizedPCA):
+        return estimator
+    if not hasattr(estimator, "cv_results_"):
+        if hasattr(estimator, "cv") and hasattr(estimator, "refit"):
+            # A search not fitted yet: what check_is_fitted says of it, not a TypeError
+            # about its class.
+            check_is_fitted(estimator)
         return estimator
     if not hasattr(estimator, "best_estimator_"):
         raise ValueError(

@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from sklearn.base import clone
+from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import GridSearchCV, GroupKFold, cross_val_score
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer
@@ -129,6 +131,10 @@ def test_scorers_score_a_fitted_search_as_its_chosen_model(fitted):
                                   refit=False).fit(data, groups=groups)
     with pytest.raises(ValueError, match="refit=False"):
         generalization_score(unrefitted, X)
+    # A search not fitted yet is not fitted, as check_is_fitted says of it.
+    for search in (clone(cv), clone(grid)):
+        with pytest.raises(NotFittedError, match=type(search).__name__):
+            generalization_score(search, X)
 
 
 def test_scorers_reject_other_estimators_and_bad_input(fitted):
