@@ -24,6 +24,7 @@ from ._scoring import generalization_score, log_likelihood_score
 from ._estimator import RegularizedPCA, _validate
 from ._fitting import (
     _check_laplacian,
+    _check_prior_weight,
     _dense_parts,
     _Log,
     _log_likelihood,
@@ -585,7 +586,7 @@ class _Grid:
         _, G, _, scale = prepared
         self.selection = _solvers.RowSelection(rows, self.search.center)
         return _solvers.solve_problem(
-            self.laplacian, G, mu * scale, n, mu_zero=mu == 0,
+            self.laplacian, G, _check_prior_weight(mu, scale), n, mu_zero=mu == 0,
             keep_constants=self.search.keep_constants, eig=self._eig, label=self.solver)
 
     def _held_out(self, X, test, mean):

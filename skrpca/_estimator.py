@@ -18,6 +18,7 @@ from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 from . import _data, _gaussian, _operators, _solvers, _validation
 from ._fitting import (
     _check_laplacian,
+    _check_prior_weight,
     _dense_parts,
     _in_units,
     _Log,
@@ -467,7 +468,8 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
             scale = _prior_scale(term.values[0] if term.values.size else 0.0, laplacian)
             left_out, passes, k = term.left_out, term.passes, term.k
             orthogonal = True
-        t = self.mu * scale
+        t = _check_prior_weight(self.mu, scale)
+        _check_prior_weight(self.mu, _in_units(np.zeros(0), total_variance, scale, k)[2])
         eig = _single_fit_eig(laplacian, G, self.tol, rng, self.keep_constants,
                               verbose=self.verbose)
 
@@ -844,9 +846,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         >>> bool(np.all(std[0, 10:20] > 0) and np.all(std[0, :10] == 0))
         True
         """
-        # Warnings point past by_row_blocks' wrapper to the caller.
-        X, covariance, noise = self._check_completion(X, covariance, noise_variance,
-                                                      stacklevel=4)
+        X, covariance, noise = self._check_completion(X, covariance, noise_variance)
         if covariance == "truncated":
             # The model's own noise variance, not the observations' (0 here).
             variances, model_noise = self._model_variances()
@@ -854,7 +854,7 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 X, self.mean_, self.components_, variances, model_noise,
                 self.laplacian_.mass, return_std=return_std)
         else:
-            completed, std, _ = self._complete_exact(X, return_std, 0, None, noise, stacklevel=4)
+            completed, std, _ = self._complete_exact(X, return_std, 0, None, noise)
         completed = completed.astype(X.dtype, copy=False)
         return (completed, std.astype(X.dtype, copy=False)) if return_std else completed
 
@@ -903,23 +903,23 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         X, _, noise = self._check_completion(X, "exact", noise_variance, fallback=False)
         n_draws = _validation.check_int(n_draws, "n_draws", minimum=1)
         rng = check_random_state(random_state)
-        _, _, draws = self._complete_exact(X, False, n_draws, rng, noise, stacklevel=3)
+        _, _, draws = self._complete_exact(X, False, n_draws, rng, noise)
         return draws.astype(X.dtype, copy=False)
 
-    def _complete_exact(self, X, return_std, n_draws, rng, noise, stacklevel):
+    def _complete_exact(self, X, return_std, n_draws, rng, noise):
         """:func:`_gaussian.complete_exact` of this model, warning of unobserved pieces."""
         completed, std, draws, n_dead = _gaussian.complete_exact(
             X, self.mean_, self.laplacian_, self._data_factor, self._prior_weight,
             return_std=return_std, n_draws=n_draws, rng=rng, noise=noise)
         if n_dead:
-            warnings.warn(
+            _validation.warn_at_caller(
                 f"{n_dead} row(s) have a connected piece of the surface with no observed "
                 "entry; those pieces were given mean_ (their level is not determined by "
                 "the observed entries), and a standard deviation of inf where one is "
-                "asked for.", UserWarning, stacklevel=stacklevel)
+                "asked for.")
         return completed, std, draws
 
-    def _check_completion(self, X, covariance, noise_variance, fallback=True, stacklevel=3):
+    def _check_completion(self, X, covariance, noise_variance, fallback=True):
         """Validated ``X``, ``covariance`` and noise variance of a completion."""
         check_is_fitted(self)
         X = validate_data(self, X, dtype=[np.float64, np.float32], reset=False,
@@ -939,10 +939,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 raise ValueError(
                     "this model holds no training data factor (it was not fitted by "
                     "RegularizedPCA.fit), which the exact model needs.")
-            warnings.warn(
+            _validation.warn_at_caller(
                 "this model holds no training data factor (it was not fitted by "
-                "RegularizedPCA.fit); completing with covariance='truncated'.",
-                UserWarning, stacklevel=stacklevel)
+                "RegularizedPCA.fit); completing with covariance='truncated'.")
             covariance = "truncated"
         return X, covariance, noise
 

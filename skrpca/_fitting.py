@@ -96,6 +96,18 @@ def _prior_scale(sigma_1, laplacian):
     return float((sigma_1 if sigma_1 > 0 else 1.0) * lambda_1)
 
 
+def _check_prior_weight(mu, scale):
+    """Refuse a ``mu`` whose prior weight ``mu * scale`` (``scale`` the prior scale, in
+    any units) is not a float64 number."""
+    weight = float(mu) * float(scale)  # Python floats: inf on overflow, no warning
+    if not np.isfinite(weight):
+        raise ValueError(
+            f"mu={mu:.3g} is too large for the scale of X: the prior's weight mu * "
+            f"prior_scale_ = {mu:.3g} * {scale:.3g} is not a float64 number. Give a "
+            "smaller mu (the basis tends to the Laplacian's eigenbasis as mu grows).")
+    return weight
+
+
 class _Log:
     """Stage timings of a fit, printed in scikit-learn's ``verbose`` style."""
 

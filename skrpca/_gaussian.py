@@ -286,12 +286,14 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
         padded[o] = np.hstack([U_o, r]) * (t / noise)[:, None]
         solved = factor.solve(padded)
         E, R = solved[:, :k], solved[:, k:]
-        # v^T Pi w = E_v^T W E_w / t + (v - E_v)_o^T D (w - E_w)_o, times t.
-        fit_U = U_o - E[o]
-        fit_r = r - R[o]
-        scaled = (t / noise)[:, None]
-        Q = E.T @ (stiffness @ E) + fit_U.T @ (scaled * fit_U)
-        b = E.T @ (stiffness @ R) + fit_U.T @ (scaled * fit_r)
+        # v^T Pi w = E_v^T W E_w / t + (v - E_v)_o^T D (w - E_w)_o, times t. As
+        # (W + t D) E_v = t D v_o, t D (v - E_v)_o is (W E_v)_o: formed so, not as the
+        # difference v_o - E_v_o, whose rounding t / noise would magnify as the noise
+        # goes to 0 (by 1e10 at noise = 1e-30 t).
+        WE, WR = stiffness @ E, stiffness @ R
+        shrink = (noise / t)[:, None]
+        Q = E.T @ WE + WE[o].T @ (shrink * WE[o])
+        b = E.T @ WR + WE[o].T @ (shrink * WR[o])
         spread = U - E
         deviation = R
     Q = 0.5 * (Q + Q.T)

@@ -7,11 +7,15 @@ expected.
 """
 
 import numbers
+import os
+import sys
+import warnings
 
 import numpy as np
 import scipy.sparse as sp
 
 __all__ = [
+    "warn_at_caller",
     "check_stiffness",
     "check_mass",
     "check_int",
@@ -24,6 +28,19 @@ __all__ = [
 # input (or a matrix assembled in single precision) needs the looser bound.
 _SYMMETRY_RTOL = 1e-6
 _ROW_SUM_RTOL = 1e-6
+
+
+_PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
+
+
+def warn_at_caller(message, category=UserWarning):
+    """``warnings.warn`` attributed to the first frame outside this package: the
+    user's call, through whichever of the package's methods and wrappers (the
+    blocks of a memory map, a search's chosen model) it passed."""
+    frame, level = sys._getframe(1), 2
+    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(_PACKAGE):
+        frame, level = frame.f_back, level + 1
+    warnings.warn(message, category, stacklevel=level)
 
 
 def check_int(value, name, *, minimum=None, maximum=None):

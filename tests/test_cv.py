@@ -369,6 +369,13 @@ def test_bad_scalars_are_refused(params, match):
         RegularizedPCACV(**{"n_components": 2, "mus": 0.1, **params}).fit(X)
 
 
+def test_a_mu_whose_prior_weight_overflows_is_refused():
+    X = 100 * np.random.default_rng(6).normal(size=(9, 30))
+    assert RegularizedPCA(2, mu=1.0).fit(X).prior_scale_ > 2
+    with pytest.raises(ValueError, match="mu=.* is too large for the scale of X"):
+        RegularizedPCACV((2,), (0.1, np.finfo(float).max / 2), cv=3).fit(X)
+
+
 @pytest.mark.filterwarnings("ignore:One or more of the test scores are non-finite")
 @pytest.mark.parametrize("scoring", [
     "neg_mean_squared_error", ["explained_variance"], {"gen": generalization_score,

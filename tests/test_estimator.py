@@ -200,6 +200,20 @@ def test_large_mu_gives_the_laplace_beltrami_eigenbasis(mesh_problem):
     assert np.abs(model.components_ @ (laplacian.mass * ones)).max() < 1e-6
 
 
+def test_a_mu_whose_prior_weight_overflows_is_refused(mesh_problem):
+    # mu * prior_scale_ past the float64 range made the variances infinite, and the
+    # standard deviations and draws of complete() NaN.
+    laplacian, X = mesh_problem
+    scale = RegularizedPCA(3, mu=1.0, laplacian=laplacian).fit(100 * X).prior_scale_
+    mu = np.finfo(float).max / 2
+    assert scale > 2  # mu * scale overflows
+    with pytest.raises(ValueError, match="mu=.* is too large for the scale of X"):
+        RegularizedPCA(3, mu=mu, laplacian=laplacian).fit(100 * X)
+    # Below it, the fit is the Laplacian's eigenbasis, with finite variances.
+    model = RegularizedPCA(3, mu=1e-3 * mu / scale, laplacian=laplacian).fit(100 * X)
+    assert np.all(np.isfinite(model.explained_variance_))
+
+
 def test_transform_and_inverse_follow_the_formulas(mesh_problem):
     laplacian, X = mesh_problem
     model = RegularizedPCA(12, mu=0.3, laplacian=laplacian).fit(X)

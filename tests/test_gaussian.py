@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 import scipy.sparse
+from sklearn.model_selection import GroupKFold
 from conftest import igl_laplacian
 
-from skrpca import RegularizedPCA, patch_around
+from skrpca import RegularizedPCA, RegularizedPCACV, patch_around
 from skrpca import _gaussian
 
 
@@ -172,7 +173,7 @@ def test_the_flat_prior_is_the_limit_of_a_large_prior_variance(surface):
     assert errors[2] < 1e-5 * np.abs(completed).max()
 
 
-def test_a_piece_with_no_observed_entry_gets_the_mean(two_spheres):
+def test_a_piece_with_no_observed_entry_gets_the_mean(two_spheres, tmp_path):
     V, F = two_spheres
     laplacian = igl_laplacian(V, F)
     X = poses(V, 5)
@@ -188,6 +189,17 @@ def test_a_piece_with_no_observed_entry_gets_the_mean(two_spheres):
     with pytest.warns(UserWarning, match="no observed entry") as record:
         model.sample_completions(partial[None], 2, random_state=0)
     assert record[0].filename == __file__
+    # Also through the blocks of a memory map and a search's chosen model.
+    path = tmp_path / "partial.npy"
+    np.save(path, partial[None])
+    search = RegularizedPCACV((4,), (0.01,), laplacian=laplacian, cv=GroupKFold(2),
+                              solver="dense").fit(X, groups=np.arange(len(X)) % 2)
+    for call in (lambda: model.complete(np.load(path, mmap_mode="r")),
+                 lambda: search.complete(partial[None]),
+                 lambda: search.sample_completions(partial[None], random_state=0)):
+        with pytest.warns(UserWarning, match="no observed entry") as record:
+            call()
+        assert record[0].filename == __file__
     np.testing.assert_array_equal(completed[0, labels == 1], model.mean_[labels == 1])
     assert np.all(std[0, labels == 1] == np.inf)
     u, mean_u, cov_u = kriging(*dense_model(laplacian, X, True), 0.01 * model.prior_scale_,
@@ -316,6 +328,14 @@ def test_noisy_observations_are_the_dense_conditional(surface, center):
     gaps = [np.abs(model.complete(partial[None], noise_variance=s2) - exact).max()
             for s2 in (1e-6, 1e-8)]
     assert gaps[0] > 50 * gaps[1] and gaps[1] < 1e-5 * np.abs(exact).max()
+    # Far below the rounding of the data the noisy model is the exact one, to rounding:
+    # the fit's residual is not formed as a difference that t / noise would magnify.
+    _, exact_std = model.complete(partial[None], return_std=True)
+    for s2 in (1e-30, 1e-100, 1e-300):
+        completed, std = model.complete(partial[None], return_std=True, noise_variance=s2)
+        np.testing.assert_allclose(completed, exact, rtol=0, atol=1e-12 * np.abs(exact).max())
+        missing = np.isnan(partial)
+        np.testing.assert_allclose(std[0, missing], exact_std[0, missing], rtol=1e-10)
 
 
 def test_noisy_observations_at_mu_zero(surface):
