@@ -303,6 +303,9 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         if self.laplacian is not None:
             _warn_if_poses_are_split(X, laplacian, splits)
         scorers = _scorers(self.scoring)
+        if isinstance(self.scoring, dict) and not callable(self.refit) and not (
+                isinstance(self.refit, str) and self.refit in scorers):
+            _check_refit(self.refit, scorers)  # before the grid, as GridSearchCV does
         log = _Log(type(self).__name__, self.verbose)
         log.operator(laplacian)
         with log.stage(lambda: f"set-up ({grid.solver})"):
@@ -349,10 +352,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             multimetric = isinstance(self.scoring, dict) or set(scores) != {"score"}
             key = self.refit if multimetric else "score"
             if multimetric and not (isinstance(key, str) and key in scores):
-                if self.refit is not False:
-                    raise ValueError(
-                        f"with named scores, refit must be False, a callable or one of "
-                        f"{sorted(scores)}, got {self.refit!r}.")
+                _check_refit(self.refit, scores)
                 chosen = False
             if chosen:
                 self.best_index_ = int(np.argmin(self.cv_results_[f"rank_test_{key}"]))
@@ -732,6 +732,13 @@ def _scorers(scoring):
     if not scoring:
         raise ValueError("scoring is an empty dict; expected at least one scorer.")
     return dict(scoring)
+
+
+def _check_refit(refit, names):
+    """Refuse a ``refit`` that names none of the scores ``names`` (False passes)."""
+    if refit is not False:
+        raise ValueError(f"with named scores, refit must be False, a callable or one of "
+                         f"{sorted(names)}, got {refit!r}.")
 
 
 def _results(candidates, scores, fit_times, score_times):

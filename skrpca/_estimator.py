@@ -523,6 +523,12 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 f"n_components={self.n_components} must be between 1 and "
                 f"n_features={n_features}."
             )
+        if self.n_components == n_features and self.solver not in ("auto", "dense"):
+            # Said before the operator is factored (the solve would find it later).
+            raise ValueError(
+                f"solver={self.solver!r} computes fewer functions than n_features="
+                f"{n_features}, and n_components={self.n_components} were asked; use "
+                "solver='dense' for a complete basis, or fewer components.")
         return self.n_components
 
     # --- transforming --------------------------------------------------------------

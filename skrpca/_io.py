@@ -260,7 +260,10 @@ def _read_ply_header(path, data):
     """Parse the header of a PLY file; return the format, the elements and the body offset."""
     if not data.startswith(b"ply") or data[3:4] not in (b"\n", b"\r"):
         raise ValueError(f"{path}: not a PLY file (it does not start with a 'ply' line).")
-    match = re.search(rb"\nend_header[ \t]*\r?\n", data)
+    if data[3:4] == b"\r" and data[4:5] != b"\n":
+        match = re.search(rb"\rend_header[ \t]*\r", data)  # old Mac line endings
+    else:
+        match = re.search(rb"\nend_header[ \t]*\r?\n", data)
     if match is None:
         raise ValueError(f"{path}: the PLY header has no 'end_header' line: the file is "
                          "truncated or not a PLY file.")
@@ -350,8 +353,12 @@ def _binary_element(path, element, data, offset, order):
                 size = np.dtype(count_type).itemsize
                 if offset + size > len(data):
                     raise _truncated(path, element, row)
-                count = int(np.frombuffer(data, order + count_type, 1, offset)[0])
+                count = np.frombuffer(data, order + count_type, 1, offset)[0]
                 offset += size
+                if not (np.isfinite(count) and float(count).is_integer()):
+                    raise ValueError(f"{path}: {element.name} {row} has a list length that "
+                                     f"is not an integer ({float(count):g}): the file is malformed.")
+                count = int(count)
                 if count < 0:
                     raise ValueError(f"{path}: {element.name} {row} has a negative list "
                                      f"length ({count}): the file is malformed.")
@@ -452,8 +459,10 @@ def _face_triangles(path, columns, fan):
 def read_ply(path, fan):
     """Vertices, triangles and the other vertex properties of a PLY file.
 
-    Reads ASCII and binary (little and big endian) files, with any vertex
-    properties and faces as lists; other elements are skipped. A file cut
+    Reads ASCII and binary (little and big endian) files, with any line
+    endings in the header, any scalar vertex properties (list properties of
+    the vertices are skipped) and faces as lists; other elements are skipped.
+    A file cut
     short, or one whose header does not describe its body, raises a
     ``ValueError`` that says so.
     """
@@ -476,15 +485,20 @@ def read_ply(path, fan):
             columns, offset = _binary_element(path, element, data, offset, order)
             found.setdefault(element.name, columns)
     vertex = found["vertex"]
-    for element in elements:
-        if element.name == "vertex":
-            missing = [c for c in "xyz" if c not in dict(element.properties)]
-            if missing or element.has_lists:
-                raise ValueError(f"{path}: the vertex element must have scalar x, y and z "
-                                 "properties.")
+    element = elements[names.index("vertex")]
+    kinds = dict(element.properties)
+    if any(c not in kinds or isinstance(kinds[c], tuple) for c in "xyz"):
+        raise ValueError(f"{path}: the vertex element must have scalar x, y and z "
+                         f"properties; it has {[name for name, _ in element.properties]}.")
     vertices = np.column_stack([np.asarray(vertex[c], dtype=np.float64) for c in "xyz"])
+    # Its other scalar properties are values on the vertices; lists (a vertex's texture
+    # coordinates, say) are not.
     values = {name: np.asarray(column, dtype=np.float64) for name, column in vertex.items()
-              if name not in ("x", "y", "z")}
+              if name not in ("x", "y", "z") and not isinstance(kinds[name], tuple)}
+    if "face" not in found and any(name in found for name in ("tristrips", "tristrip")):
+        raise ValueError(f"{path}: the mesh is stored as triangle strips, which this reader "
+                         "does not take; save it with a face element (triangles or "
+                         "polygons).")
     faces = (_face_triangles(path, found["face"], fan) if "face" in found
              else np.zeros((0, 3), dtype=np.intp))
     return vertices, faces, values

@@ -484,6 +484,10 @@ def _read_obj(path):
                         if index == 0:
                             raise ValueError(f"{path}:{number}: face index 0 (OBJ indices "
                                              "start at 1, or count back from -1).")
+                        if index < -len(vertices):
+                            raise ValueError(
+                                f"{path}:{number}: face index {index} counts back past the "
+                                f"{len(vertices)} vertices before it (the file is corrupt).")
                         polygon.append(index - 1 if index > 0 else len(vertices) + index)
                     faces.extend(_fan(polygon))
             except ValueError as exc:

@@ -146,6 +146,14 @@ def test_scorers_and_several_metrics():
     assert_same_search(one, grid_search(None, mus, ns, 3, X, scoring=generalization_score))
     with pytest.raises(ValueError, match="refit must be False, a callable or one of"):
         RegularizedPCACV(ns, mus, cv=3, scoring=scoring).fit(X)
+    # A dict's names are known before the grid: refused before any solve, as
+    # GridSearchCV does.
+    operator = path_laplacian(40)
+    for refit in (True, "other"):
+        with pytest.raises(ValueError, match="refit must be False, a callable or one of"):
+            RegularizedPCACV(ns, mus, cv=3, scoring=scoring, refit=refit,
+                             laplacian=operator).fit(X)
+        assert operator._cache == {}
     # A dict of one scorer, and a callable that returns a dict of one, are named
     # scores too, chosen from by name.
     for named in ({"gen": generalization_score},

@@ -371,9 +371,11 @@ def test_invalid_data():
 
 def test_arpack_needs_fewer_components_than_vertices():
     X = np.random.default_rng(12).normal(size=(5, 6))
+    laplacian = path_laplacian(6)
     with pytest.raises(ValueError, match="solver='arpack' computes fewer functions than "
-                       "the dimension of the problem, 5"):
-        RegularizedPCA(6, mu=1.0, solver="arpack").fit(X)
+                       "n_features=6"):
+        RegularizedPCA(6, mu=1.0, solver="arpack", laplacian=laplacian).fit(X)
+    assert laplacian._cache == {}  # said before the operator is factored
 
 
 # --- scikit-learn integration ----------------------------------------------------------

@@ -320,6 +320,18 @@ def test_ply_cut_short_is_an_error_that_says_so(ply_files, tmp_path, where, enco
      b"property float y\nproperty float z\nelement face 1\n"
      b"property list char int vertex_indices\nend_header\n" + bytes(36)
      + b"\xfd" + bytes(12), "face 0 has a negative list length .-3."),
+    *[(b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\n"
+       b"property float y\nproperty float z\nelement face 1\n"
+       b"property list float int vertex_indices\nend_header\n" + bytes(36)
+       + np.array([count], "<f4").tobytes() + bytes(12),
+       f"face 0 has a list length that is not an integer .{count:g}.")
+      for count in (np.inf, np.nan, 3.5)],
+    (b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+     b"property float z\nelement tristrips 1\nproperty list int int vertex_indices\n"
+     b"end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n", "stored as triangle strips"),
+    (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+     b"property list uchar float z\nend_header\n0 0 1 0\n",
+     r"scalar x, y and z properties; it has \['x', 'y', 'z'\]"),
 ])
 def test_corrupt_ply_is_an_error_that_says_so(tmp_path, content, match):
     path = tmp_path / "corrupt.ply"
@@ -372,6 +384,32 @@ def test_ply_header_with_windows_line_ends_and_a_misleading_comment(tmp_path):
     vertices, faces = read_mesh(path)
     np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [0, 1, 0]])
     np.testing.assert_array_equal(faces, [[0, 1, 2]])
+
+
+@pytest.mark.parametrize("fmt", ["ascii", "binary_little_endian"])
+def test_ply_with_old_mac_line_ends_and_a_vertex_list(tmp_path, fmt):
+    # Lines ended by CR alone; and a list property of the vertices (texture
+    # coordinates), which is not a value on them and is skipped.
+    lines = ["ply", f"format {fmt} 1.0", "element vertex 3", "property float x",
+             "property float y", "property float z", "property list uchar float texcoord",
+             "property float quality", "element face 1",
+             "property list uchar int vertex_indices", "end_header"]
+    data = "\r".join(lines).encode() + b"\r"
+    V = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], dtype=np.float32)
+    if fmt == "ascii":
+        data += b"0 0 0 2 0.5 0.5 7\r1 0 0 2 1 0 8\r0 1 0 2 0 1 9\r3 0 1 2\r"
+    else:
+        for row, quality in zip(V, (7, 8, 9)):
+            data += (row.tobytes() + b"\x02" + np.zeros(2, "<f4").tobytes()
+                     + np.float32(quality).tobytes())
+        data += b"\x03" + np.arange(3, dtype="<i4").tobytes()
+    path = tmp_path / "cr.ply"
+    path.write_bytes(data)
+    mesh = read_mesh(path)
+    np.testing.assert_array_equal(mesh.vertices, V)
+    np.testing.assert_array_equal(mesh.faces, [[0, 1, 2]])
+    assert list(mesh.values) == ["quality"]
+    np.testing.assert_array_equal(mesh.values["quality"], [7, 8, 9])
 
 
 @pytest.mark.parametrize("encoding", ["utf-8", "latin-1"])

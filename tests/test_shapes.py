@@ -395,6 +395,8 @@ def test_read_mesh_of_a_point_cloud_has_no_faces(tmp_path):
         ("bad.obj", "v 0 0 0\nv 1 0 0\nf 1 2\n", ValueError, "at least 3 vertices"),
         ("bad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\nv 1 1 0\n", ValueError,
          r"bad\.obj:4: face index 0 .OBJ indices start at 1"),
+        ("bad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nv 1 1 0\nf -5 -3 -2\n", ValueError,
+         r"bad\.obj:5: face index -5 counts back past the 4 vertices"),
         ("bad.obj", "v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99999999999999999999\n", ValueError,
          "face index is too large"),
         ("bad.off", "OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 99999999999999999999\n",
