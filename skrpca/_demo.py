@@ -8,7 +8,7 @@ the training poses only. ``python -m skrpca demo`` runs it.
 """
 
 import csv
-import os
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -172,9 +172,18 @@ def _check_output(folder):
     if not existing.is_dir():
         raise ValueError(f"the output {str(folder)!r} cannot be made: {str(existing)!r} is a "
                          "file, not a folder.")
-    if not os.access(existing, os.W_OK | os.X_OK):
+    # A file made and removed, where the permissions alone can say yes and a write fail
+    # (a read-only mount, /proc as root).
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
         raise ValueError(f"the output {str(folder)!r} cannot be written: {str(existing)!r} is "
-                         "not writable.")
+                         f"not writable ({exc.strerror}).") from None
+    meshes = folder / "meshes"
+    if meshes.exists() and not meshes.is_dir():
+        raise ValueError(f"the output {str(folder)!r} holds a file {str(meshes)!r} where the "
+                         "demo writes its folder of meshes; move it or give another output.")
 
 
 def _resolve(tokens, names, what):

@@ -40,10 +40,20 @@ def _check_pose(vertices, name="vertices", allow_missing=False):
     return _check_poses(np.asarray(vertices)[np.newaxis], name, allow_missing)[0]
 
 
+def _rectangular(value, name, shape):
+    """``np.asarray(value)``, or a ``ValueError`` naming ``name`` where its rows differ in
+    length (poses of different vertex counts, say)."""
+    try:
+        return np.asarray(value)
+    except ValueError:
+        raise ValueError(f"{name} must be an array of shape {shape}; its parts differ in "
+                         "length (poses of different vertex counts?).") from None
+
+
 def _check_poses(vertices, name="vertices", allow_missing=False, hint=""):
     """Return ``vertices`` as a finite float (n_poses, n_vertices, 3) array
     (NaN allowed with ``allow_missing``; ``hint`` ends the message about NaN)."""
-    array = np.asarray(vertices)
+    array = _rectangular(vertices, name, "(n_poses, n_vertices, 3)")
     if array.dtype == object or not np.issubdtype(array.dtype, np.number):
         raise TypeError(f"{name} must hold real numbers, got dtype {array.dtype}.")
     if np.iscomplexobj(array):
@@ -170,7 +180,7 @@ def samples_to_poses(X):
     >>> np.array_equal(samples_to_poses(poses_to_samples(vertices)), vertices)
     True
     """
-    X = np.asarray(X)
+    X = _rectangular(X, "X", "(3 * n_poses, n_vertices)")
     if X.dtype == object or not np.issubdtype(X.dtype, np.number) or np.iscomplexobj(X):
         raise TypeError(f"X must hold real numbers, got dtype {X.dtype}.")
     if X.ndim != 2:

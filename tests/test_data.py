@@ -221,6 +221,14 @@ def test_large_in_memory_arrays_are_read_by_blocks(monkeypatch):
     np.testing.assert_allclose(model.score_samples(X), whole[1], rtol=1e-10)
     np.testing.assert_allclose(model.inverse_transform(Z), model.inverse_transform(whole[0]),
                                rtol=1e-6, atol=1e-6)
+    # inverse_transform's input is small and its output large: it too goes by blocks.
+    reference = (Z.astype(np.float64) @ model.components_ + model.mean_).astype(np.float32)
+    tracemalloc.start()
+    back = model.inverse_transform(Z)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert back.dtype == np.float32 and peak < 1.5 * back.nbytes  # float64 whole: 3x
+    np.testing.assert_allclose(back, reference, rtol=1e-6, atol=1e-6 * np.abs(reference).max())
 
 
 def test_in_memory_rows_past_the_rule_are_reduced(monkeypatch):

@@ -247,6 +247,22 @@ def test_an_output_that_cannot_be_made_is_refused_before_any_work(shape, tmp_pat
     monkeypatch.setattr(_demo, "_pose_set", fail)
     with pytest.raises(ValueError, match="cannot be made: .*afile.* is a file"):
         _demo.run_demo(shape, output=tmp_path / "afile" / "results", verbose=False)
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "meshes").write_text("")
+    with pytest.raises(ValueError, match="holds a file .*meshes.* where the demo writes"):
+        _demo.run_demo(shape, output=tmp_path / "out", verbose=False)
+
+
+def test_an_output_where_a_write_fails_is_refused_before_any_work(shape, tmp_path,
+                                                                  monkeypatch):
+    # What a read-only mount or /proc does (the permission bits may say it is writable).
+    def refuse(*args, **kwargs):
+        raise OSError(30, "Read-only file system")
+
+    monkeypatch.setattr(_demo.tempfile, "TemporaryFile", refuse)
+    monkeypatch.setattr(_demo, "_pose_set", refuse)
+    with pytest.raises(ValueError, match="cannot be written: .* is not writable .Read-only"):
+        _demo.run_demo(shape, output=tmp_path / "new" / "results", verbose=False)
 
 
 def test_files_of_an_earlier_run_are_named(shape, tmp_path, capsys):

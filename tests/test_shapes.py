@@ -59,6 +59,9 @@ def test_integer_poses_become_float():
          r"infinite coordinates \(first at vertex 1 of pose 0\)"),
         (np.zeros((1, 2, 3), dtype=complex), TypeError, "must be real"),
         (np.array([[["a", "b", "c"]]]), TypeError, "real numbers"),
+        ([np.zeros((3, 3)), np.zeros((4, 3))], ValueError,
+         r"vertices must be an array of shape \(n_poses, n_vertices, 3\); its parts "
+         "differ in length"),
     ],
 )
 def test_poses_to_samples_rejects(value, error, match):
@@ -80,6 +83,8 @@ def test_poses_to_samples_takes_allow_missing_as_a_boolean():
         (np.zeros(6), ValueError, "2-D"),
         (np.array([["a"] * 3] * 3), TypeError, "real numbers"),
         (np.ones((3, 4)) + 1j, TypeError, "real numbers"),
+        ([[0.0, 1.0], [0.0], [1.0, 2.0]], ValueError,
+         r"X must be an array of shape \(3 \* n_poses, n_vertices\); its parts differ"),
     ],
 )
 def test_samples_to_poses_rejects(value, error, match):
