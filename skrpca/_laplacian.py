@@ -1,6 +1,9 @@
 """The discrete Laplace-Beltrami operator as a (stiffness, mass) pair."""
 
+import collections
+import hashlib
 import threading
+import weakref
 
 import numpy as np
 import scipy.linalg
@@ -49,7 +52,8 @@ class Laplacian:
     Nothing that depends on data is kept on it: a fit is a function of its
     parameters and data alone. ``nbytes`` tells what the cache holds and
     :meth:`clear_cache` drops it. Pickling keeps the matrices and drops the
-    cache.
+    cache; unpickled where an equal operator was unpickled before (the tasks
+    of a parallel search on one worker), it is that object, with its cache.
 
     Parameters
     ----------
@@ -384,10 +388,12 @@ class Laplacian:
     def __sklearn_clone__(self):
         return self
 
-    def __getstate__(self):
-        return {"stiffness": self._stiffness, "mass": self._mass}
+    def __reduce__(self):
+        # The matrices only; see _restore for what unpickling gives.
+        return _restore, (type(self), self._stiffness, self._mass)
 
     def __setstate__(self, state):
+        # Pickles of earlier versions, which stored the matrices as the state.
         self.__init__(state["stiffness"], state["mass"])
 
     def __repr__(self):
@@ -395,6 +401,38 @@ class Laplacian:
             f"Laplacian(n_vertices={self.n_vertices}, nnz={self._stiffness.nnz}, "
             f"area={self._mass.sum():.6g})"
         )
+
+
+# Laplacians unpickled in this process, by a digest of their matrices, and the last
+# few of them kept alive between the tasks of a parallel search.
+_RESTORED = weakref.WeakValueDictionary()
+_RESTORED_KEPT = collections.deque(maxlen=2)
+_RESTORED_LOCK = threading.Lock()
+
+
+def _digest(stiffness, mass):
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(np.array(stiffness.shape, dtype=np.int64).tobytes())
+    for array in (stiffness.indptr, stiffness.indices, stiffness.data, mass):
+        digest.update(np.ascontiguousarray(array).view(np.uint8))
+    return digest.digest()
+
+
+def _restore(cls, stiffness, mass):
+    """Unpickle a :class:`Laplacian`: the one already unpickled in this process with
+    the same matrices, if any, with what it has cached, as clones share one.
+
+    Each task of ``GridSearchCV(..., n_jobs=2)`` gets its estimator pickled; without
+    this every task would factor the operator again.
+    """
+    key = (cls, _digest(stiffness, mass))
+    with _RESTORED_LOCK:
+        laplacian = _RESTORED.get(key)
+        if laplacian is None:
+            laplacian = cls(stiffness, mass)
+            _RESTORED[key] = laplacian
+        _RESTORED_KEPT.append(laplacian)
+    return laplacian
 
 
 def path_laplacian(n_vertices):

@@ -67,6 +67,35 @@ def test_clone_shares_and_pickle_drops_the_cache():
     assert lap._cache == {} and lap.nbytes == bare
 
 
+class Named(Laplacian):
+    """A subclass, pickled as itself."""
+
+
+def test_unpickled_copies_of_one_operator_are_one_object():
+    # As clones share one Laplacian, the tasks of a parallel search (each sent its
+    # estimator pickled) share the one a worker already unpickled, and its cache.
+    lap = path_laplacian(30)
+    X = np.random.default_rng(0).normal(size=(5, 30))
+    first = pickle.loads(pickle.dumps(lap))
+    assert first is not lap and first._cache == {}
+    fitted = RegularizedPCA(5, laplacian=first).fit(X)
+    again = pickle.loads(pickle.dumps(Laplacian(lap.stiffness, lap.mass)))
+    assert again is first and "factor" in again._cache
+    # The fit on it is the fit on a new operator (its cache depends on the operator only).
+    fresh = RegularizedPCA(5, laplacian=Laplacian(lap.stiffness, lap.mass)).fit(X)
+    np.testing.assert_array_equal(fitted.components_, fresh.components_)
+    # Other matrices, or a subclass, are other objects.
+    assert pickle.loads(pickle.dumps(path_laplacian(31))) is not first
+    scaled = Laplacian(lap.stiffness, 2 * lap.mass)
+    assert pickle.loads(pickle.dumps(scaled)) is not first
+    named = pickle.loads(pickle.dumps(Named(lap.stiffness, lap.mass)))
+    assert type(named) is Named and named is not first
+    # The state of earlier versions' pickles (the two matrices) still loads.
+    old = Laplacian.__new__(Laplacian)
+    old.__setstate__({"stiffness": lap.stiffness, "mass": lap.mass})
+    assert (old.stiffness != lap.stiffness).nnz == 0 and old._cache == {}
+
+
 def test_laplacian_is_immutable():
     W = path_laplacian(5).stiffness
     mass = np.full(5, 2.0)
