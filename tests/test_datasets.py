@@ -1,5 +1,7 @@
 """Pose sets: the shipped horses and the synthetic articulated shape."""
 
+import warnings
+
 import numpy as np
 import pytest
 from scipy.sparse import coo_matrix
@@ -91,7 +93,8 @@ def test_sumner_horse():
 
 
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "no faces",
-                                    "faces out of range"])
+                                    "faces out of range", "complex vertices",
+                                    "fractional faces"])
 def test_a_corrupt_data_file_says_so(monkeypatch, tmp_path, damage):
     good = _loaders._data_file("tosca").read_bytes()
     path = tmp_path / "damaged.npz"
@@ -105,12 +108,19 @@ def test_a_corrupt_data_file_says_so(monkeypatch, tmp_path, damage):
         data = dict(np.load(_loaders._data_file("tosca")))
         if damage == "no faces":
             del data["faces"]
+        elif damage == "complex vertices":
+            data["vertices"] = data["vertices"] + 1j
+        elif damage == "fractional faces":
+            data["faces"] = data["faces"] + 0.5
         else:
             data["faces"] = data["faces"] + 10**6
         np.savez(path, **data)
     monkeypatch.setattr(_loaders, "_data_file", lambda name: path)
-    with pytest.raises(ValueError, match="pose set's file .* is corrupt: .* Reinstall skrpca"):
-        load_tosca_horse()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no numpy warning of a cast on the way
+        with pytest.raises(ValueError, match="pose set's file .* is corrupt: .* Reinstall "
+                                             "skrpca"):
+            load_tosca_horse()
 
 
 def test_missing_data_file_says_what_to_do(monkeypatch, tmp_path):

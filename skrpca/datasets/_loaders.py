@@ -60,9 +60,12 @@ def _load(name, descr):
         )
     try:
         with path.open("rb") as stream, np.load(stream, allow_pickle=False) as archive:
-            vertices = archive["vertices"].astype(np.float64)
-            faces = archive["faces"].astype(np.intp)
+            vertices, faces = archive["vertices"], archive["faces"]
             names = archive["names"].astype(str)
+            if vertices.dtype.kind not in "iuf" or faces.dtype.kind not in "iu":
+                raise ValueError(f"its vertices are {vertices.dtype} and its faces "
+                                 f"{faces.dtype}, where real numbers and integers are stored")
+            vertices, faces = vertices.astype(np.float64), faces.astype(np.intp)
     except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile) as exc:
         raise _corrupt(name, path, f"it cannot be read ({type(exc).__name__}: {exc})") from None
     if vertices.ndim != 3 or vertices.shape[2] != 3 or not np.all(np.isfinite(vertices)):
