@@ -523,8 +523,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 f"n_components={self.n_components} must be between 1 and "
                 f"n_features={n_features}."
             )
-        if self.n_components == n_features and self.solver not in ("auto", "dense"):
-            # Said before the operator is factored (the solve would find it later).
+        if (self.n_components == n_features and self.mu > 0
+                and self.solver not in ("auto", "dense")):
+            # Said before the operator is factored (the solve would find it later); at
+            # mu = 0 the remainder past the data span is solved densely.
             raise ValueError(
                 f"solver={self.solver!r} computes fewer functions than n_features="
                 f"{n_features}, and n_components={self.n_components} were asked; use "

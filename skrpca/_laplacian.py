@@ -2,6 +2,7 @@
 
 import collections
 import hashlib
+import multiprocessing
 import threading
 import weakref
 
@@ -388,13 +389,26 @@ class Laplacian:
     def __sklearn_clone__(self):
         return self
 
-    def __reduce__(self):
-        # The matrices only; see _restore for what unpickling gives.
-        return _restore, (type(self), self._stiffness, self._mass)
+    def __getstate__(self):
+        return {"stiffness": self._stiffness, "mass": self._mass}
 
     def __setstate__(self, state):
-        # Pickles of earlier versions, which stored the matrices as the state.
         self.__init__(state["stiffness"], state["mass"])
+
+    def __reduce_ex__(self, protocol):
+        if type(self) is not Laplacian:
+            return super().__reduce_ex__(protocol)  # a subclass pickles as it says
+        # The matrices only; see _restore for what unpickling gives.
+        return _restore, (self._stiffness, self._mass)
+
+    def __copy__(self):
+        # A new object without the cache, as pickling gave before _restore.
+        copy = type(self).__new__(type(self))
+        copy.__setstate__(self.__getstate__())
+        return copy
+
+    def __deepcopy__(self, memo):
+        return self.__copy__()
 
     def __repr__(self):
         return (
@@ -403,8 +417,9 @@ class Laplacian:
         )
 
 
-# Laplacians unpickled in this process, by a digest of their matrices, and the last
-# few of them kept alive between the tasks of a parallel search.
+# Laplacians unpickled in this process, by a digest of their matrices; in a worker
+# process (started by multiprocessing, as joblib's and Dask's are) the last two are
+# also kept alive between the tasks of a parallel search.
 _RESTORED = weakref.WeakValueDictionary()
 _RESTORED_KEPT = collections.deque(maxlen=2)
 _RESTORED_LOCK = threading.Lock()
@@ -418,20 +433,23 @@ def _digest(stiffness, mass):
     return digest.digest()
 
 
-def _restore(cls, stiffness, mass):
+def _restore(stiffness, mass):
     """Unpickle a :class:`Laplacian`: the one already unpickled in this process with
     the same matrices, if any, with what it has cached, as clones share one.
 
     Each task of ``GridSearchCV(..., n_jobs=2)`` gets its estimator pickled; without
-    this every task would factor the operator again.
+    this every task would factor the operator again. Only a worker process keeps
+    operators alive past their last reference (the last two); elsewhere one lives
+    as long as what holds it.
     """
-    key = (cls, _digest(stiffness, mass))
+    key = _digest(stiffness, mass)
     with _RESTORED_LOCK:
         laplacian = _RESTORED.get(key)
         if laplacian is None:
-            laplacian = cls(stiffness, mass)
+            laplacian = Laplacian(stiffness, mass)
             _RESTORED[key] = laplacian
-        _RESTORED_KEPT.append(laplacian)
+        if multiprocessing.parent_process() is not None:
+            _RESTORED_KEPT.append(laplacian)
     return laplacian
 
 

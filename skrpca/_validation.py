@@ -7,7 +7,6 @@ expected.
 """
 
 import numbers
-import os
 import sys
 import warnings
 
@@ -30,15 +29,21 @@ _SYMMETRY_RTOL = 1e-6
 _ROW_SUM_RTOL = 1e-6
 
 
-_PACKAGE = os.path.dirname(os.path.abspath(__file__)) + os.sep
+_PACKAGE = __name__.split(".")[0]
+
+
+def _in_package(frame):
+    name = frame.f_globals.get("__name__", "")
+    return name == _PACKAGE or name.startswith(_PACKAGE + ".")
 
 
 def warn_at_caller(message, category=UserWarning):
-    """``warnings.warn`` attributed to the first frame outside this package: the
-    user's call, through whichever of the package's methods and wrappers (the
-    blocks of a memory map, a search's chosen model) it passed."""
+    """``warnings.warn`` attributed to the first frame outside this package (by
+    its module's name): the user's call, through whichever of the package's
+    methods and wrappers (the blocks of a memory map, a search's chosen model)
+    it passed."""
     frame, level = sys._getframe(1), 2
-    while frame is not None and os.path.abspath(frame.f_code.co_filename).startswith(_PACKAGE):
+    while frame is not None and _in_package(frame):
         frame, level = frame.f_back, level + 1
     warnings.warn(message, category, stacklevel=level)
 

@@ -376,6 +376,10 @@ def test_arpack_needs_fewer_components_than_vertices():
                        "n_features=6"):
         RegularizedPCA(6, mu=1.0, solver="arpack", laplacian=laplacian).fit(X)
     assert laplacian._cache == {}  # said before the operator is factored
+    # At mu = 0 the complete basis is the data span and the prior's remainder, dense.
+    for solver in ("arpack", "lanczos", "krylov"):
+        model = RegularizedPCA(6, mu=0.0, solver=solver, laplacian=laplacian).fit(X)
+        assert model.n_components_ == 6
 
 
 # --- scikit-learn integration ----------------------------------------------------------

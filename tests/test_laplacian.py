@@ -1,7 +1,12 @@
 """The Laplacian type and the path Laplacian."""
 
+import copy
+import gc
+import os
 import pickle
+import weakref
 
+import joblib
 import numpy as np
 import pytest
 import scipy.linalg
@@ -90,10 +95,36 @@ def test_unpickled_copies_of_one_operator_are_one_object():
     assert pickle.loads(pickle.dumps(scaled)) is not first
     named = pickle.loads(pickle.dumps(Named(lap.stiffness, lap.mass)))
     assert type(named) is Named and named is not first
+    # Outside a worker process nothing keeps an unpickled operator alive, and a copy is
+    # a new object, without the cache.
+    reference = weakref.ref(again)
+    del first, again, fitted
+    gc.collect()
+    assert reference() is None
+    kept = pickle.loads(pickle.dumps(lap))
+    RegularizedPCA(5, laplacian=kept).fit(X)
+    for copied in (copy.copy(kept), copy.deepcopy(kept)):
+        assert copied is not kept and copied._cache == {}
+        assert (copied.stiffness != kept.stiffness).nnz == 0
     # The state of earlier versions' pickles (the two matrices) still loads.
     old = Laplacian.__new__(Laplacian)
     old.__setstate__({"stiffness": lap.stiffness, "mass": lap.mass})
     assert (old.stiffness != lap.stiffness).nnz == 0 and old._cache == {}
+
+
+def _factor_in_a_task(laplacian):
+    had = "factor" in laplacian._cache
+    laplacian._factor()
+    return os.getpid(), had
+
+
+def test_a_worker_process_factors_an_operator_once_for_its_tasks():
+    # Each task of joblib's process pool gets its arguments pickled.
+    lap = path_laplacian(2000)
+    results = joblib.Parallel(n_jobs=2, batch_size=1)(
+        joblib.delayed(_factor_in_a_task)(lap) for _ in range(6))
+    for pid in {pid for pid, _ in results}:
+        assert [had for p, had in results if p == pid].count(False) == 1
 
 
 def test_laplacian_is_immutable():
