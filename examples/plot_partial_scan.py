@@ -99,7 +99,7 @@ path = folder / "completed_scan.ply"
 write_mesh(path, completed, faces, np.column_stack([spread, ~missing]),
            name=["posterior_std", "observed"])
 mesh = read_mesh(path)
-print(f"wrote {path.name}: {len(mesh.vertices)} vertices, values {sorted(mesh.values)}")
+print(f"wrote {path}: {len(mesh.vertices)} vertices, values {sorted(mesh.values)}")
 assert np.allclose(mesh.vertices, completed) and np.allclose(mesh.values["posterior_std"],
                                                              spread)
 
