@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sklearn.utils import Bunch
 
 from skrpca import cotangent_laplacian, poses_to_samples
 from skrpca.datasets import make_icosphere
@@ -43,9 +44,9 @@ def test_readme_snippet_runs_as_a_script(capsys):
 def test_guide_snippets_run_as_scripts(tmp_path, monkeypatch):
     """Each block in turn, in one namespace, as a reader runs them one after the other.
 
-    What the guide leaves to the reader (a Laplacian, the rows ``X`` of poses, a
-    pose to complete) comes from a small synthetic pose set, so that the grids
-    run in seconds.
+    What the guide takes from the README (the ``horse``, its rows ``X`` and its
+    ``laplacian``) comes from a small synthetic pose set, so that the grids run in
+    seconds.
     """
     monkeypatch.chdir(tmp_path)  # the joblib snippet writes a file, the bank's reads one
     V, F = make_icosphere(2, bumps=0.1, random_state=0)  # 162 vertices
@@ -54,8 +55,8 @@ def test_guide_snippets_run_as_scripts(tmp_path, monkeypatch):
                          for _ in range(8)])
     X = poses_to_samples(vertices)
     np.save(tmp_path / "bank.npy", X.astype(np.float32))  # the shape bank's file
-    namespace = {"__name__": "__main__", "np": np, "laplacian": cotangent_laplacian((V, F)),
-                 "X": X, "X_train": X[:6], "pose": vertices[7], "vertex": 0}
+    namespace = {"__name__": "__main__", "laplacian": cotangent_laplacian((V, F)), "X": X,
+                 "horse": Bunch(vertices=vertices, faces=F)}
     ran = 0
     for line, source in python_blocks(ROOT / "docs" / "guide.md"):
         if "dask.distributed" in source:
