@@ -64,8 +64,8 @@ def mollify_rows():
     for level in (3, 4):
         V, F = make_icosphere(level)
         lap = cotangent_laplacian((V, F))
-        rows.append([f"{len(V):,}, clean", "-", f"{100 * spectrum_error(lap.stiffness, lap.mass):.3f}%",
-                     "", ""])
+        error = spectrum_error(lap.stiffness, lap.mass)
+        rows.append([f"{len(V):,}, clean", "-", f"{100 * error:.3f}%", "", ""])
         cases = [(False, 0.0), (False, 1e-5), (False, 1e-3)] + ([(True, 1e-5)] if level == 3
                                                                 else [])
         for split, mollify in cases:

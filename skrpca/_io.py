@@ -357,7 +357,8 @@ def _binary_element(path, element, data, offset, order):
                 offset += size
                 if not (np.isfinite(count) and float(count).is_integer()):
                     raise ValueError(f"{path}: {element.name} {row} has a list length that "
-                                     f"is not an integer ({float(count):g}): the file is malformed.")
+                                     f"is not an integer ({float(count):g}): the file is "
+                                     "malformed.")
                 count = int(count)
                 if count < 0:
                     raise ValueError(f"{path}: {element.name} {row} has a negative list "

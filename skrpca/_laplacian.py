@@ -402,7 +402,7 @@ class Laplacian:
         return _restore, (self._stiffness, self._mass)
 
     def __copy__(self):
-        # A new object without the cache, as pickling gave before _restore.
+        # A new object without the cache (unpickling may give a shared one instead).
         copy = type(self).__new__(type(self))
         copy.__setstate__(self.__getstate__())
         return copy
