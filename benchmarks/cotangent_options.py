@@ -69,7 +69,9 @@ def mollify_rows():
         cases = [(False, 0.0), (False, 1e-5), (False, 1e-3)] + ([(True, 1e-5)] if level == 3
                                                                 else [])
         for split, mollify in cases:
-            lap = cotangent_laplacian(t_junction(level, split), mollify=mollify)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # degenerate by construction
+                lap = cotangent_laplacian(t_junction(level, split), mollify=mollify)
             rows.append([("+ split T-junction" if split else "+ T-junction"), f"{mollify:g}",
                          f"{100 * spectrum_error(lap.stiffness, lap.mass):.3f}%",
                          f"{abs(lap.stiffness).max():.2g}", f"{lap.mass.min():.2g}"])
