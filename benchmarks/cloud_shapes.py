@@ -9,7 +9,8 @@ robust_laplacian's ``point_cloud_laplacian`` (defaults):
   10 nonzero eigenvalues against the mesh's;
 - ``open tube``: a tube of radius 1 and length 2 sampled in rings (points around
   x rings): the rim's cells over the mesh's half cells (their mean), and the first
-  7 nonzero eigenvalues against the tube's ``k^2 + (pi n / 2)^2``;
+  7 nonzero eigenvalues against the tube's ``k^2 + (pi n / 2)^2``, the cotangent
+  mesh of the same points too;
 - ``thin torus``: uniform random points of a torus of ring radius 2 and tube
   radius 0.1 (seed 0): the mass sum over the area;
 - ``square, 3 holes``: uniform random points of the unit square outside three
@@ -112,6 +113,8 @@ def rows():
         P, faces = open_tube(n_around, n_rings)
         mesh = cotangent_laplacian((P, faces))
         rim = (P[:, 2] == 0) | (P[:, 2] == 2)
+        out.append([f"open tube {n_around} x {n_rings}", "its cotangent mesh", "1.00", "1.000",
+                    error(spectrum(mesh.stiffness, mesh.mass, 7), tube_spectrum(7))])
         for name, build in make.items():
             W, mass = stiffness_mass(build(P))
             out.append([f"open tube {n_around} x {n_rings}", name,

@@ -10,8 +10,9 @@ first 24 nonzero eigenvalues of ``W v = lambda A v`` against ``l (l + 1)``
    and the smallest mass;
 2. ``intrinsic_delaunay`` on icospheres whose vertices are moved along the
    unit sphere by a multiple of the mean spacing (seed 0): the count of
-   edges whose weight is negative (not Delaunay) and the error with and
-   without the flips;
+   edges whose weight is negative (not Delaunay) before and after the flips
+   (those the flips repeat, which are not flipped again), and the error with
+   and without them;
 3. build times on such a sphere of 81,920 faces (jitter 0.4), best of
    ``--repeat``, with libigl's ``intrinsic_delaunay_cotmatrix`` alongside when
    installed.
@@ -74,7 +75,7 @@ def mollify_rows():
                 lap = cotangent_laplacian(t_junction(level, split), mollify=mollify)
             rows.append([("+ split T-junction" if split else "+ T-junction"), f"{mollify:g}",
                          f"{100 * spectrum_error(lap.stiffness, lap.mass):.3f}%",
-                         f"{abs(lap.stiffness).max():.2g}", f"{lap.mass.min():.2g}"])
+                         f"{abs(lap.stiffness).max():.4g}", f"{lap.mass.min():.2g}"])
     return rows
 
 
@@ -86,6 +87,7 @@ def delaunay_rows():
             plain = cotangent_laplacian(mesh)
             flipped = cotangent_laplacian(mesh, intrinsic_delaunay=True)
             rows.append([f"{len(mesh[0]):,}", f"{amplitude:g}", negative_weights(plain.stiffness),
+                         negative_weights(flipped.stiffness),
                          f"{100 * spectrum_error(plain.stiffness, plain.mass):.3f}%",
                          f"{100 * spectrum_error(flipped.stiffness, flipped.mass):.3f}%"])
     return rows
@@ -116,7 +118,8 @@ def main():
     table("mollify on a T-junction", ["mesh", "mollify", "error", "max |W|", "min mass"],
           mollify_rows())
     table("intrinsic Delaunay on jittered icospheres",
-          ["vertices", "jitter", "negative weights", "plain", "intrinsic Delaunay"],
+          ["vertices", "jitter", "negative weights", "after the flips", "plain",
+           "intrinsic Delaunay"],
           delaunay_rows())
     table("build time (s)", ["builder", "seconds"], time_rows(args.repeat))
 

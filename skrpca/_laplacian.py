@@ -3,6 +3,7 @@
 import collections
 import hashlib
 import multiprocessing
+import pickle
 import threading
 import weakref
 
@@ -390,10 +391,17 @@ class Laplacian:
         return self
 
     def __getstate__(self):
-        return {"stiffness": self._stiffness, "mass": self._mass}
+        # The matrices, and what a subclass adds to the instance; never the cache.
+        state = {key: value for key, value in self.__dict__.items()
+                 if key not in ("_stiffness", "_mass", "_cache", "_lock")}
+        state.update(stiffness=self._stiffness, mass=self._mass)
+        return state
 
     def __setstate__(self, state):
-        self.__init__(state["stiffness"], state["mass"])
+        # Not type(self).__init__: a subclass may take other arguments.
+        state = dict(state)
+        Laplacian.__init__(self, state.pop("stiffness"), state.pop("mass"))
+        self.__dict__.update(state)
 
     def __reduce_ex__(self, protocol):
         if type(self) is not Laplacian:
@@ -402,10 +410,11 @@ class Laplacian:
         return _restore, (self._stiffness, self._mass)
 
     def __copy__(self):
-        # A new object without the cache (unpickling may give a shared one instead).
-        copy = type(self).__new__(type(self))
-        copy.__setstate__(self.__getstate__())
-        return copy
+        # A new object without the cache (unpickling may give a shared one instead);
+        # a subclass, as it pickles.
+        if type(self) is not Laplacian:
+            return pickle.loads(pickle.dumps(self, protocol=pickle.HIGHEST_PROTOCOL))
+        return Laplacian(self._stiffness, self._mass)
 
     def __deepcopy__(self, memo):
         return self.__copy__()
@@ -449,6 +458,8 @@ def _restore(stiffness, mass):
             laplacian = Laplacian(stiffness, mass)
             _RESTORED[key] = laplacian
         if multiprocessing.parent_process() is not None:
+            if laplacian in _RESTORED_KEPT:  # the last two operators, each once
+                _RESTORED_KEPT.remove(laplacian)
             _RESTORED_KEPT.append(laplacian)
     return laplacian
 

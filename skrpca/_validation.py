@@ -31,17 +31,21 @@ _ROW_SUM_RTOL = 1e-6
 
 _PACKAGE = __name__.split(".")[0]
 
+# scikit-learn's wrappers of an estimator's own methods (fit's context, set_output's
+# transform), which stand between a user's call and the package.
+_WRAPPERS = ("sklearn.base", "sklearn.utils._set_output")
+
 
 def _in_package(frame):
     name = frame.f_globals.get("__name__", "")
-    return name == _PACKAGE or name.startswith(_PACKAGE + ".")
+    return name == _PACKAGE or name.startswith(_PACKAGE + ".") or name in _WRAPPERS
 
 
 def warn_at_caller(message, category=UserWarning):
-    """``warnings.warn`` attributed to the first frame outside this package (by
-    its module's name): the user's call, through whichever of the package's
-    methods and wrappers (the blocks of a memory map, a search's chosen model)
-    it passed."""
+    """``warnings.warn`` attributed to the first frame outside this package and
+    scikit-learn's wrappers of its methods (by module name): the user's call,
+    through whichever of the package's methods and wrappers (the blocks of a
+    memory map, a search's chosen model, ``fit``'s context) it passed."""
     frame, level = sys._getframe(1), 2
     while frame is not None and _in_package(frame):
         frame, level = frame.f_back, level + 1

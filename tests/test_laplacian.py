@@ -1,5 +1,6 @@
 """The Laplacian type and the path Laplacian."""
 
+import collections
 import copy
 import gc
 import os
@@ -73,7 +74,19 @@ def test_clone_shares_and_pickle_drops_the_cache():
 
 
 class Named(Laplacian):
-    """A subclass, pickled as itself."""
+    """A subclass of other arguments and an attribute of its own."""
+
+    def __init__(self, n_vertices, name):
+        chain = path_laplacian(n_vertices)
+        super().__init__(chain.stiffness, chain.mass)
+        self.name = name
+
+
+class Reduced(Named):
+    """A subclass that says how it pickles."""
+
+    def __reduce__(self):
+        return Reduced, (self.n_vertices, self.name)
 
 
 def test_unpickled_copies_of_one_operator_are_one_object():
@@ -93,8 +106,13 @@ def test_unpickled_copies_of_one_operator_are_one_object():
     assert pickle.loads(pickle.dumps(path_laplacian(31))) is not first
     scaled = Laplacian(lap.stiffness, 2 * lap.mass)
     assert pickle.loads(pickle.dumps(scaled)) is not first
-    named = pickle.loads(pickle.dumps(Named(lap.stiffness, lap.mass)))
-    assert type(named) is Named and named is not first
+    for cls in (Named, Reduced):
+        original = cls(30, "chain")
+        for restored in [pickle.loads(pickle.dumps(original, protocol))
+                       for protocol in range(pickle.HIGHEST_PROTOCOL + 1)] + [
+                           copy.copy(original), copy.deepcopy(original)]:
+            assert type(restored) is cls and restored.name == "chain" and restored is not original
+            assert (restored.stiffness != lap.stiffness).nnz == 0 and restored._cache == {}
     # Outside a worker process nothing keeps an unpickled operator alive, and a copy is
     # a new object, without the cache.
     reference = weakref.ref(again)
@@ -110,6 +128,24 @@ def test_unpickled_copies_of_one_operator_are_one_object():
     old = Laplacian.__new__(Laplacian)
     old.__setstate__({"stiffness": lap.stiffness, "mass": lap.mass})
     assert (old.stiffness != lap.stiffness).nnz == 0 and old._cache == {}
+
+
+def test_a_worker_keeps_the_last_two_operators_it_unpickled(monkeypatch):
+    from skrpca import _laplacian
+
+    monkeypatch.setattr(_laplacian.multiprocessing, "parent_process", lambda: object())
+    monkeypatch.setattr(_laplacian, "_RESTORED_KEPT", collections.deque(maxlen=2))
+    a, b = pickle.dumps(path_laplacian(10)), pickle.dumps(path_laplacian(11))
+    first = pickle.loads(a)
+    for data in (a, b, b):
+        pickle.loads(data)
+    # A, then B twice: both kept, each once, so A is still the one unpickled first.
+    kept = list(_laplacian._RESTORED_KEPT)
+    assert len(kept) == 2 and kept[0] is first and kept[1] is not first
+    reference = weakref.ref(first)
+    del first, kept
+    gc.collect()
+    assert reference() is not None and pickle.loads(a) is reference()
 
 
 def _factor_in_a_task(laplacian):

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from skrpca import _validation
 from skrpca._validation import check_points, check_vertices_faces
 
 # --- check_vertices_faces -------------------------------------------------------
@@ -201,3 +202,20 @@ def test_dense_arrays_reject_sparse_and_ragged_input():
 def test_check_mass_rejects_arrays_of_three_dimensions():
     with pytest.raises(ValueError, match=r"mass must be a 1-D array of shape \(3,\)"):
         check_mass(np.ones((1, 1, 3)), 3)
+
+
+def test_warnings_name_the_callers_line_past_the_package_and_sklearns_wrappers():
+    # A frame of scikit-learn's wrapper of fit (or of the package) between the
+    # caller and the warning is passed over: the warning names the caller's line.
+    for module in ("sklearn.base", "sklearn.utils._set_output", "skrpca._estimator"):
+        wrapper = {"__name__": module, "warn": _validation.warn_at_caller}
+        exec("def call():\n    warn('from inside')\n", wrapper)
+        with pytest.warns(UserWarning, match="from inside") as record:
+            wrapper["call"]()
+        assert record[0].filename == __file__
+    # A module whose name only begins like the package's is the caller's.
+    user = {"__name__": "skrpca_tools", "warn": _validation.warn_at_caller}
+    exec("def call():\n    warn('from a user module')\n", user)
+    with pytest.warns(UserWarning, match="from a user module") as record:
+        user["call"]()
+    assert record[0].filename == "<string>"
