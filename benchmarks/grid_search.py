@@ -18,7 +18,9 @@ the wall time of:
   Laplacian: 100 independent fits and the refit, sharing only the
   operator's factorization (skipped with ``--skip-gridsearch``);
 
-and checks that both give the same ``mean_test_score`` (1e-6 relative) and
+(with ``--jobs-vs-one``, only ``GridSearchCV`` with the default score, in one
+process and with ``n_jobs=2``, alternated ``--repeat`` times), and checks that
+both give the same ``mean_test_score`` (1e-6 relative) and
 the same choice, for both scorings. With ``--repeat N`` the one fit and the
 three searches run in N rounds, each printed, and the median over the rounds
 of each search's ratio to the one fit of its round closes the table (on a
@@ -30,6 +32,7 @@ Usage::
     python benchmarks/grid_search.py --skip-gridsearch   # RegularizedPCACV only
     python benchmarks/grid_search.py --n-jobs 2          # GridSearchCV on two processes
     python benchmarks/grid_search.py --skip-gridsearch --repeat 5   # and the median ratios
+    python benchmarks/grid_search.py --jobs-vs-one --repeat 2       # GridSearchCV on 1 and 2
 """
 
 import argparse
@@ -79,15 +82,35 @@ def tosca_problem():
     return X, groups, fresh
 
 
+def jobs_vs_one(X, groups, fresh, repeat):
+    """GridSearchCV in one process and on two, alternated (a new Laplacian each)."""
+    print(f"{'run':<40} | {'seconds':>8} | {'x one process':>13}")
+    for _ in range(repeat):
+        seconds = {}
+        for n_jobs in (None, 2):
+            seconds[n_jobs], _ = timed(lambda: GridSearchCV(
+                RegularizedPCA(laplacian=fresh(), center=False, random_state=0),
+                {"mu": MUS, "n_components": N_COMPONENTS}, cv=GroupKFold(4),
+                n_jobs=n_jobs).fit(X, groups=groups))
+        print(f"{'GridSearchCV, one process':<40} | {seconds[None]:8.1f} | {1.0:13.2f}")
+        print(f"{'GridSearchCV, n_jobs=2':<40} | {seconds[2]:8.1f} | "
+              f"{seconds[2] / seconds[None]:13.2f}", flush=True)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-gridsearch", action="store_true")
     parser.add_argument("--n-jobs", type=int, default=None)
     parser.add_argument("--repeat", type=int, default=1,
                         help="repeat the one fit and RegularizedPCACV, report each")
+    parser.add_argument("--jobs-vs-one", action="store_true",
+                        help="only GridSearchCV (default score), one process and n_jobs=2 "
+                             "alternated --repeat times")
     args = parser.parse_args()
 
     X, groups, fresh = tosca_problem()
+    if args.jobs_vs_one:
+        return jobs_vs_one(X, groups, fresh, args.repeat)
 
     print(f"TOSCA horse: {X.shape[0]} rows x {X.shape[1]} vertices; "
           f"grid {len(MUS)} x {len(N_COMPONENTS)}, GroupKFold(4) by pose")
