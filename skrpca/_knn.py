@@ -52,6 +52,11 @@ _MERGE_ROUNDS = 3
 # times its distance in another is not a neighbour on the surface.
 _STRETCH = 2.0
 
+# A neighbour at least _APART times as far as the one before it in distance order,
+# and as the site's _GAP_NEIGHBOR-th, begins another part: it and those after it are
+# not joined.
+_APART = 3.0
+
 # A site farther from its _ISOLATED_RANK-th nearest neighbour than _ISOLATED times
 # the median of that distance over those neighbours (or than _ISOLATED *
 # _ISOLATED_CLOUD times its median over the cloud: stray points far out may be one
@@ -523,12 +528,25 @@ def _by_distance_then_position(distances, candidates, points):
 
 
 def _stretched(Q, centers, neighbors):
-    """Neighbours whose distance in one pose exceeds ``_STRETCH`` times that in another."""
-    if Q.shape[0] == 1:
-        return np.zeros(neighbors.shape, dtype=bool)
-    offsets = Q[:, neighbors] - Q[:, centers, np.newaxis]
-    squared = np.sum(offsets * offsets, axis=3)
-    return squared.max(axis=0) > _STRETCH**2 * squared.min(axis=0)
+    """Neighbours whose distance in one pose exceeds ``_STRETCH`` times that in another,
+    and those past a jump in distance (see ``_APART``)."""
+    out = np.empty(neighbors.shape, dtype=bool)
+    for start in range(0, centers.size, _BLOCK):
+        rows = slice(start, start + _BLOCK)
+        offsets = Q[:, neighbors[rows]] - Q[:, centers[rows], np.newaxis]
+        squared = np.sum(offsets * offsets, axis=3)
+        far = squared.max(axis=0)
+        out[rows] = far > _STRETCH**2 * squared.min(axis=0)
+        # Past a jump in distance: a piece of fewer points than the neighbours has its
+        # nearest in another piece, which its cells would otherwise reach out to.
+        ordered = np.sort(far, axis=1)
+        spacing = ordered[:, min(_GAP_NEIGHBOR, far.shape[1]) - 1:][:, :1]
+        jump = ordered[:, 1:] > _APART**2 * np.maximum(ordered[:, :-1], spacing)
+        first = np.where(jump.any(axis=1), jump.argmax(axis=1) + 1, far.shape[1])
+        limit = np.take_along_axis(ordered, np.minimum(first, far.shape[1] - 1)[:, None],
+                                   axis=1)
+        out[rows] |= (far >= limit) & (first < far.shape[1])[:, None]
+    return out
 
 
 def _isolated(Q, neighbors):

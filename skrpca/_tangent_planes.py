@@ -335,7 +335,8 @@ def _off_surface(x, y, z, offsets, normals, stretched, n_near=None):
     ``x, y, z`` are the neighbours' coordinates in the point's frame (z along
     its normal), ``offsets`` (n_rows, n_neighbors, 3) their offsets from it,
     ``normals`` their own normals and ``stretched`` the neighbours whose
-    distance changes too much between the poses. A neighbour is off the
+    distance changes too much between the poses or that lie past a jump in
+    distance (another piece). A neighbour is off the
     sheet if it rises more than ``_STEEP`` times its distance in the tangent
     plane (at least ``_STEEP_FLOOR`` times the point's 6th-neighbour
     distance) above the point's plane, or the point above its plane (a point

@@ -809,3 +809,18 @@ def test_another_sheet_below_an_open_boundary_is_not_its_rim(monkeypatch):
     both = knn_laplacian(np.vstack([flap, below])).mass[:2000]
     every_disc_a_hole(False, monkeypatch)
     np.testing.assert_array_equal(both, knn_laplacian(np.vstack([flap, below])).mass[:2000])
+
+
+@pytest.mark.parametrize("n_patch", [10, 30])
+def test_a_piece_of_fewer_points_than_neighbours_is_a_piece_of_its_own(n_patch):
+    # A unit square and, 2.5 away in its plane, a patch of fewer points than
+    # n_neighbors: the patch's nearest 30 reach into the square, and its cells were
+    # joined to it (6 or 7 edges across, 4 to 5 times the patch's area). Past the
+    # jump in distance they are another piece, as a mesh of the points would be.
+    square = np.c_[np.random.default_rng(1).random((2000, 2)), np.zeros(2000)]
+    patch = np.c_[np.random.default_rng(2).random((n_patch, 2)) * 0.5 + [3.0, 0.0],
+                  np.zeros(n_patch)]
+    lap = knn_laplacian(np.vstack([square, patch]))
+    assert lap.n_connected_components == 2
+    np.testing.assert_allclose(lap.mass[2000:].sum(), ConvexHull(patch[:, :2]).volume,
+                               rtol=1e-6)
