@@ -197,10 +197,6 @@ def green_extension(pinned, indicators, observed, values):
     Returns the extension ``(n, n_columns)`` and ``lam``.
     """
     n, n_pieces = indicators.shape
-    # As 0 and 1 (they are 1 / sqrt(area) on their pieces): a bordered matrix in the
-    # units of the Green's function whatever the mesh's length unit. The extension is
-    # the same; only the scale of ``c`` changes.
-    indicators = indicators / np.maximum(np.abs(indicators).max(axis=0), np.finfo(float).tiny)
     o = np.flatnonzero(observed)
     unit = np.zeros((n, len(o)))
     unit[o, np.arange(len(o))] = 1.0
@@ -235,8 +231,8 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
     pinned : PinnedFactor or None
         The factorization of all of ``W``, to extend from few observed
         vertices (:func:`green_extension`) instead of factoring the missing
-        block; with ``indicators``, the indicator functions of the pieces.
-        The posterior then gives the mean only.
+        block; with ``indicators``, the indicator functions of the pieces
+        (0 and 1, n x n_pieces). The posterior then gives the mean only.
 
     Returns
     -------
@@ -367,10 +363,7 @@ def _energy_eigenpairs(Q, U_o, indicators, observed):
         return values, vectors, 0
     N_o = indicators[observed]
     N_o = N_o[:, N_o.any(axis=0)]
-    # In units of U_o, so that the rank decision does not depend on those of X, and
-    # the indicators as 0 and 1, so that it does not depend on the length unit (they
-    # are 1 / sqrt(area) on their pieces).
-    N_o = N_o / np.abs(N_o).max(axis=0)
+    # In units of U_o, so that the rank decision does not depend on those of X.
     scale = np.abs(U_o).max(initial=0.0)
     stacked = np.hstack([U_o / (scale if scale > 0 else 1.0), -N_o])
     if stacked.shape[0] < stacked.shape[1]:
@@ -446,7 +439,12 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
     """
     mass = laplacian.mass
     U = np.asarray(data_factor) / np.sqrt(mass)[:, None]
-    labels = laplacian._components()[1]
+    n_pieces, labels = laplacian._components()
+    # The pieces' indicators as 0 and 1, not A-normalized (1 / sqrt(area)): the
+    # bordered systems and the test for directions with no energy are then in the
+    # units of U and of the Green's function whatever the mesh's length unit.
+    indicators = np.zeros((len(labels), n_pieces))
+    indicators[np.arange(len(labels)), labels] = 1.0
     stiffness = laplacian.stiffness.tocsr()
     X64 = X.astype(np.float64, copy=False)
     completed = X64.copy()
@@ -476,7 +474,7 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
             # factorization of W, instead of factoring the missing block.
             posterior = condition(
                 stiffness, U, t, observed, residuals, pinned=laplacian._factor(),
-                indicators=laplacian.constant_functions()[:, pieces])
+                indicators=indicators[:, pieces])
             index = np.arange(len(labels))
             keep = live[posterior.unknown]
             posterior.unknown, posterior.mean = (posterior.unknown[keep],
@@ -490,7 +488,7 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
             posterior = condition(
                 sub_stiffness, sub_U, t, observed[index], residuals,
                 noise=np.full(residuals.shape[1], noise) if noise > 0 else None,
-                indicators=laplacian.constant_functions()[np.ix_(index, pieces)])
+                indicators=indicators[np.ix_(index, pieces)])
         unknown = index[posterior.unknown]
         completed[np.ix_(rows, unknown)] = mean[unknown] + posterior.mean
         if return_std:

@@ -451,7 +451,7 @@ def test_a_posterior_for_the_mean_only_refuses_its_covariance(small_mesh):
     observed[::20] = True
     posterior = _gaussian.condition(
         laplacian.stiffness.tocsr(), U, 0.1, observed, U[observed, :1].T,
-        pinned=laplacian._factor(), indicators=laplacian.constant_functions())
+        pinned=laplacian._factor(), indicators=np.ones((len(V), 1)))
     exact = _gaussian.condition(laplacian.stiffness.tocsr(), U, 0.1, observed,
                                 U[observed, :1].T)
     np.testing.assert_allclose(posterior.mean, exact.mean, atol=1e-10)
