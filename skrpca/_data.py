@@ -31,6 +31,7 @@ __all__ = [
     "holds_rows",
     "is_out_of_core",
     "reduce_rows",
+    "row_slices",
     "sketch_sizes",
 ]
 
@@ -171,6 +172,13 @@ def check_rows(estimator, X):
     return X
 
 
+def row_slices(n_rows, n_columns):
+    """Slices of rows of ``ROW_BLOCK_BYTES`` in float64 at ``n_columns`` columns a row."""
+    step = max(1, ROW_BLOCK_BYTES // (8 * max(n_columns, 1)))
+    for start in range(0, n_rows, step):
+        yield slice(start, min(start + step, n_rows))
+
+
 class RowBlocks:
     """``X`` read by blocks of rows: an ndarray (in memory or mapped) or a Dask array.
 
@@ -190,10 +198,7 @@ class RowBlocks:
         self.passes = 0
 
     def _slices(self):
-        n_samples, n_features = self.shape
-        step = max(1, ROW_BLOCK_BYTES // (8 * max(n_features, 1)))
-        for start in range(0, n_samples, step):
-            yield slice(start, min(start + step, n_samples))
+        return row_slices(*self.shape)
 
     def reduce(self, function, *arguments):
         """``sum_b function(X_b, *arguments)`` over the blocks ``X_b``, elementwise

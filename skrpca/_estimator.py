@@ -590,18 +590,16 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
                 f"{self.n_components_}; expected coordinates from transform."
             )
         scale = self._whitening_scale() if self.whiten else None
-        n_features = self.components_.shape[1]
-        out = np.empty((Z.shape[0], n_features), dtype=Z.dtype)
+        out = np.empty((Z.shape[0], self.components_.shape[1]), dtype=Z.dtype)
         # By blocks of rows, in float64: the output, not the few coordinates, is what
         # is large (a float32 bank is never formed whole in float64).
-        step = max(1, _data.ROW_BLOCK_BYTES // (8 * max(n_features, 1)))
-        for start in range(0, Z.shape[0], step):
-            coordinates = Z[start:start + step].astype(np.float64, copy=False)
+        for rows in _data.row_slices(*out.shape):
+            coordinates = Z[rows].astype(np.float64, copy=False)
             if scale is not None:
                 coordinates = coordinates * scale
             block = coordinates @ self.components_
             block += self.mean_
-            out[start:start + step] = block
+            out[rows] = block
         return out
 
     # --- the Gaussian model ------------------------------------------------------------
