@@ -15,6 +15,7 @@ from ._tangent_planes import (
     _GAP_NEIGHBOR,
     _frame_coordinates,
     _height_fits,
+    _largest_gap,
     _lift,
     _off_surface,
     _on_fit,
@@ -744,9 +745,8 @@ def _surrounded_discs(Q, frames, centers, scale, tree):
             if np.any(np.einsum("ij,ij->i", offsets, offsets) < (_EMPTY * radius[i]) ** 2):
                 continue
             offsets = offsets[np.abs(offsets @ normal[i]) <= band[i]]
-            angle = np.sort(np.arctan2(offsets @ along_y[i], offsets @ along_x[i]))
-            if angle.size >= 3:
-                out[i] = np.max(np.diff(np.append(angle, angle[0] + 2 * np.pi))) < _SURROUNDED
+            if len(offsets) >= 3:
+                out[i] = _largest_gap(offsets[None], frames[site[i]][None])[0] < _SURROUNDED
         return out
 
     return surrounded
