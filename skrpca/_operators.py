@@ -266,10 +266,45 @@ def _blas_pools():
     return pools
 
 
-# Concurrent fits (threads) share one setting: the first to enter sets it, the last
-# to leave restores it. "threads" is what set_num_threads chose.
+# OpenBLAS's pool is the process's: concurrent fits (threads) share one setting, the
+# first to enter sets it, the last to leave restores it. "threads" is what
+# set_num_threads chose. OpenMP's setting is each thread's own (its solves run in the
+# thread that calls them): each thread sets and restores its own, in _THREAD.
 _POOL_LOCK = threading.Lock()
 _POOL_STATE = {"depth": 0, "saved": [], "threads": 1}
+_THREAD = threading.local()
+
+
+def _set_shared(lib, threads):
+    """Set the process-wide pool of ``lib`` from any thread.
+
+    threadpoolctl lets only one thread at a time set an OpenBLAS pool (the
+    first to set it, while it lives) and ignores the others: the thread
+    that restores the sizes is often not the one that set them. The claim
+    is dropped before and after, which leaves none behind.
+    """
+    clear = getattr(type(lib), "clear_controlling_thread", None)
+    if clear is not None:
+        clear(force=True)
+    lib.set_num_threads(threads)
+    if clear is not None:
+        clear(force=True)
+
+
+def _restore_after_fork():
+    # The forking thread alone goes on in the child: the depth is its own, and where it
+    # was in no fit, the pools a fit of another thread had sized go back now.
+    global _POOL_LOCK
+    _POOL_LOCK = threading.Lock()
+    _POOL_STATE["depth"] = getattr(_THREAD, "depth", 0)
+    if _POOL_STATE["depth"] == 0:
+        for lib, threads in _POOL_STATE["saved"]:
+            _set_shared(lib, threads)
+        _POOL_STATE["saved"] = []
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_restore_after_fork)
 
 
 def set_num_threads(n_threads):
@@ -347,13 +382,21 @@ def one_blas_pool(keep):
     took 1.96 s with them spinning, 0.03 s without). The kept pool runs on
     the threads :func:`set_num_threads` chose (one by default).
     """
+    pools = _blas_pools()
+    depth = getattr(_THREAD, "depth", 0)
+    if depth == 0:
+        _THREAD.openmp = [(lib, lib.num_threads) for lib, _ in pools.get("openmp", [])]
+        for lib, _ in _THREAD.openmp:
+            lib.set_num_threads(1)
+    _THREAD.depth = depth + 1
     with _POOL_LOCK:
         if _POOL_STATE["depth"] == 0:
             wanted = [(lib, _working_threads(threads) if owner == keep else 1)
-                      for owner, libs in _blas_pools().items() for lib, threads in libs]
+                      for owner, libs in pools.items() if owner != "openmp"
+                      for lib, threads in libs]
             _POOL_STATE["saved"] = [(lib, lib.num_threads) for lib, _ in wanted]
             for lib, threads in wanted:
-                lib.set_num_threads(threads)
+                _set_shared(lib, threads)
         _POOL_STATE["depth"] += 1
     try:
         yield
@@ -362,7 +405,12 @@ def one_blas_pool(keep):
             _POOL_STATE["depth"] -= 1
             if _POOL_STATE["depth"] == 0:
                 for lib, threads in _POOL_STATE["saved"]:
-                    lib.set_num_threads(threads)
+                    _set_shared(lib, threads)
+                _POOL_STATE["saved"] = []
+        _THREAD.depth -= 1
+        if _THREAD.depth == 0:
+            for lib, threads in _THREAD.openmp:
+                lib.set_num_threads(threads)
 
 
 def in_sized_pools(method):

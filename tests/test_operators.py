@@ -1,10 +1,12 @@
 """The pseudo-inverse, its factorization and the BLAS pool guard, against dense algebra."""
 
 import os
+import threading
 
 import numpy as np
 import pytest
 import scipy.sparse as sp
+import threadpoolctl
 from conftest import igl_laplacian
 
 from skrpca import Laplacian, RegularizedPCA, path_laplacian
@@ -110,6 +112,57 @@ def test_one_blas_pool_runs_at_a_time_and_restores(setting):
         assert _operators.set_num_threads(previous) == setting
     after = {owner: [lib.num_threads for lib, _ in libs] for owner, libs in pools.items()}
     assert after == before
+
+
+def test_one_blas_pool_sizes_and_restores_the_pools_of_overlapping_threads():
+    # Two threads in one_blas_pool: the first enters and leaves first, the second
+    # leaves last. Each runs with the BLAS pools and its own OpenMP pool at one
+    # thread, and afterwards the sizes are those from before, even where this thread
+    # had set the BLAS pools last (which, by threadpoolctl's rule, leaves the
+    # others' settings ignored while it lives).
+    if not _operators._blas_pools():
+        pytest.skip("numpy and scipy share one BLAS here: nothing to balance")
+
+    def sizes(api):
+        return [info["num_threads"] for info in threadpoolctl.threadpool_info()
+                if info["user_api"] == api]
+
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        before = sizes("blas")
+        openmp_before = sizes("openmp")
+        inside, openmp_after = [], []
+        first_in, second_in, first_out = (threading.Event() for _ in range(3))
+
+        def first():
+            with _operators.one_blas_pool("numpy"):
+                inside.append((sizes("blas"), sizes("openmp")))
+                first_in.set()
+                second_in.wait(60)
+            first_out.set()
+            openmp_after.append(sizes("openmp"))
+
+        def second():
+            first_in.wait(60)
+            with _operators.one_blas_pool("numpy"):
+                inside.append((sizes("blas"), sizes("openmp")))
+                second_in.set()
+                first_out.wait(60)
+            openmp_after.append(sizes("openmp"))
+
+        threads = [threading.Thread(target=first), threading.Thread(target=second)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(120)
+        assert len(inside) == 2
+        for blas, openmp in inside:
+            assert blas == [1] * len(before)
+            assert openmp == [1] * len(openmp_before)
+        assert sizes("blas") == before == [2] * len(before)
+        assert sizes("openmp") == openmp_before
+        # OpenMP's setting is each thread's: each of the two is back to its own.
+        assert len(openmp_after) == 2 and all(
+            after == openmp_before for after in openmp_after)
 
 
 def test_set_num_threads_defaults_to_one_and_refuses_bad_values():
