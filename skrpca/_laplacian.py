@@ -3,6 +3,7 @@
 import collections
 import hashlib
 import multiprocessing
+import os
 import pickle
 import threading
 import weakref
@@ -113,6 +114,7 @@ class Laplacian:
     def _init_cache(self):
         self._cache = {}
         self._lock = threading.RLock()
+        _LOCKED[id(self)] = self
 
     @property
     def stiffness(self):
@@ -432,6 +434,24 @@ class Laplacian:
 _RESTORED = weakref.WeakValueDictionary()
 _RESTORED_KEPT = collections.deque(maxlen=2)
 _RESTORED_LOCK = threading.Lock()
+
+# Every Laplacian with a lock. A process forked while another thread holds one (filling
+# a cache) would wait on it forever, that thread not being there: the child gives each
+# a new lock, as the logging module does its handlers'. What the thread was computing is
+# not in the cache yet, so the child computes it again where it needs it. By id, not
+# by hash: a subclass may define __eq__.
+_LOCKED = weakref.WeakValueDictionary()
+
+
+def _new_locks_after_fork():
+    global _RESTORED_LOCK
+    _RESTORED_LOCK = threading.Lock()
+    for laplacian in list(_LOCKED.values()):
+        laplacian._lock = threading.RLock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_new_locks_after_fork)
 
 
 def _digest(stiffness, mass):

@@ -3,8 +3,10 @@
 import collections
 import copy
 import gc
+import multiprocessing
 import os
 import pickle
+import threading
 import weakref
 
 import joblib
@@ -161,6 +163,46 @@ def test_a_worker_process_factors_an_operator_once_for_its_tasks():
         joblib.delayed(_factor_in_a_task)(lap) for _ in range(6))
     for pid in {pid for pid, _ in results}:
         assert [had for p, had in results if p == pid].count(False) == 1
+
+
+def _use_in_a_forked_child(inherited, pickled):
+    # Both the operator the child inherited and the one unpickling gives (the same,
+    # through the registry) compute their cache.
+    inherited._lambda_1()
+    pickle.loads(pickled).eigenbasis(3)
+
+
+@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(),
+                    reason="no fork here")
+def test_a_process_forked_while_a_thread_fills_a_cache_does_not_wait_for_it():
+    # A thread holds the operator's lock (as while it computes trace(L^+)) when the
+    # process forks; that thread is not in the child, which must not wait for it.
+    lap = path_laplacian(40)
+    pickled = pickle.dumps(lap)
+    restored = pickle.loads(pickled)  # in the registry, as after joblib.load
+    holding, release = threading.Event(), threading.Event()
+
+    def hold():
+        with restored._lock:
+            holding.set()
+            release.wait(120)
+
+    thread = threading.Thread(target=hold)
+    thread.start()
+    try:
+        assert holding.wait(60)
+        child = multiprocessing.get_context("fork").Process(
+            target=_use_in_a_forked_child, args=(restored, pickled))
+        child.start()
+        child.join(60)
+        hung = child.exitcode is None
+        if hung:
+            child.kill()
+            child.join()
+    finally:
+        release.set()
+        thread.join()
+    assert not hung and child.exitcode == 0
 
 
 def test_laplacian_is_immutable():
