@@ -172,7 +172,7 @@ def _single_fit_eig(laplacian, data, tol, rng, keep_constants, verbose=0):
         v0 = rng.uniform(-1, 1, n_vertices)
         try:
             return (*_solvers.solve_arpack(laplacian, G, t, n, forced, tol=tol, v0=v0,
-                                           verbose=verbose), "arpack")
+                                           random_state=rng, verbose=verbose), "arpack")
         except ConvergenceError as exc:
             if asked == "arpack":
                 raise

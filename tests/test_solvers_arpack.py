@@ -51,6 +51,27 @@ def test_arpack_failures_raise_convergence_error(problem, monkeypatch):
         big._lambda_1()
 
 
+def test_a_copy_of_a_repeated_eigenvalue_arpack_missed_is_reported(round_sphere,
+                                                                    monkeypatch):
+    # The round sphere's L^+ has eigenvalues of multiplicity 3, 5, 7, ...: ARPACK's
+    # answer less one copy of the triple (the next pair in its place) is refused.
+    null = round_sphere._null_basis()
+    real = arpack.eigsh
+
+    def one_copy_short(operator, k, **kwargs):
+        values, vectors = real(operator, k=k + 1, **kwargs)
+        order = np.argsort(values)[::-1]
+        kept = np.sort(np.delete(order, 1))  # the second of the leading triple
+        return values[kept], vectors[:, kept]
+
+    complete = arpack.solve_arpack(round_sphere, None, 1.0, 6, null, random_state=0)
+    M = dense_operator(round_sphere, None, 1.0, null)
+    assert_eigenpairs(M, *complete, leading(M, 6, null))
+    monkeypatch.setattr(arpack, "eigsh", one_copy_short)
+    with pytest.raises(ConvergenceError, match="ARPACK missed a copy of a repeated"):
+        arpack.solve_arpack(round_sphere, None, 1.0, 6, null, random_state=0)
+
+
 def test_arpack_of_the_zero_operator_gives_orthonormal_functions_beside_the_forced():
     # No data and no prior (a Laplacian without edges at mu = 0): every function is an
     # eigenfunction of eigenvalue 0, where ARPACK itself has no Krylov space.

@@ -1,13 +1,17 @@
 """Implicitly restarted Lanczos (ARPACK) on the matrix-free operator."""
 
 import numpy as np
+from sklearn.utils import check_random_state
 from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
 
 from .._operators import ConvergenceError, one_blas_pool, project_out, regularized_operator
+from ._blocks import LANCZOS_BLOCK
 from .dense import _descending
+from .lanczos import _missed_pair
 
 
-def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None, verbose=0):
+def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None,
+                 random_state=None, verbose=0):
     """Leading eigenpairs by implicitly restarted Lanczos (ARPACK).
 
     The operator is applied matrix-free: one solve with the pinned
@@ -16,10 +20,17 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
     machine precision), start vector ``v0``, and ``verbose`` (2 prints the
     number of operator applications).
 
+    One start vector reaches only one direction of an eigenvalue's
+    eigenspace but for rounding: of a repeated eigenvalue (a symmetric
+    shape) ARPACK may return fewer copies than there are. The result is
+    checked as block Lanczos checks its own (:func:`.lanczos._missed_pair`,
+    a few block Lanczos steps beside the pairs found, from
+    ``random_state``).
+
     Raises
     ------
     ConvergenceError
-        If ARPACK does not converge.
+        If ARPACK does not converge, or the check finds a pair it missed.
     """
     n_vertices = laplacian.n_vertices
     n_forced = 0 if forced is None else forced.shape[1]
@@ -63,4 +74,12 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
     if verbose >= 2:
         print(f"[ARPACK] {n_components} pairs, ncv={ncv}: {applications[0]} operator "
               f"applications", flush=True)
-    return _descending(values, project_out(forced, vectors))
+    values, vectors = _descending(values, project_out(forced, vectors))
+    if n_components > 1 and _missed_pair(
+            laplacian, G, t, forced, values, vectors, LANCZOS_BLOCK,
+            check_random_state(random_state), verbose, label="ARPACK"):
+        raise ConvergenceError(
+            f"ARPACK missed a copy of a repeated eigenvalue among the {n_components} "
+            "leading pairs (a symmetric shape has such eigenvalues); use "
+            "solver='lanczos', whose blocks find them, or solver='dense'.")
+    return values, vectors

@@ -89,17 +89,19 @@ def solve_lanczos(laplacian, G, t, n_components, forced=None, *, tol=0.0, random
 _MAX_BLOCK = 64
 
 
-def _missed_pair(laplacian, G, t, forced, theta, Z, block, random_state, verbose):
+def _missed_pair(laplacian, G, t, forced, theta, Z, block, random_state, verbose,
+                 label="Lanczos"):
     """Whether ``M`` has a direction orthogonal to the Ritz vectors ``Z`` whose
     Rayleigh quotient passes the smallest Ritz value ``theta[-1]`` (beyond
     rounding): then ``Z`` misses a leading pair. Found with high probability
-    by :func:`_complement_top`, not with certainty.
+    by :func:`_complement_top`, not with certainty. ``label`` names the
+    solver in what ``verbose`` prints.
     """
     tic = time.perf_counter()
     rng = np.random.default_rng(random_state.randint(np.iinfo(np.int32).max))
     top = _complement_top(laplacian, G, t, forced, Z, block, rng)
     if verbose >= 2:
-        print(f"[Lanczos] check for missed pairs: largest Rayleigh quotient off the "
+        print(f"[{label}] check for missed pairs: largest Rayleigh quotient off the "
               f"{len(theta)} pairs {top:.6g}, smallest pair {theta[-1]:.6g}; "
               f"{time.perf_counter() - tic:.2f} s", flush=True)
     return _passes_last(top, theta)
