@@ -51,8 +51,8 @@ EXTRA_RANK = 10
 OVERSAMPLING = 10
 RANGE_PASSES = 3
 
-# Below this size against the data's largest entry, an entry of centred rows is what the
-# rounding of their mean can leave, whatever the rows.
+# Below this size against the largest entry of its column, an entry of centred rows is
+# what the rounding of their mean can leave, whatever the rows.
 ROUNDING = 64 * np.finfo(float).eps
 
 # Products of entries stay inside the range of float64 numbers, with their precision, for
@@ -71,22 +71,31 @@ def power_of_two(largest):
     return -int(np.frexp(largest)[1]) if largest > 0 else 0
 
 
-def is_rounding(sigma_1, largest, n_samples, area, identical):
-    """Whether ``sigma_1``, the largest variance of centred rows whose largest entry is
-    ``largest`` (in the same units), is only what the rounding of their mean leaves.
+def is_rounding(sigma_1, column_largest, mass, n_samples, identical):
+    """Whether ``sigma_1``, the largest variance of centred rows whose columns' largest
+    entries are ``column_largest`` (in the same units), is only what the rounding of
+    their mean leaves.
 
-    That is at most ``(64 eps largest)^2 area n / (n - 1)`` whatever the rows,
-    and for rows that are all the same (``identical()`` says so; asked only
-    then) at most ``((64 + n) eps largest)^2 area n / (n - 1)``: a mean summed
-    row by row is off by up to ``n`` roundings.
+    An entry of column ``j`` is off by at most ``64 eps column_largest[j]``
+    whatever the rows, so the rounding's variance is at most ``(64 eps)^2
+    sum_j mass_j column_largest[j]^2 n / (n - 1)``; for rows that are all
+    the same (``identical()`` says so; asked only then) ``64 + n`` for 64: a
+    mean summed row by row is off by up to ``n`` roundings. Column by column,
+    so that one column's large offset does not hide the variance of the others.
     """
     if sigma_1 <= 0:
         return False
-    per_row = area * n_samples / max(n_samples - 1, 1)
-    if sigma_1 <= (ROUNDING * largest) ** 2 * per_row:
+    column_largest = np.asarray(column_largest, dtype=np.float64)
+    # In units of the largest entry: the squares neither overflow nor underflow.
+    largest = float(column_largest.max(initial=0.0))
+    if not largest > 0:
+        return False
+    weighted = float((column_largest / largest) ** 2 @ mass)
+    per_row = weighted * n_samples / max(n_samples - 1, 1)
+    if sigma_1 / largest**2 <= ROUNDING**2 * per_row:
         return True
-    summed = ((64 + n_samples) * np.finfo(float).eps * largest) ** 2 * per_row
-    return sigma_1 <= summed and bool(identical())
+    summed = ((64 + n_samples) * np.finfo(float).eps) ** 2 * per_row
+    return sigma_1 / largest**2 <= summed and bool(identical())
 
 
 def check_variance_range(total_variance, k):
@@ -381,7 +390,6 @@ def reduce_rows(rows, mass, center, n_components, random_state, method=None):
         row. Raise if the variance is outside the range of float64 numbers.
     """
     n_samples, n_features = rows.shape
-    area = float(np.sum(mass))
     weights = np.sqrt(mass) / np.sqrt(max(n_samples - 1, 1))
     k, extremes = 0, None
     if center:
@@ -438,8 +446,8 @@ def reduce_rows(rows, mass, center, n_components, random_state, method=None):
         if rank == min(n_samples, n_features):
             left_out = 0.0  # the sketch spans the rows: nothing is left out
     if center and is_rounding(values[0] if values.size else 0.0,
-                              np.ldexp(extremes.largest, k), n_samples, area,
-                              extremes.identical):
+                              np.ldexp(np.maximum(extremes.high, -extremes.low), k), mass,
+                              n_samples, extremes.identical):
         values, G, total_variance, left_out = np.zeros(0), np.zeros((n_features, 0)), 0.0, 0.0
     check_variance_range(total_variance, k)
     return DataTerm(np.ldexp(mean, -k), np.asfortranarray(G), values, float(total_variance),

@@ -41,7 +41,10 @@ def _prepare_scaled(X, laplacian, center):
     the range of float64 numbers.
     """
     n_samples, n_features = X.shape
-    largest = max(float(X.max()), -float(X.min())) if X.size else 0.0
+    # The largest magnitude in each column, which bounds the rounding of its mean.
+    column_largest = (np.maximum(X.max(axis=0), -X.min(axis=0)).astype(np.float64)
+                      if X.size else np.zeros(n_features))
+    largest = float(column_largest.max(initial=0.0))
     k = _data.power_of_two(largest)
     # Scaled before anything is summed or subtracted; exact, so the mean is X's to the bit.
     scaled = np.ldexp(X.astype(np.float64, copy=False), k)
@@ -57,9 +60,8 @@ def _prepare_scaled(X, laplacian, center):
     data_values, G = _data_spectrum(G)
     sigma_1 = float(data_values[0]) if data_values.size else 0.0
     total_variance = float(data_values.sum())
-    if center and _data.is_rounding(sigma_1, np.ldexp(largest, k), n_samples,
-                                    float(laplacian.mass.sum()),
-                                    lambda: np.all(X == X[:1])):
+    if center and _data.is_rounding(sigma_1, np.ldexp(column_largest, k), laplacian.mass,
+                                    n_samples, lambda: np.all(X == X[:1])):
         G[...] = 0.0
         sigma_1 = total_variance = 0.0
     _data.check_variance_range(total_variance, k)

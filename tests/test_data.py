@@ -297,6 +297,21 @@ def test_identical_rows_out_of_core_have_no_variance(method, monkeypatch):
     assert model.explained_variance_ratio_[0] > 0.9
 
 
+@pytest.mark.parametrize("method", ["range", "gram"])
+def test_a_large_offset_in_one_column_out_of_core(method, monkeypatch):
+    # The rounding of each column's mean is bounded by its own entries, out of core as
+    # in memory: 1e15 added to one of 80 columns leaves the others' variance.
+    X = low_rank(600, 80, offset=0.0)
+    shifted = X.copy()
+    shifted[:, 0] += 1e15
+    monkeypatch.setattr(_data, "choose_reduction", lambda *shape: method)
+    plain = RegularizedPCA(5, mu=0.1, random_state=0).fit(X)
+    model = RegularizedPCA(5, mu=0.1, random_state=0).fit(
+        da.from_array(shifted, chunks=(150, -1)))
+    np.testing.assert_allclose(model.explained_variance_, plain.explained_variance_,
+                               rtol=1e-3)
+
+
 def test_bad_input_is_named():
     model = RegularizedPCA(2)
     bad = da.from_array(np.array([[1.0, np.nan, 3.0], [4.0, 5.0, 6.0], [1.0, 1.0, 1.0]]),

@@ -10,7 +10,13 @@ from sklearn.base import clone
 from sklearn.decomposition import PCA
 
 from skrpca import _solvers
-from skrpca import Laplacian, RegularizedPCA, generalization_score, path_laplacian
+from skrpca import (
+    Laplacian,
+    RegularizedPCA,
+    cotangent_laplacian,
+    generalization_score,
+    path_laplacian,
+)
 from skrpca.datasets import make_icosphere
 
 
@@ -239,6 +245,39 @@ def test_whiten_scales_coordinates_to_unit_variance():
     np.testing.assert_allclose(Z.var(axis=0, ddof=1), 1.0, rtol=1e-10)
     plain = RegularizedPCA(5, mu=0.0).fit(X)
     np.testing.assert_allclose(model.inverse_transform(Z), plain.inverse_transform(plain.transform(X)))
+
+
+def test_whiten_leaves_a_level_the_rows_share_unscaled():
+    # Rows of one A-weighted level have no variance along the constants: 0, not the
+    # rounding of the product that finds it, so whitening leaves that coordinate as
+    # it is (a shift by 1 moves it by sqrt(area), the constant being 1 / sqrt(area)).
+    V, F = make_icosphere(2, bumps=0.1, random_state=0)
+    laplacian = cotangent_laplacian((V, F))
+    mass = laplacian.mass
+    X = np.random.default_rng(0).normal(size=(6, len(V)))
+    X -= ((X @ mass) / mass.sum())[:, None]
+    for center in (True, False):
+        model = RegularizedPCA(3, mu=0.01, laplacian=laplacian, center=center,
+                               whiten=True, solver="dense").fit(X)
+        assert model.explained_variance_[0] == 0.0
+        shift = model.transform(X + 1.0)[:, 0] - model.transform(X)[:, 0]
+        np.testing.assert_allclose(np.abs(shift), np.sqrt(mass.sum()), rtol=1e-10)
+
+
+def test_a_large_offset_in_one_column_keeps_the_variance_of_the_others():
+    # The rounding of a column's mean is bounded by that column's entries: 1e14 added
+    # to one column leaves the variance of all of them, which plain X has.
+    V, F = make_icosphere(2, bumps=0.1, random_state=0)
+    laplacian = cotangent_laplacian((V, F))
+    X = np.random.default_rng(0).normal(size=(6, len(V)))
+    shifted = X.copy()
+    shifted[:, 0] += 1e14
+    for mu in (0.0, 0.01):
+        plain = RegularizedPCA(3, mu=mu, laplacian=laplacian, solver="dense").fit(X)
+        model = RegularizedPCA(3, mu=mu, laplacian=laplacian, solver="dense").fit(shifted)
+        np.testing.assert_allclose(model.explained_variance_, plain.explained_variance_,
+                                   rtol=1e-2)
+        assert model.prior_scale_ == pytest.approx(plain.prior_scale_, rel=1e-2)
 
 
 def test_float_n_components_is_a_variance_fraction():

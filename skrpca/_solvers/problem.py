@@ -67,6 +67,11 @@ def _solve_problem(laplacian, G, t, n_wanted, *, mu_zero, keep_constants, eig, l
         NG = null.T @ G
         kept_values, rotation = np.linalg.eigh(NG @ NG.T)
         kept_values = kept_values[::-1][:n_const]
+        # Of rows with no part along the constants (sharing one level), the product
+        # null^T G leaves rounding alone: a level below it is none, which whitening
+        # leaves unscaled instead of dividing by its root.
+        rounding = max(G.shape) * np.finfo(float).eps * np.linalg.norm(G)
+        kept_values[kept_values <= rounding**2] = 0.0
         kept = null @ rotation[:, ::-1][:, :n_const]
         if n_wanted == n_const:
             return kept_values, [kept], label
