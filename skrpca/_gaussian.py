@@ -48,6 +48,7 @@ import scipy.linalg
 import scipy.sparse
 import scipy.sparse.linalg
 
+from ._data import power_of_two
 from ._operators import NOT_PSD
 
 __all__ = ["Posterior", "complete_exact", "complete_truncated", "condition",
@@ -226,7 +227,8 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
         ``x_o - mean_o`` of each row.
     noise : None or ndarray of shape (n_observed,)
         Variance of the observation noise of each observed entry; ``None``
-        for exact observations. At ``t = 0`` it needs ``indicators`` (see
+        for exact observations (the caller checks it against ``t`` with
+        :func:`_check_noise`). At ``t = 0`` it needs ``indicators`` (see
         :func:`_noisy_data_span`).
     pinned : PinnedFactor or None
         The factorization of all of ``W``, to extend from few observed
@@ -272,7 +274,6 @@ def condition(stiffness, U, t, observed, residuals, noise=None, pinned=None,
         spread = U[unknown] - E_m
         deviation = R_m
     else:
-        _check_noise(stiffness, t, noise)
         unknown = np.arange(n)
         tD = np.zeros(n)
         tD[o] = t / noise
@@ -439,13 +440,21 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
     """
     mass = laplacian.mass
     U = np.asarray(data_factor) / np.sqrt(mass)[:, None]
+    stiffness = laplacian.stiffness.tocsr()
+    if noise > 0 and t > 0:  # at t = 0 the observations alone fix the data span
+        _check_noise(stiffness, t, np.array([noise]))
+    # In units where U's largest entry is about 1 (a power of two: exact), in which
+    # the prior weight t, of the order of the data's variance, neither underflows
+    # nor overflows whatever the scale of X; the results are scaled back.
+    k = power_of_two(float(np.max(np.abs(U), initial=0.0)))
+    U = np.ldexp(U, k)
+    t, noise = float(np.ldexp(t, 2 * k)), float(np.ldexp(noise, 2 * k))
     n_pieces, labels = laplacian._components()
     # The pieces' indicators as 0 and 1, not A-normalized (1 / sqrt(area)): the
     # bordered systems and the test for directions with no energy are then in the
     # units of U and of the Green's function whatever the mesh's length unit.
     indicators = np.zeros((len(labels), n_pieces))
     indicators[np.arange(len(labels)), labels] = 1.0
-    stiffness = laplacian.stiffness.tocsr()
     X64 = X.astype(np.float64, copy=False)
     completed = X64.copy()
     std = np.zeros_like(X64) if return_std else None
@@ -466,7 +475,7 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
                 draws[:, rows[:, None], dead] = mean[dead]
         if not live.any():
             continue
-        residuals = X64[np.ix_(rows, observed)] - mean[observed]
+        residuals = np.ldexp(X64[np.ix_(rows, observed)] - mean[observed], k)
         pieces = np.flatnonzero(np.bincount(labels[observed], minlength=labels.max() + 1))
         if (noise == 0 and not return_std and not n_draws
                 and np.count_nonzero(observed) <= GREEN_MAX_OBSERVED):
@@ -490,11 +499,13 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
                 noise=np.full(residuals.shape[1], noise) if noise > 0 else None,
                 indicators=indicators[np.ix_(index, pieces)])
         unknown = index[posterior.unknown]
-        completed[np.ix_(rows, unknown)] = mean[unknown] + posterior.mean
+        completed[np.ix_(rows, unknown)] = mean[unknown] + np.ldexp(posterior.mean, -k)
         if return_std:
-            std[np.ix_(rows, unknown)] = np.sqrt(np.maximum(posterior.variance(rng=0), 0.0))
+            std[np.ix_(rows, unknown)] = np.ldexp(
+                np.sqrt(np.maximum(posterior.variance(rng=0), 0.0)), -k)
         if draws is not None:
-            draws[:, rows[:, None], unknown] = mean[unknown] + posterior.sample(n_draws, rng)
+            draws[:, rows[:, None], unknown] = mean[unknown] + np.ldexp(
+                posterior.sample(n_draws, rng), -k)
     return completed, std, draws, n_dead
 
 

@@ -132,6 +132,30 @@ def test_completion_follows_the_units_of_x(small_mesh, unit):
     np.testing.assert_allclose(std[0, u] / unit, np.sqrt(np.diag(cov_u)), rtol=1e-7)
 
 
+@pytest.mark.parametrize("noise", [0.0, 1e-12])
+def test_completion_at_a_prior_weight_below_the_normal_numbers(small_mesh, noise):
+    # X in units of 2**-500 at a small mu: the prior weight mu * prior_scale_ is
+    # subnormal, held to about 1e-12 relative. The completion, its standard
+    # deviation and its draws are those of X itself in these units.
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    X = poses(V, 0)
+    unit = 2.0**-500
+    model = RegularizedPCA(4, mu=1e-12, laplacian=laplacian, solver="dense").fit(X)
+    small = RegularizedPCA(4, mu=1e-12, laplacian=laplacian, solver="dense").fit(X * unit)
+    assert 0 < small._prior_weight < np.finfo(float).tiny
+    partial = np.where(patch_around(V, 7, 0.15), np.nan, poses(V, 2, 1)[0])[None]
+    completed, std = model.complete(partial, return_std=True, noise_variance=noise)
+    tiny, tiny_std = small.complete(partial * unit, return_std=True,
+                                    noise_variance=noise * unit**2)
+    np.testing.assert_allclose(tiny / unit, completed, rtol=1e-9)
+    np.testing.assert_allclose(tiny_std / unit, std, rtol=1e-9)
+    draws = model.sample_completions(partial, 3, noise_variance=noise, random_state=0)
+    tiny_draws = small.sample_completions(partial * unit, 3, noise_variance=noise * unit**2,
+                                          random_state=0)
+    np.testing.assert_allclose(tiny_draws / unit, draws, rtol=1e-9)
+
+
 @pytest.mark.filterwarnings("error::scipy.linalg.LinAlgWarning")
 @pytest.mark.parametrize("length", [1e-16, 1e16])
 def test_completion_does_not_follow_the_length_unit_of_the_mesh(small_mesh, length):
