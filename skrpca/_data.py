@@ -71,6 +71,28 @@ def power_of_two(largest):
     return -int(np.frexp(largest)[1]) if largest > 0 else 0
 
 
+def row_exponents(rows):
+    """:func:`power_of_two` of each row of the 2-D float ``rows`` (0 for a row of
+    zeros or one holding ``inf``)."""
+    largest = np.max(np.abs(rows), axis=1, initial=0.0)
+    usable = np.isfinite(largest) & (largest > 0)
+    return np.where(usable, -np.frexp(np.where(usable, largest, 1.0))[1], 0)
+
+
+def weighted_norms(rows, mass):
+    """``sqrt(sum_v mass_v rows[i, v]^2)`` of each row of the 2-D float ``rows``.
+
+    Each row is scaled by a power of two that brings its largest entry into
+    ``[0.5, 1)`` before it is squared, so that the squares neither overflow
+    nor underflow where the norm itself is a float64 number (``inf`` where
+    it is not, or where a row holds ``inf``).
+    """
+    k = row_exponents(rows)
+    norms = np.sqrt((np.ldexp(rows, k[:, None]) ** 2) @ mass)
+    with np.errstate(over="ignore"):
+        return np.ldexp(norms, -k)
+
+
 def is_rounding(sigma_1, column_largest, mass, n_samples, identical):
     """Whether ``sigma_1``, the largest variance of centred rows whose columns' largest
     entries are ``column_largest`` (in the same units), is only what the rounding of

@@ -715,10 +715,18 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         check_is_fitted(self)
         X = _validate(self, X, reset=False, method="score_samples")
         Y = (X.astype(np.float64, copy=False) - self.mean_) * np.sqrt(self.laplacian_.mass)
+        # Each row in units of a power of two that brings its largest entry near 1: its
+        # squares stay in range, and the log-likelihood of a row far from the model is
+        # -inf, not inf - inf.
+        k = _data.row_exponents(Y)
+        overflowed = ~np.all(np.isfinite(Y), axis=1)  # X - mean_ past float64's range
+        Y = np.ldexp(Y, k[:, None])
         Z = Y @ (np.sqrt(self.laplacian_.mass)[:, None] * self.components_.T)
         variances, noise = self._model_variances()
-        return _log_likelihood(np.einsum("ij,ij->i", Y, Y), Z, variances, noise,
-                               self.laplacian_)
+        log_likelihood = _log_likelihood(np.einsum("ij,ij->i", Y, Y), Z, variances, noise,
+                                         self.laplacian_, exponents=k)
+        log_likelihood[overflowed] = -np.inf
+        return log_likelihood
 
     def score(self, X, y=None):
         """Mean log-likelihood of the samples under the model.
@@ -1008,10 +1016,11 @@ def _validate(estimator, X, *, reset, method):
         ) from None
 
 
-def _squared_errors(estimator, X):
-    """``sum_v mass_v (x_v - x_hat_v)^2`` of each row of ``X`` (validated here)."""
+def _error_norms(estimator, X):
+    """``sqrt(sum_v mass_v (x_v - x_hat_v)^2)`` of each row of ``X`` (validated here)."""
     X = validate_data(estimator, X, dtype=[np.float64, np.float32], reset=False)
-    return (_reconstruction_residual(estimator, X) ** 2) @ estimator.laplacian_.mass
+    return _data.weighted_norms(_reconstruction_residual(estimator, X),
+                                estimator.laplacian_.mass)
 
 
 def _reconstruction_residual(estimator, X):

@@ -243,9 +243,10 @@ def _model_variances(explained_variance, noise):
     return np.maximum(explained_variance, noise), noise
 
 
-def _log_likelihood(squared, Z, variances, noise, laplacian):
+def _log_likelihood(squared, Z, variances, noise, laplacian, exponents=None):
     """Gaussian log-density of rows with ``||A^(1/2)(x - mean)||^2 = squared`` and
-    coordinates ``Z`` along the components (``variances``), remainder ``noise``."""
+    coordinates ``Z`` along the components (``variances``), remainder ``noise``;
+    of rows scaled by ``2**exponents`` (one per row) where those are given."""
     n_features = laplacian.n_vertices
     n_components = len(variances)
     # In units of the largest variance, so that neither a floored variance nor its
@@ -258,6 +259,9 @@ def _log_likelihood(squared, Z, variances, noise, laplacian):
     if n_components < n_features:  # a complete basis leaves no remainder
         captured = np.einsum("ij,ij->i", Z, Z)
         mahalanobis += np.maximum(squared - captured, 0.0) / unit / noise
+    if exponents is not None:
+        with np.errstate(over="ignore"):  # inf: a row the model gives no density
+            mahalanobis = np.ldexp(mahalanobis, -2 * np.asarray(exponents))
     return -0.5 * (n_features * np.log(2 * np.pi) + log_det + mahalanobis
                    - laplacian._log_mass_sum())
 

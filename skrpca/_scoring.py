@@ -17,7 +17,8 @@ import numpy as np
 from scipy.sparse.csgraph import breadth_first_order
 from sklearn.utils.validation import check_is_fitted
 
-from ._estimator import RegularizedPCA, _squared_errors
+from . import _data
+from ._estimator import RegularizedPCA, _error_norms
 from ._laplacian import Laplacian
 from ._validation import check_int
 
@@ -63,6 +64,8 @@ def _final_step(estimator, X):
 
 def _complete_rows(model, X, why=""):
     """``X`` as float64 rows of the model's features, finite, at least one."""
+    if np.iscomplexobj(X):
+        raise TypeError(f"X must be real, got complex dtype {np.asarray(X).dtype}.")
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 2 or X.shape[1] != model.n_features_in_ or X.shape[0] == 0:
         raise ValueError(
@@ -147,8 +150,8 @@ def generalization_score(estimator, X, y=None):
     True
     """
     model, X = _final_step(estimator, X)
-    squared = _squared_errors(model, X)
-    return float(-np.mean(np.sqrt(np.maximum(squared, 0.0) / model.laplacian_.mass.sum())))
+    errors = _error_norms(model, X) / np.sqrt(model.laplacian_.mass.sum())
+    return float(-np.mean(errors))
 
 
 def explained_variance_score(estimator, X, y=None):
@@ -183,11 +186,18 @@ def explained_variance_score(estimator, X, y=None):
     True
     """
     model, X = _final_step(estimator, X)
-    residual = _squared_errors(model, X).sum()
+    residual = _error_norms(model, X)
     X = np.asarray(X, dtype=np.float64)
-    total = _weighted_squared_norms(X - model.mean_, model.laplacian_.mass).sum()
+    total = _data.weighted_norms(X - model.mean_, model.laplacian_.mass)
+    # Both sums of squares in units of the largest norm, which keep them in range.
+    unit = max(float(total.max(initial=0.0)), float(residual.max(initial=0.0)))
+    if unit == 0:
+        return 1.0
+    if not np.isfinite(unit):
+        raise ValueError("X - mean_ has entries past the range of float64 numbers.")
+    residual, total = np.sum((residual / unit) ** 2), np.sum((total / unit) ** 2)
     if total == 0:
-        return 1.0 if residual == 0 else 0.0
+        return 0.0
     return float(1.0 - residual / total)
 
 

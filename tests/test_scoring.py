@@ -75,6 +75,27 @@ def test_explained_variance_fraction(fitted):
     assert explained_variance_score(complete, X) == pytest.approx(1.0, abs=1e-10)
 
 
+def test_scores_of_rows_whose_squares_leave_the_float64_range(fitted):
+    # Rows 2**500 and 2**-520 times others: their squared norms overflow and underflow,
+    # the scores do not. The error scales with the rows, the fraction does not, and the
+    # log-likelihood's quadratic part with their square, to -inf past float64's range
+    # (a model with no mean, so that the scores are homogeneous in the rows).
+    _, X, _ = fitted
+    laplacian = fitted[0].laplacian_
+    model = RegularizedPCA(2, mu=0.1, laplacian=laplacian, center=False).fit(X)
+    rows = X + np.linspace(0.0, 1.0, X.shape[1])  # off the span of the components
+    for scale in (2.0**500, 2.0**-520):
+        assert generalization_score(model, rows * scale) == pytest.approx(
+            scale * generalization_score(model, rows), rel=1e-12)
+        assert explained_variance_score(model, rows * scale) == pytest.approx(
+            explained_variance_score(model, rows), rel=1e-12)
+    at_zero = model.score_samples(np.zeros((1, X.shape[1])))
+    quadratic = model.score_samples(rows) - at_zero
+    np.testing.assert_allclose(model.score_samples(rows * 2.0**500) - at_zero,
+                               quadratic * 2.0**1000, rtol=1e-10)
+    assert np.all(model.score_samples(rows * 2.0**1000) == -np.inf)
+
+
 def test_specificity_is_the_distance_from_draws_to_the_nearest_row(fitted):
     model, X, mass = fitted
     draws = model.sample(50, random_state=3)
@@ -151,6 +172,8 @@ def test_scorers_reject_other_estimators_and_bad_input(fitted):
         specificity_score(model, np.where(np.eye(len(X), X.shape[1]) > 0, np.nan, X))
     with pytest.raises(ValueError, match="n_samples >= 1"):
         specificity_score(model, X[:0])
+    with pytest.raises(TypeError, match="X must be real, got complex"):
+        specificity_score(model, X + 1j)
 
 
 # --- completion ---------------------------------------------------------------------
@@ -229,6 +252,8 @@ def test_completion_score_rejects_bad_input(fitted):
         completion_score(model, np.where(np.eye(len(X), X.shape[1]) > 0, np.nan, X))
     with pytest.raises(ValueError, match=r"X must have shape \(n_samples, 40\)"):
         completion_score(model, X[:, :10])
+    with pytest.raises(TypeError, match="X must be real, got complex"):
+        completion_score(model, X + 1j)
     from skrpca import completion_mask
 
     laplacian = model.laplacian_
