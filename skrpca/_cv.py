@@ -249,6 +249,13 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             tol=self.tol, random_state=self.random_state, verbose=verbose)
 
     def _check_grid(self, n_features):
+        for name in ("n_components", "mus"):
+            value = getattr(self, name)
+            if np.ndim(value) > 1 or any(isinstance(item, (bool, np.bool_))
+                                         for item in np.ravel(np.array(value, dtype=object))):
+                raise TypeError(
+                    f"{name} must be a number or a 1-D sequence of numbers (not booleans), "
+                    f"got {value!r}.")
         ns = np.asarray(self.n_components).ravel()
         if ns.size == 0:
             raise ValueError(
@@ -798,12 +805,15 @@ def _check_splits(splits, n_samples):
     """The folds as arrays of row indices; an error for folds that cannot be fitted."""
     if not splits:
         raise ValueError("cv gives no folds; expected at least one (train, test) split.")
-    everything = np.arange(n_samples)
     checked = []
-    for k, (train, test) in enumerate(splits):
-        train, test = np.asarray(train), np.asarray(test)
-        train = everything[train] if train.size else np.zeros(0, dtype=np.intp)
-        test = everything[test] if test.size else np.zeros(0, dtype=np.intp)
+    for k, split in enumerate(splits):
+        try:
+            train, test = split
+        except (TypeError, ValueError):
+            raise ValueError(
+                f"fold {k} of cv is not a (train, test) pair of row indices.") from None
+        train = _fold_rows(train, n_samples, f"the training rows of fold {k} of cv")
+        test = _fold_rows(test, n_samples, f"the test rows of fold {k} of cv")
         if not train.size:
             raise ValueError(
                 f"fold {k} of cv has no training rows, and RegularizedPCA cannot be fitted "
@@ -821,6 +831,26 @@ def _check_splits(splits, n_samples):
             "as the best. Expected at least one test row in every fold.", UserWarning,
             stacklevel=4)
     return checked
+
+
+def _fold_rows(rows, n_samples, name):
+    """``rows`` of a fold (indices, negative ones counted from the end, or a boolean
+    mask of the ``n_samples`` rows) as an array of indices; an error naming ``name``
+    for anything else."""
+    rows = np.asarray(rows)
+    if rows.size == 0:
+        return np.zeros(0, dtype=np.intp)
+    if rows.dtype == bool and rows.shape == (n_samples,):
+        return np.flatnonzero(rows)
+    if rows.ndim != 1 or rows.dtype.kind not in "iu":
+        raise ValueError(
+            f"{name} must be a 1-D array of row indices (or a boolean mask of the "
+            f"{n_samples} rows), got shape {rows.shape} of dtype {rows.dtype}.")
+    outside = rows[(rows < -n_samples) | (rows >= n_samples)]
+    if outside.size:
+        raise ValueError(
+            f"{name} must be indices of the {n_samples} rows of X, got {outside[:5].tolist()}.")
+    return np.arange(n_samples)[rows]
 
 
 def _warn_if_poses_are_split(X, laplacian, splits):

@@ -514,6 +514,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         """The number of eigenpairs to compute."""
         if self.n_components is None:
             return min(n_samples, n_features)
+        if isinstance(self.n_components, bool):  # an int to Python, not a count
+            raise TypeError(
+                f"n_components must be an int, a float in (0, 1) or None, got "
+                f"{self.n_components!r}.")
         if isinstance(self.n_components, float):
             # A fraction of the variance: at mu = 0 the data span suffices; otherwise a
             # first guess, grown by the caller until the fraction is reached.

@@ -287,6 +287,9 @@ def test_reconstruction_errors_of_exactly_represented_rows_are_those_of_gridsear
     (dict(mus=()), ValueError, "mus must be a non-empty sequence"),
     (dict(mus=(-1.0,)), ValueError, "mus must be a non-empty sequence"),
     (dict(mus=(np.nan,)), ValueError, "mus must be a non-empty sequence"),
+    (dict(n_components=(True, 2)), TypeError, "n_components must be a number or a 1-D"),
+    (dict(n_components=[[1, 2]]), TypeError, "n_components must be a number or a 1-D"),
+    (dict(mus=(True,)), TypeError, "mus must be a number or a 1-D"),
 ])
 def test_bad_grids_are_refused(params, error, match):
     X = np.random.default_rng(6).normal(size=(9, 30))
@@ -412,6 +415,37 @@ def test_an_empty_training_fold_is_refused():
     among = [(rows[3:], rows[:3]), (np.zeros(9, bool), np.ones(9, bool))]
     with pytest.raises(ValueError, match="fold 1 of cv has no training rows"):
         RegularizedPCACV((2,), (0.1, 1.0), cv=among).fit(X)
+
+
+class _Unpaired:
+    """A splitter whose folds are the training rows alone."""
+
+    def split(self, X, y=None, groups=None):
+        yield (np.arange(4),)
+
+    def get_n_splits(self, X=None, y=None, groups=None):
+        return 1
+
+
+def test_folds_of_other_than_row_indices_are_named():
+    X = np.random.default_rng(12).normal(size=(6, 30))
+    rows = np.arange(6)
+    for cv, match in [
+            ([(rows[:4], np.array([10]))], r"test rows of fold 0 of cv must be indices "
+                                           r"of the 6 rows of X, got \[10\]"),
+            ([(rows[:4] * 1.0, rows[4:])], "training rows of fold 0 of cv must be a 1-D "
+                                           "array of row indices"),
+            ([(rows[:4, None], rows[4:])], r"got shape \(4, 1\)"),
+            (_Unpaired(), "fold 0 of cv is not a \\(train, test\\) pair")]:
+        with pytest.raises(ValueError, match=match):
+            RegularizedPCACV((2,), (0.1,), cv=cv).fit(X)
+    # Negative indices and boolean masks are rows, as in GridSearchCV.
+    masks = [(rows < 4, rows >= 4)]
+    negative = [(rows[:4] - 6, rows[4:])]
+    first = RegularizedPCACV((2,), (0.1,), cv=[(rows[:4], rows[4:])]).fit(X)
+    for cv in (masks, negative):
+        search = RegularizedPCACV((2,), (0.1,), cv=cv).fit(X)
+        assert search.cv_results_["mean_test_score"] == first.cv_results_["mean_test_score"]
 
 
 @pytest.mark.filterwarnings("ignore:One or more of the test scores are non-finite")

@@ -374,6 +374,7 @@ def test_one_sample_uses_the_prior_alone():
         ({"n_components": 0}, ValueError, "n_components"),
         ({"n_components": 1.5}, ValueError, "n_components"),
         ({"n_components": "3"}, ValueError, "n_components"),
+        ({"n_components": True}, TypeError, "n_components must be an int, a float"),
         ({"mu": -1.0}, ValueError, "mu"),
         ({"mu": "big"}, ValueError, "mu"),
         ({"mu": np.inf}, ValueError, r"mu.*range \[0.0, inf\)"),
