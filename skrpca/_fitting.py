@@ -255,13 +255,18 @@ def _log_likelihood(squared, Z, variances, noise, laplacian, exponents=None):
     variances, noise = variances / unit, noise / unit
     log_det = (np.sum(np.log(variances)) + (n_features - n_components) * np.log(noise)
                + n_features * np.log(unit))
-    mahalanobis = ((Z / np.sqrt(unit)) ** 2) @ (1.0 / variances)
+    # Rows scaled to a largest entry near 1 are divided by the largest standard
+    # deviation scaled likewise, into [0.5, 1): the quotient's squares stay in range,
+    # and the power of two of each comes back at the end.
+    k = 0 if exponents is None else _data.power_of_two(np.sqrt(unit))
+    root = np.ldexp(np.sqrt(unit), k)
+    mahalanobis = ((Z / root) ** 2) @ (1.0 / variances)
     if n_components < n_features:  # a complete basis leaves no remainder
         captured = np.einsum("ij,ij->i", Z, Z)
-        mahalanobis += np.maximum(squared - captured, 0.0) / unit / noise
+        mahalanobis += np.maximum(squared - captured, 0.0) / root**2 / noise
     if exponents is not None:
         with np.errstate(over="ignore"):  # inf: a row the model gives no density
-            mahalanobis = np.ldexp(mahalanobis, -2 * np.asarray(exponents))
+            mahalanobis = np.ldexp(mahalanobis, -2 * (np.asarray(exponents) - k))
     return -0.5 * (n_features * np.log(2 * np.pi) + log_det + mahalanobis
                    - laplacian._log_mass_sum())
 

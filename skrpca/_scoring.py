@@ -194,7 +194,9 @@ def explained_variance_score(estimator, X, y=None):
     if unit == 0:
         return 1.0
     if not np.isfinite(unit):
-        raise ValueError("X - mean_ has entries past the range of float64 numbers.")
+        raise ValueError(
+            "the A-weighted norms of X - mean_ are past the range of float64 numbers; "
+            "fit and score X in smaller units (a constant factor).")
     residual, total = np.sum((residual / unit) ** 2), np.sum((total / unit) ** 2)
     if total == 0:
         return 0.0

@@ -94,6 +94,19 @@ def test_scores_of_rows_whose_squares_leave_the_float64_range(fitted):
     np.testing.assert_allclose(model.score_samples(rows * 2.0**500) - at_zero,
                                quadratic * 2.0**1000, rtol=1e-10)
     assert np.all(model.score_samples(rows * 2.0**1000) == -np.inf)
+    # A model in other units scores the rows in those units: its log-density is the
+    # first's less n_features log(unit) (the rows' measure), even where the quadratic
+    # part in the rows' own units would overflow (a model of nearly rank 3, a rough row).
+    rng = np.random.default_rng(1)
+    span = rng.normal(size=(3, X.shape[1]))
+    data = rng.normal(size=(20, 3)) @ span + 1e-9 * rng.normal(size=(20, X.shape[1]))
+    rough = rng.normal(size=(1, 3)) @ span + 1e-2 * rng.normal(size=(1, X.shape[1]))
+    kw = dict(n_components=3, mu=0.0, laplacian=laplacian, center=False)
+    base = RegularizedPCA(**kw).fit(data).score_samples(rough)
+    for unit in (2.0**-500, 2.0**505):
+        scaled = RegularizedPCA(**kw).fit(data * unit)
+        np.testing.assert_allclose(
+            scaled.score_samples(rough * unit) + X.shape[1] * np.log(unit), base, rtol=1e-8)
 
 
 def test_specificity_is_the_distance_from_draws_to_the_nearest_row(fitted):
