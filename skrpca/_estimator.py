@@ -156,9 +156,9 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         between fits but the operator's own factorization and spectrum
         bounds, on the ``Laplacian``.
         All agree to the tolerance; ``solver_`` tells which ran. ARPACK's
-        failure to converge, or a copy of a repeated eigenvalue that the
-        check after it finds ARPACK missed (a symmetric shape), raises
-        :class:`~skrpca.ConvergenceError`.
+        failure to converge, or a leading pair that the check after it
+        finds ARPACK missed (a copy of a repeated eigenvalue, on a symmetric
+        shape), raises :class:`~skrpca.ConvergenceError`.
 
     tol : float, default=0.0
         Relative tolerance of the iterative solvers: ARPACK's on the Ritz

@@ -68,7 +68,7 @@ def test_a_copy_of_a_repeated_eigenvalue_arpack_missed_is_reported(round_sphere,
     M = dense_operator(round_sphere, None, 1.0, null)
     assert_eigenpairs(M, *complete, leading(M, 6, null))
     monkeypatch.setattr(arpack, "eigsh", one_copy_short)
-    with pytest.raises(ConvergenceError, match="ARPACK missed a copy of a repeated"):
+    with pytest.raises(ConvergenceError, match="ARPACK missed one of the 6 leading pairs: a copy"):
         arpack.solve_arpack(round_sphere, None, 1.0, 6, null, random_state=0)
 
 

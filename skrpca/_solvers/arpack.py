@@ -22,7 +22,8 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
 
     One start vector reaches only one direction of an eigenvalue's
     eigenspace but for rounding: of a repeated eigenvalue (a symmetric
-    shape) ARPACK may return fewer copies than there are. The result is
+    shape) ARPACK may return fewer copies than there are, and at a loose
+    ``tol`` it may pass over a pair and return the next. The result is
     checked as block Lanczos checks its own (:func:`.lanczos._missed_pair`,
     a few block Lanczos steps beside the pairs found, from
     ``random_state``).
@@ -79,7 +80,8 @@ def solve_arpack(laplacian, G, t, n_components, forced=None, *, tol=0.0, v0=None
             laplacian, G, t, forced, values, vectors, LANCZOS_BLOCK,
             check_random_state(random_state), verbose, label="ARPACK"):
         raise ConvergenceError(
-            f"ARPACK missed a copy of a repeated eigenvalue among the {n_components} "
-            "leading pairs (a symmetric shape has such eigenvalues); use "
-            "solver='lanczos', whose blocks find them, or solver='dense'.")
+            f"ARPACK missed one of the {n_components} leading pairs: a copy of a "
+            "repeated eigenvalue (a symmetric shape has them), or a pair a loose tol "
+            f"(tol={tol:g}) let it pass over; use solver='lanczos', whose blocks find "
+            "them, solver='dense', or a smaller tol.")
     return values, vectors
