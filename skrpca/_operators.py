@@ -292,15 +292,15 @@ def _set_shared(lib, threads):
 
 
 def _restore_after_fork():
-    # The forking thread alone goes on in the child: the depth is its own, and where it
-    # was in no fit, the pools a fit of another thread had sized go back now.
+    # The forking thread alone goes on in the child: the depth is its own. Where it was
+    # in no fit, the sizes from before another thread's fit are what the child's next
+    # fit restores (not restored here: threadpoolctl's lock may be held by a thread of
+    # the parent, which the child does not have).
     global _POOL_LOCK
     _POOL_LOCK = threading.Lock()
     _POOL_STATE["depth"] = getattr(_THREAD, "depth", 0)
-    if _POOL_STATE["depth"] == 0:
-        for lib, threads in _POOL_STATE["saved"]:
-            _set_shared(lib, threads)
-        _POOL_STATE["saved"] = []
+    if _POOL_STATE["depth"] == 0 and _POOL_STATE["saved"]:
+        _POOL_STATE["inherited"], _POOL_STATE["saved"] = _POOL_STATE["saved"], []
 
 
 if hasattr(os, "register_at_fork"):
@@ -394,7 +394,8 @@ def one_blas_pool(keep):
             wanted = [(lib, _working_threads(threads) if owner == keep else 1)
                       for owner, libs in pools.items() if owner != "openmp"
                       for lib, threads in libs]
-            _POOL_STATE["saved"] = [(lib, lib.num_threads) for lib, _ in wanted]
+            _POOL_STATE["saved"] = _POOL_STATE.pop("inherited", None) or [
+                (lib, lib.num_threads) for lib, _ in wanted]
             for lib, threads in wanted:
                 _set_shared(lib, threads)
         _POOL_STATE["depth"] += 1

@@ -1,5 +1,6 @@
 """The pseudo-inverse, its factorization and the BLAS pool guard, against dense algebra."""
 
+import multiprocessing
 import os
 import threading
 
@@ -163,6 +164,61 @@ def test_one_blas_pool_sizes_and_restores_the_pools_of_overlapping_threads():
         # OpenMP's setting is each thread's: each of the two is back to its own.
         assert len(openmp_after) == 2 and all(
             after == openmp_before for after in openmp_after)
+
+
+@pytest.mark.skipif("fork" not in multiprocessing.get_all_start_methods(),
+                    reason="no fork here")
+def test_a_process_forked_during_another_threads_fit_restores_the_pools_from_before():
+    # The parent forks while a thread is in one_blas_pool (the BLAS pools at one thread)
+    # and threadpoolctl's own lock is held. The child does not wait on that lock, and
+    # its next one_blas_pool leaves the pools at their sizes from before that fit.
+    if not _operators._blas_pools():
+        pytest.skip("numpy and scipy share one BLAS here: nothing to balance")
+    shared = getattr(threadpoolctl, "OpenBLASController", None)
+    lock = getattr(getattr(shared, "_SHARED_STATE", None), "lock", None)
+
+    def sizes():
+        return [info["num_threads"] for info in threadpoolctl.threadpool_info()
+                if info["user_api"] == "blas"]
+
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        before = sizes()
+        entered, release = threading.Event(), threading.Event()
+
+        def fit():
+            with _operators.one_blas_pool("numpy"):
+                entered.set()
+                release.wait(120)
+
+        def child():
+            if lock is not None:
+                lock.release()  # held across the fork by this thread
+            with _operators.one_blas_pool("numpy"):
+                pass
+            os._exit(0 if sizes() == before else 1)
+
+        thread = threading.Thread(target=fit)
+        thread.start()
+        try:
+            assert entered.wait(60) and sizes() == [1] * len(before)
+            if lock is not None:
+                lock.acquire()
+            try:
+                process = multiprocessing.get_context("fork").Process(target=child)
+                process.start()
+            finally:
+                if lock is not None:
+                    lock.release()
+            process.join(60)
+            hung = process.exitcode is None
+            if hung:
+                process.kill()
+                process.join()
+        finally:
+            release.set()
+            thread.join()
+        assert not hung and process.exitcode == 0
+        assert sizes() == before
 
 
 def test_set_num_threads_defaults_to_one_and_refuses_bad_values():
