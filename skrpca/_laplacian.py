@@ -375,7 +375,8 @@ class Laplacian:
         vectors[:, :constants.shape[1]] = constants
         if n_rest:
             self._factor()
-            if prefers_dense(self.n_vertices, k):
+            dense = prefers_dense(self.n_vertices, k)
+            if dense:
                 # The largest of the dense L^+, as in _lambda_1.
                 n = self.n_vertices
                 inverse, rest = scipy.linalg.eigh(dense_pinv(self),
@@ -383,7 +384,22 @@ class Laplacian:
                 inverse, rest = inverse[::-1], rest[:, ::-1]
             else:
                 inverse, rest = self._pinv_leading(n_rest)
-            rest_values = 1.0 / inverse
+            with np.errstate(divide="ignore"):
+                rest_values = 1.0 / inverse
+            if dense and not inverse[-1] * _SPREAD > inverse[0]:  # (or not above 0)
+                # Through L^+ each eigenvalue is off by about eps times the largest
+                # of L^+, 1 / lambda_1: relative to a large one, by eps lambda /
+                # lambda_1. From L itself they are off by eps lambda_max instead.
+                # Each is taken where it is the closer: from L past the geometric
+                # mean of the two ends (L's leading ones, counted from the top, stand
+                # clear of its rounding there).
+                inv_sqrt = 1.0 / np.sqrt(self._mass)
+                L = self._stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
+                direct, direct_vectors = scipy.linalg.eigh(
+                    0.5 * (L + L.T), subset_by_index=[count, count + n_rest - 1])
+                above = direct > np.sqrt(rest_values[0] * direct[-1])
+                rest_values[above] = direct[above]
+                rest[:, above] = direct_vectors[:, above]
             values[count:] = rest_values
             vectors[:, count:] = rest / np.sqrt(self._mass)[:, None]
         return values, flip_signs(vectors.T).T
@@ -426,6 +442,12 @@ class Laplacian:
             f"Laplacian(n_vertices={self.n_vertices}, nnz={self._stiffness.nnz}, "
             f"area={self._mass.sum():.6g})"
         )
+
+
+# Past this ratio of its largest to its smallest nonzero eigenvalue, a dense eigenbasis
+# takes its large eigenvalues from L itself (through L^+ they lose digits as 1e-16 times
+# the ratio: 1e-10 here).
+_SPREAD = 1e6
 
 
 # Laplacians unpickled in this process, by a digest of their matrices; in a worker

@@ -151,6 +151,10 @@ def plot_mesh(
         cmap = matplotlib.colormaps[cmap]
     elif not isinstance(cmap, mcolors.Colormap):
         raise TypeError(f"cmap must be a matplotlib colormap or its name, got {cmap!r}.")
+    for name, limit in (("vmin", vmin), ("vmax", vmax)):
+        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, Real)
+                                  or not np.isfinite(limit)):
+            raise ValueError(f"{name} must be a finite number or None, got {limit!r}.")
     if vmin is not None and vmax is not None and not vmin <= vmax:
         raise ValueError(f"vmin must be at most vmax, got vmin={vmin!r} and vmax={vmax!r}.")
     if ax is None:
@@ -175,10 +179,15 @@ def plot_mesh(
                 f"values must have shape ({len(vertices)},), one per vertex, got {values.shape}."
             )
         finite = values[np.isfinite(values)]
-        norm = mcolors.Normalize(
-            vmin=(finite.min() if finite.size else 0.0) if vmin is None else vmin,
-            vmax=(finite.max() if finite.size else 1.0) if vmax is None else vmax,
-        )
+        low = (finite.min() if finite.size else 0.0) if vmin is None else vmin
+        high = (finite.max() if finite.size else 1.0) if vmax is None else vmax
+        if not low <= high:  # one limit given, past the values' other end
+            given, other = (("vmin", "largest") if vmax is None else ("vmax", "smallest"))
+            raise ValueError(
+                f"{given}={vmin if vmax is None else vmax!r} is past the {other} value, "
+                f"{high if vmax is None else low:.6g}, which the other limit defaults "
+                "to; give both vmin and vmax.")
+        norm = mcolors.Normalize(vmin=low, vmax=high)
         means = values[faces].mean(axis=1)
         rgb = cmap(norm(means))[:, :3]
         # A triangle with a NaN corner has no value: it gets the surface colour.

@@ -228,7 +228,8 @@ def patch_around(vertices, center, fraction=0.15):
     fraction = float(fraction)
     if not 0 < fraction <= 1:
         raise ValueError(f"fraction must be in (0, 1], got {fraction}.")
-    size = int(np.ceil(fraction * n_vertices))
+    # Less what the product can round up by: 0.07 * 100 is 7.000000000000001.
+    size = max(1, int(np.ceil(fraction * n_vertices - 4 * np.finfo(float).eps * n_vertices)))
     distances = np.linalg.norm(vertices - vertices[center], axis=1)
     mask = np.zeros(n_vertices, dtype=bool)
     mask[np.argsort(distances, kind="stable")[:size]] = True
@@ -538,13 +539,28 @@ def _read_off(path):
                          "numbers of vertices, faces and edges).") from None
     if n_vertices < 0 or n_faces < 0:
         raise ValueError(f"{path}: malformed OFF file (negative counts).")
-    position = 4
-    values = {}
     # A plain OFF file whose first vertex line holds more than its coordinates (a
     # colour, as in COFF) is read a vertex to a line; otherwise as a stream of
-    # numbers, which may hold several vertices to a line.
+    # numbers, which may hold several vertices to a line. Where a plain file read a
+    # vertex to a line comes out short, it is read as a stream.
     by_line = (header.group(0) != "OFF" or n_vertices > 0 and len(tokens) > 7
                and line_of[4] != line_of[1] and line_of[7] == line_of[4])
+    try:
+        return _off_body(path, header, tokens, line_of, n_vertices, n_faces, by_line)
+    except ValueError as error:
+        if not by_line or header.group(0) != "OFF":
+            raise
+        try:
+            return _off_body(path, header, tokens, line_of, n_vertices, n_faces, False)
+        except ValueError:
+            raise error from None
+
+
+def _off_body(path, header, tokens, line_of, n_vertices, n_faces, by_line):
+    """The vertices, faces and vertex values of an OFF file from its tokens after the
+    counts, its vertices read a vertex to a line (``by_line``) or as a stream."""
+    position = 4
+    values = {}
     if not by_line:
         try:
             coordinates = np.array(tokens[position:position + 3 * n_vertices],

@@ -267,6 +267,24 @@ def test_eigenbasis_of_a_mesh_against_dense_eigh(two_spheres):
         lap.eigenbasis(lap.n_vertices + 1)
 
 
+@pytest.mark.parametrize("small", [1e-12, 1e-18])
+def test_eigenbasis_of_a_spread_spectrum_holds_both_ends(small):
+    # One vertex of mass `small` on a chain of 6: eigenvalues from about 1 to 1 / small.
+    # Each is the Rayleigh quotient of its vector, summed edge by edge (a sum of squares,
+    # accurate at both ends), and the largest is dense eigh's.
+    chain = path_laplacian(6).stiffness
+    mass = np.array([small, 1, 1, 1, 1, 1.0])
+    values, vectors = Laplacian(chain, mass).eigenbasis(6)
+    assert np.all(np.diff(values) > 0) and values[0] == 0
+    rows, cols = sp.triu(chain, k=1).nonzero()
+    weights = -chain[rows, cols].A1
+    energy = ((vectors[rows] - vectors[cols]) ** 2 * weights[:, None]).sum(axis=0)
+    quotient = energy / (mass @ vectors**2)
+    np.testing.assert_allclose(quotient[1:], values[1:], rtol=1e-8)
+    top = scipy.linalg.eigh(chain.toarray(), np.diag(mass), eigvals_only=True)[-1]
+    assert values[-1] == pytest.approx(top, rel=1e-10)
+
+
 def test_accepts_libigl_style_input():
     W = -path_laplacian(4).stiffness  # libigl's negative semidefinite sign
     with pytest.raises(ValueError, match="positive semidefinite"):

@@ -77,6 +77,14 @@ def test_axes_limits_cover_the_projection():
         (VERTICES, FACES, {"cmap": "nope"}, "cmap must be a matplotlib colormap"),
         (VERTICES, FACES, {"values": np.arange(6.0), "vmin": 1, "vmax": 0},
          "vmin must be at most vmax"),
+        (VERTICES, FACES, {"values": np.arange(6.0), "vmin": 9},
+         "vmin=9 is past the largest value, 5, which the other limit defaults to"),
+        (VERTICES, FACES, {"values": np.arange(6.0), "vmax": -1},
+         "vmax=-1 is past the smallest value, 0, which the other limit defaults to"),
+        (VERTICES, FACES, {"values": np.arange(6.0), "vmin": np.nan},
+         "vmin must be a finite number or None, got nan"),
+        (VERTICES, FACES, {"values": np.arange(6.0), "vmin": "a", "vmax": 1},
+         "vmin must be a finite number or None"),
     ],
 )
 def test_plot_mesh_rejects(vertices, faces, kwargs, match):

@@ -281,6 +281,17 @@ def test_read_off(tmp_path):
     np.testing.assert_array_equal(faces, [[0, 1, 2], [0, 2, 3]])
 
 
+def test_read_off_with_several_vertices_to_a_line(tmp_path):
+    # A plain OFF file is a stream of numbers: its vertices may share lines.
+    path = tmp_path / "stream.off"
+    for body in ("0 0 0  1 0 0  1 1 0  0 1 0\n", "0 0 0 1 0 0\n1 1 0 0 1 0\n",
+                 "0 0 0 1 0 0 1 1 0\n0 1 0\n"):
+        path.write_text("OFF\n4 2 0\n" + body + "3 0 1 2\n3 0 2 3\n")
+        vertices, faces = read_mesh(path)
+        np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
+        np.testing.assert_array_equal(faces, [[0, 1, 2], [0, 2, 3]])
+
+
 def test_read_off_with_face_colours_and_files_with_a_byte_order_mark(tmp_path):
     # A colour after a face's indices (the OFF format allows it) is not read.
     path = tmp_path / "coloured.off"
@@ -486,6 +497,10 @@ def test_patch_around_takes_the_nearest_vertices():
     distances = np.linalg.norm(V - V[7], axis=1)
     assert distances[mask].max() <= distances[~mask].min()
     assert patch_around(V, 0, fraction=1.0).all()
+    # ceil(fraction * n) of the fraction written, whatever the product rounds to
+    # (0.07 * 100 is 7.000000000000001 in float64).
+    for fraction, count in [(0.07, 7), (0.14, 14), (0.29, 29), (0.071, 8), (0.001, 1)]:
+        assert patch_around(V[:100], 0, fraction=fraction).sum() == count
     with pytest.raises(ValueError, match=r"fraction must be in \(0, 1\]"):
         patch_around(V, 0, fraction=0.0)
     for value in (True, "0.5", None):
