@@ -391,13 +391,14 @@ class Laplacian:
                 # of L^+, 1 / lambda_1: relative to a large one, by eps lambda /
                 # lambda_1. From L itself they are off by eps lambda_max instead.
                 # Each is taken where it is the closer: from L past the geometric
-                # mean of the two ends (L's leading ones, counted from the top, stand
-                # clear of its rounding there).
+                # mean of lambda_1 and lambda_max (bounded by L's largest absolute
+                # row sum; L's eigenvalues there stand clear of its rounding).
                 inv_sqrt = 1.0 / np.sqrt(self._mass)
                 L = self._stiffness.toarray() * inv_sqrt[:, None] * inv_sqrt[None, :]
                 direct, direct_vectors = scipy.linalg.eigh(
                     0.5 * (L + L.T), subset_by_index=[count, count + n_rest - 1])
-                above = direct > np.sqrt(rest_values[0] * direct[-1])
+                largest = np.abs(L).sum(axis=1).max()
+                above = direct > np.sqrt(rest_values[0] * largest)
                 rest_values[above] = direct[above]
                 rest[:, above] = direct_vectors[:, above]
             values[count:] = rest_values

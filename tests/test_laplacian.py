@@ -283,6 +283,15 @@ def test_eigenbasis_of_a_spread_spectrum_holds_both_ends(small):
     np.testing.assert_allclose(quotient[1:], values[1:], rtol=1e-8)
     top = scipy.linalg.eigh(chain.toarray(), np.diag(mass), eigvals_only=True)[-1]
     assert values[-1] == pytest.approx(top, rel=1e-10)
+    # Fewer pairs are the leading ones of all: where each comes from is decided
+    # against the largest eigenvalue of the operator, not of those asked for (masses
+    # spread over 12 orders on a chain of 50).
+    spread = 10.0 ** np.random.default_rng(0).uniform(-12, 0, 50)
+    graded = Laplacian(path_laplacian(50).stiffness, spread)
+    every = graded.eigenbasis(50)[0]
+    for k in (30, 40):
+        np.testing.assert_allclose(
+            Laplacian(graded.stiffness, graded.mass).eigenbasis(k)[0], every[:k], rtol=2e-9)
 
 
 def test_accepts_libigl_style_input():
