@@ -552,8 +552,16 @@ def _read_off(path):
             raise
         try:
             return _off_body(path, header, tokens, line_of, n_vertices, n_faces, False)
-        except ValueError:
+        except ValueError as stream_error:
+            # The error of the reading that got through the vertices, the first's if both.
+            if isinstance(stream_error, _OffFaceError) and not isinstance(
+                    error, _OffFaceError):
+                raise stream_error from None
             raise error from None
+
+
+class _OffFaceError(ValueError):
+    """A face of an OFF file that cannot be read, its vertices read."""
 
 
 def _off_body(path, header, tokens, line_of, n_vertices, n_faces, by_line):
@@ -587,15 +595,16 @@ def _off_body(path, header, tokens, line_of, n_vertices, n_faces, by_line):
         except IndexError:
             polygon, count = [], 1
         except ValueError:
-            raise ValueError(f"{path}: malformed OFF file (face {face} is not a list of "
-                             "vertex indices).") from None
+            raise _OffFaceError(f"{path}: malformed OFF file (face {face} is not a list "
+                                "of vertex indices).") from None
         if len(polygon) != count:
-            raise ValueError(
+            raise _OffFaceError(
                 f"{path}: truncated OFF file: its header declares {n_faces} faces, the file "
                 f"holds {face}."
             )
         if count < 3:
-            raise ValueError(f"{path}: malformed OFF file (face {face} has {count} vertices).")
+            raise _OffFaceError(
+                f"{path}: malformed OFF file (face {face} has {count} vertices).")
         faces.extend(_fan(polygon))
         # What follows the indices on their line (a colour) is not read.
         last = line_of[position + count]

@@ -290,6 +290,13 @@ def test_read_off_with_several_vertices_to_a_line(tmp_path):
         vertices, faces = read_mesh(path)
         np.testing.assert_array_equal(vertices, [[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]])
         np.testing.assert_array_equal(faces, [[0, 1, 2], [0, 2, 3]])
+    # Such a file that is short of a face, or has a bad one, says so.
+    path.write_text("OFF\n4 2 0\n0 0 0 1 0 0\n1 1 0 0 1 0\n3 0 1 2\n")
+    with pytest.raises(ValueError, match="declares 2 faces, the file holds 1"):
+        read_mesh(path)
+    path.write_text("OFF\n4 2 0\n0 0 0 1 0 0\n1 1 0 0 1 0\n3 0 1 2\n3 0 2 x\n")
+    with pytest.raises(ValueError, match="face 1 is not a list of vertex indices"):
+        read_mesh(path)
 
 
 def test_read_off_with_face_colours_and_files_with_a_byte_order_mark(tmp_path):
