@@ -228,7 +228,12 @@ def _noise_variance(laplacian, t, total_variance, explained_variance):
     if n_components >= n_features:
         return 0.0
     trace = total_variance + (t * laplacian._pinv_trace() if t > 0 else 0.0)
-    return max(float(trace - np.sum(explained_variance)), 0.0) / (n_features - n_components)
+    remainder = float(trace - np.sum(explained_variance))
+    # What the sum of the kept eigenvalues can round by is none (a basis past the data
+    # rank at mu = 0, whose remainder is 0, divided by the few dimensions left).
+    if remainder <= 4 * max(n_components, 1) * np.finfo(float).eps * abs(trace):
+        return 0.0
+    return remainder / (n_features - n_components)
 
 
 def _model_variances(explained_variance, noise):

@@ -69,6 +69,15 @@ def test_the_noise_is_the_mean_discarded_eigenvalue(weighted_path):
         noise = _noise_variance(weighted_path, t, float(np.sum(G**2)), eigenvalues[:n])
         assert noise == pytest.approx(eigenvalues[n:].mean(), rel=1e-10)
     assert _noise_variance(weighted_path, t, 1.0, np.ones(30)) == 0.0
+    # At t = 0 a basis past the data rank leaves no remainder: what the sum of the kept
+    # eigenvalues rounds to against the total is none, not that over the few left.
+    data = np.linalg.eigvalsh(G @ G.T)[::-1]
+    total = float(np.sum(G**2))
+    for n in (4, 20, 29):
+        kept = np.concatenate([data[:4], np.zeros(n - 4)])
+        assert _noise_variance(weighted_path, 0.0, total * (1 + 1e-15), kept) == 0.0
+    assert _noise_variance(weighted_path, 0.0, total, data[:3]) == pytest.approx(
+        data[3] / 27, rel=1e-10)
 
 
 def test_the_log_likelihood_is_the_gaussian_density(weighted_path):
