@@ -446,7 +446,12 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         return self._best().score_samples(X)
 
     def score(self, X, y=None):
-        """Score of the chosen model (see :meth:`RegularizedPCA.score`).
+        """Score of the chosen model on ``X``, as ``GridSearchCV.score`` gives it.
+
+        The scorer of ``scoring`` where one is given (of a dict, or of a
+        callable's dict of scores, the one ``refit`` names), otherwise
+        :meth:`RegularizedPCA.score` (the log-likelihood), which is also the
+        score where a callable ``refit`` chose among named scores.
 
         Parameters
         ----------
@@ -458,7 +463,16 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         -------
         score : float
         """
-        return self._best().score(X)
+        best = self._best()
+        named = isinstance(self.refit, str)
+        if isinstance(self.scoring, dict):
+            return self.scoring[self.refit](best, X) if named else best.score(X)
+        if callable(self.scoring):
+            value = self.scoring(best, X)
+            if isinstance(value, dict):
+                return value[self.refit] if named and self.refit in value else best.score(X)
+            return value
+        return best.score(X)
 
     def complete(self, X, *, return_std=False, covariance="exact", noise_variance=0.0):
         """Posterior mean of missing entries under the chosen model (see

@@ -258,6 +258,18 @@ def test_the_chosen_model_transforms_like_regularized_pca():
     assert list(search.get_feature_names_out()) == [
         f"regularizedpcacv{i}" for i in range(search.n_components_)]
     assert clone(search).get_params()["mus"] == (0.0, 0.5)
+    # With a scoring, the score is the scorer's, as GridSearchCV's is (the one refit
+    # names, of named scores).
+    for scoring, refit in [(generalization_score, True),
+                           ({"gen": generalization_score, "ll": log_likelihood_score}, "gen")]:
+        search = RegularizedPCACV((2, 4), (0.0, 0.5), cv=2, scoring=scoring,
+                                  refit=refit).fit(X)
+        grid = GridSearchCV(RegularizedPCA(), {"n_components": [2, 4], "mu": [0.0, 0.5]},
+                            cv=2, scoring=scoring, refit=refit).fit(X)
+        assert search.best_params_ == grid.best_params_
+        assert search.score(X) == pytest.approx(grid.score(X), rel=1e-8)
+        assert search.score(X) == pytest.approx(
+            generalization_score(search.best_estimator_, X), rel=1e-12)
 
 
 @pytest.mark.parametrize("solver", ["dense", "krylov"])
