@@ -1007,6 +1007,18 @@ def test_zero_variance(X, center):
     np.testing.assert_allclose(model.score_samples(Y), expected, rtol=1e-9)
 
 
+def test_a_precision_past_the_float64_range_is_refused():
+    # Variances down to the subnormal numbers (X in units of 1e-154) have no float64
+    # inverse; in units 2**500 times larger the precision is the covariance's inverse.
+    X = np.random.default_rng(44).normal(size=(5, 12))
+    tiny = RegularizedPCA(3, mu=0.01).fit(X * 1e-154)
+    with pytest.raises(ValueError, match="precision of this model is past the range"):
+        tiny.get_precision()
+    model = RegularizedPCA(3, mu=0.01).fit(X * 1e-154 * 2.0**500)
+    np.testing.assert_allclose(model.get_precision() @ model.get_covariance(), np.eye(12),
+                               atol=1e-8)
+
+
 # --- messages that name the fix ---------------------------------------------------------
 def test_poses_array_names_poses_to_samples():
     vertices = np.random.default_rng(44).normal(size=(2, 10, 3))
