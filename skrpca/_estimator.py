@@ -672,17 +672,22 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         """
         variances, noise = self._model_variances()
         AP = self.laplacian_.mass[:, None] * self.components_.T
-        with np.errstate(over="ignore", invalid="ignore"):
-            if self.n_components_ == AP.shape[0]:  # a complete basis leaves no remainder
-                precision = (AP / variances) @ AP.T
-            else:
-                precision = (AP * (1.0 / variances - 1.0 / noise)) @ AP.T
-                precision[np.diag_indices_from(precision)] += self.laplacian_.mass / noise
+        # In units of the largest variance (the inverses then stay in range), scaled
+        # back at the end: inf only where an entry is past float64's range.
+        unit = max(float(np.max(variances, initial=0.0)), noise)
+        variances, noise = variances / unit, noise / unit
+        if self.n_components_ == AP.shape[0]:  # a complete basis leaves no remainder
+            precision = (AP / variances) @ AP.T
+        else:
+            precision = (AP * (1.0 / variances - 1.0 / noise)) @ AP.T
+            precision[np.diag_indices_from(precision)] += self.laplacian_.mass / noise
+        with np.errstate(over="ignore"):
+            precision /= unit
         if not np.all(np.isfinite(precision)):
             raise ValueError(
-                f"the precision of this model is past the range of float64 numbers (its "
-                f"smallest variance is {float(np.min(variances, initial=noise)):.3g}); fit "
-                "X in larger units (a constant factor) to form it.")
+                "the precision of this model is past the range of float64 numbers (its "
+                f"smallest variance is {unit * float(np.min(variances, initial=noise)):.3g});"
+                " fit X in larger units (a constant factor) to form it.")
         return precision
 
     def covariance_operator(self):

@@ -1017,6 +1017,16 @@ def test_a_precision_past_the_float64_range_is_refused():
     model = RegularizedPCA(3, mu=0.01).fit(X * 1e-154 * 2.0**500)
     np.testing.assert_allclose(model.get_precision() @ model.get_covariance(), np.eye(12),
                                atol=1e-8)
+    # Near the top of the range it is formed where it can be held: in units 2**520
+    # smaller than a reference whose precision is 2**1040 times smaller.
+    rows = np.random.default_rng(3).normal(size=(40, 30)).cumsum(axis=1)
+    for k in (29, 30):
+        fitted = [RegularizedPCA(k, mu=0.01, laplacian=path_laplacian(30), solver="dense")
+                  .fit(rows * 2.0**e) for e in (-509.75, 10.25)]
+        expected = np.ldexp(fitted[1].get_precision(), 1040)
+        assert np.abs(expected).max() > 1e307
+        np.testing.assert_allclose(fitted[0].get_precision(), expected, rtol=1e-10,
+                                   atol=1e-12 * np.abs(expected).max())
 
 
 # --- messages that name the fix ---------------------------------------------------------
