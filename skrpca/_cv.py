@@ -310,6 +310,9 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         if self.laplacian is not None:
             _warn_if_poses_are_split(X, laplacian, splits)
         scorers = _scorers(self.scoring)
+        # What score() scores with, as fitted (a copy of a dict the caller may change).
+        self._scoring = (dict(self.scoring) if isinstance(self.scoring, dict)
+                         else self.scoring, self.refit)
         if isinstance(self.scoring, dict) and not callable(self.refit) and not (
                 isinstance(self.refit, str) and self.refit in scorers):
             _check_refit(self.refit, scorers)  # before the grid, as GridSearchCV does
@@ -464,14 +467,20 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         score : float
         """
         best = self._best()
-        named = isinstance(self.refit, str)
-        if isinstance(self.scoring, dict):
-            return self.scoring[self.refit](best, X) if named else best.score(X)
-        if callable(self.scoring):
-            value = self.scoring(best, X)
-            if isinstance(value, dict):
-                return value[self.refit] if named and self.refit in value else best.score(X)
+        # As fitted, whatever set_params changed since.
+        scoring, refit = getattr(self, "_scoring", (self.scoring, self.refit))
+        named = isinstance(refit, str)
+        if scoring is None:
+            return best.score(X)
+        if isinstance(scoring, dict):
+            return scoring[refit](best, X) if named else best.score(X)
+        value = scoring(best, X)
+        if not isinstance(value, dict):
             return value
+        if named and refit in value:
+            return value[refit]
+        if set(value) == {"score"}:  # one score, as fit took it
+            return value["score"]
         return best.score(X)
 
     def complete(self, X, *, return_std=False, covariance="exact", noise_variance=0.0):

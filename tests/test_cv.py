@@ -270,6 +270,14 @@ def test_the_chosen_model_transforms_like_regularized_pca():
         assert search.score(X) == pytest.approx(grid.score(X), rel=1e-8)
         assert search.score(X) == pytest.approx(
             generalization_score(search.best_estimator_, X), rel=1e-12)
+        # Scored as fitted, whatever set_params changes since.
+        before = search.score(X)
+        assert search.set_params(scoring=None, refit=True).score(X) == before
+    # A callable's one score under the name "score" is the one chosen by and scored.
+    search = RegularizedPCACV((2, 4), (0.0, 0.5), cv=2,
+                              scoring=lambda est, X: {"score": generalization_score(est, X)})
+    search.fit(X)
+    assert search.score(X) == generalization_score(search.best_estimator_, X)
 
 
 @pytest.mark.parametrize("solver", ["dense", "krylov"])
