@@ -386,7 +386,7 @@ class Laplacian:
                 inverse, rest = self._pinv_leading(n_rest)
             with np.errstate(divide="ignore"):
                 rest_values = 1.0 / inverse
-            if dense and not inverse[-1] * _SPREAD > inverse[0]:  # (or not above 0)
+            if dense and not inverse[-1] * _SPREAD > inverse[0]:  # (or L^+ rounded to <= 0)
                 # Through L^+ each eigenvalue is off by about eps times the largest
                 # of L^+, 1 / lambda_1: relative to a large one, by eps lambda /
                 # lambda_1. From L itself they are off by eps lambda_max instead.

@@ -1,8 +1,8 @@
 """Implicitly restarted Lanczos (ARPACK) on the matrix-free operator."""
 
 import numpy as np
-from sklearn.utils import check_random_state
 from scipy.sparse.linalg import ArpackNoConvergence, LinearOperator, eigsh
+from sklearn.utils import check_random_state
 
 from .._operators import ConvergenceError, one_blas_pool, project_out, regularized_operator
 from ._blocks import LANCZOS_BLOCK
