@@ -91,8 +91,13 @@ def _points_of(points):
     if module == "open3d":
         if hasattr(points, "points"):  # open3d.geometry.PointCloud
             return np.asarray(points.points)
-        if hasattr(points, "point"):  # open3d.t.geometry.PointCloud
-            return points.point.positions.numpy()
+        # open3d.t.geometry.PointCloud and TriangleMesh: their positions, if any (an
+        # empty one has none, which the checks then name).
+        for attribute in ("point", "vertex"):
+            if hasattr(points, attribute):
+                fields = getattr(points, attribute)
+                return (fields.positions.numpy() if "positions" in fields
+                        else np.zeros((0, 3)))
         if hasattr(points, "vertices"):  # open3d.geometry.TriangleMesh
             return np.asarray(points.vertices)
     if module == "trimesh" and hasattr(points, "vertices"):  # Trimesh, PointCloud

@@ -169,6 +169,9 @@ def test_open3d_point_clouds_give_the_same_matrices():
         assert isinstance(lap, Laplacian)
         assert abs(lap.stiffness - reference.stiffness).max() == 0
         np.testing.assert_array_equal(lap.mass, reference.mass)
+    for empty in (o3d.geometry.PointCloud(), o3d.t.geometry.PointCloud()):
+        with pytest.raises(ValueError, match="points must hold at least one point"):
+            knn_laplacian(empty)
 
 
 def test_files_meshes_and_planar_points_give_the_matrices_of_their_vertices(tmp_path):
@@ -182,6 +185,9 @@ def test_files_meshes_and_planar_points_give_the_matrices_of_their_vertices(tmp_
     o3d = pytest.importorskip("open3d")
     sources.append(o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(P),
                                              o3d.utility.Vector3iVector(np.zeros((0, 3)))))
+    tensor_mesh = o3d.t.geometry.TriangleMesh()
+    tensor_mesh.vertex.positions = o3d.core.Tensor(P)
+    sources.append(tensor_mesh)
     try:
         import trimesh
     except ImportError:
