@@ -161,6 +161,11 @@ def _pose_set(dataset):
     )
 
 
+# The files the demo writes in its output folder, beside meshes/*.ply.
+_OUTPUT_FILES = ("errors.csv", "reconstructions.png", "reconstruction.png",
+                 "error_vs_mu.png")
+
+
 def _check_output(folder):
     """Refuse, before any work, an output folder that cannot be made or written to."""
     if folder.exists() and not folder.is_dir():
@@ -184,6 +189,20 @@ def _check_output(folder):
     if meshes.exists() and not meshes.is_dir():
         raise ValueError(f"the output {str(folder)!r} holds a file {str(meshes)!r} where the "
                          "demo writes its folder of meshes; move it or give another output.")
+    for name in _OUTPUT_FILES:
+        if (folder / name).is_dir():
+            raise ValueError(f"the output {str(folder)!r} holds a folder {name!r} where the "
+                             "demo writes a file of that name; move it or give another "
+                             "output.")
+
+
+def _written_before(folder):
+    """The files of the kinds the demo writes that ``folder`` already holds."""
+    if not folder.is_dir():
+        return set()
+    candidates = [folder / name for name in _OUTPUT_FILES]
+    candidates += (folder / "meshes").glob("*.ply") if (folder / "meshes").is_dir() else []
+    return {path for path in candidates if path.is_file()}
 
 
 def _resolve(tokens, names, what):
@@ -337,8 +356,7 @@ def run_demo(
     earlier = set()
     if output is not None:
         _check_output(Path(output))
-        if Path(output).is_dir():
-            earlier = {path for path in Path(output).rglob("*") if path.is_file()}
+        earlier = _written_before(Path(output))
 
     data = _pose_set(dataset) if meshes is None else Bunch(
         **read_meshes(meshes), title="your meshes", view=None, default_test=None
@@ -383,6 +401,10 @@ def run_demo(
     else:
         test_idx = _resolve(test, names, "test")
     if not test_idx:
+        if test is None and data.default_test is not None:
+            raise ValueError(
+                "no test poses: the pose set's own test poses are all training poses; "
+                "name test poses with test= (--test).")
         raise ValueError("no test poses: every pose is a training pose.")
     overlap = sorted(set(train_idx) & set(test_idx))
     if overlap:
@@ -515,8 +537,9 @@ def run_demo(
                         f"with the error per vertex) in {folder / 'meshes'}")
         stale = sorted(earlier - {Path(path) for path in result.files})
         if stale:
-            _print(verbose, f"{len(stale)} files in {folder} are from an earlier run and were "
-                            f"not written by this one (the first: {stale[0]})")
+            _print(verbose, f"{len(stale)} files of the demo's in {folder} are from an "
+                            f"earlier run and were not written by this one (the first: "
+                            f"{stale[0]})")
     timings["total"] = time.perf_counter() - started
     _print(verbose, f"done in {timings['total']:.1f} s")
     return result

@@ -709,6 +709,8 @@ def read_mesh(path):
         raise ValueError(
             f"{path}: unsupported mesh format {path.suffix!r}; use .obj, .off or .ply."
         )
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder, not a mesh file.")
     if not path.is_file():
         raise FileNotFoundError(f"no such mesh file: {path}")
     vertex_list, face_list, values = reader(path)

@@ -94,7 +94,7 @@ def test_sumner_horse():
 
 @pytest.mark.parametrize("damage", ["truncated", "garbage", "empty", "no faces",
                                     "faces out of range", "complex vertices",
-                                    "fractional faces"])
+                                    "fractional faces", "one array"])
 def test_a_corrupt_data_file_says_so(monkeypatch, tmp_path, damage):
     good = _loaders._data_file("tosca").read_bytes()
     path = tmp_path / "damaged.npz"
@@ -104,6 +104,9 @@ def test_a_corrupt_data_file_says_so(monkeypatch, tmp_path, damage):
         path.write_bytes(b"not an archive at all" * 100)
     elif damage == "empty":
         path.write_bytes(b"")
+    elif damage == "one array":  # a .npy, not an archive
+        with path.open("wb") as stream:
+            np.save(stream, np.zeros((2, 3, 3)))
     else:
         data = dict(np.load(_loaders._data_file("tosca")))
         if damage == "no faces":

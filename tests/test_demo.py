@@ -186,6 +186,9 @@ def test_sumner_tests_on_the_gallop_frames():
                             mu_grid=[0.01], output=None, figures=False, verbose=False)
     assert len(result.test_names) == 22
     assert not {"gallop-0001", "gallop-0012"} & set(result.test_names)
+    # Training on all of them leaves the set's own test poses empty, and says so.
+    with pytest.raises(ValueError, match="the pose set's own test poses are all training"):
+        _demo.run_demo("sumner", train=list(data.default_test), output=None, verbose=False)
 
 
 @pytest.mark.parametrize(
@@ -251,6 +254,10 @@ def test_an_output_that_cannot_be_made_is_refused_before_any_work(shape, tmp_pat
     (tmp_path / "out" / "meshes").write_text("")
     with pytest.raises(ValueError, match="holds a file .*meshes.* where the demo writes"):
         _demo.run_demo(shape, output=tmp_path / "out", verbose=False)
+    (tmp_path / "out" / "meshes").unlink()
+    (tmp_path / "out" / "errors.csv").mkdir()
+    with pytest.raises(ValueError, match="holds a folder 'errors.csv' where the demo writes"):
+        _demo.run_demo(shape, output=tmp_path / "out", verbose=False)
 
 
 def test_an_output_where_a_write_fails_is_refused_before_any_work(shape, tmp_path,
@@ -271,9 +278,15 @@ def test_files_of_an_earlier_run_are_named(shape, tmp_path, capsys):
     capsys.readouterr()
     _demo.run_demo(shape, test=["pose-2"], **kwargs)
     out = capsys.readouterr().out
-    assert "files in " in out and "are from an earlier run" in out
+    assert "files of the demo's in " in out and "are from an earlier run" in out
     _demo.run_demo(shape, test=["pose-2"], **kwargs)
     assert "earlier run" in capsys.readouterr().out  # the other poses' meshes remain
+    # A file of another kind is the user's, not the demo's.
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "my_notes.txt").write_text("notes")
+    _demo.run_demo(shape, **{**kwargs, "output": other})
+    assert "earlier run" not in capsys.readouterr().out
 
 
 # --- command line --------------------------------------------------------------------------

@@ -273,6 +273,12 @@ def test_read_obj_negative_indices(tmp_path):
     np.testing.assert_array_equal(read_mesh(path)[1], [[0, 1, 2]])
 
 
+def test_a_folder_named_as_a_mesh_is_named(tmp_path):
+    (tmp_path / "poses.obj").mkdir()
+    with pytest.raises(IsADirectoryError, match="poses.obj is a folder, not a mesh file"):
+        read_mesh(tmp_path / "poses.obj")
+
+
 def test_read_off(tmp_path):
     path = tmp_path / "square.off"
     path.write_text("OFF\n# comment\n4 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n")

@@ -59,9 +59,14 @@ def _load(name, descr):
             "skrpca.datasets.make_articulated() for a synthetic pose set."
         )
     try:
-        with path.open("rb") as stream, np.load(stream, allow_pickle=False) as archive:
-            vertices, faces = archive["vertices"], archive["faces"]
-            names = archive["names"].astype(str)
+        with path.open("rb") as stream:
+            archive = np.load(stream, allow_pickle=False)
+            if not isinstance(archive, np.lib.npyio.NpzFile):
+                raise ValueError(f"it holds a single {type(archive).__name__}, where an "
+                                 "archive of vertices, faces and names is stored")
+            with archive:
+                vertices, faces = archive["vertices"], archive["faces"]
+                names = archive["names"].astype(str)
             if vertices.dtype.kind not in "iuf" or faces.dtype.kind not in "iu":
                 raise ValueError(f"its vertices are {vertices.dtype} and its faces "
                                  f"{faces.dtype}, where real numbers and integers are stored")
