@@ -16,6 +16,7 @@ from scipy.sparse.linalg import ArpackNoConvergence, eigsh
 
 from ._operators import (
     DENSE_MAX_VERTICES,
+    NOT_PSD,
     ConvergenceError,
     PinnedFactor,
     apply_pinv,
@@ -118,7 +119,10 @@ class Laplacian:
 
     @property
     def stiffness(self):
-        return self._stiffness
+        # A new matrix over the stored, read-only arrays: resizing it or rebinding its
+        # arrays leaves the operator (and what it has cached) as it is.
+        W = self._stiffness
+        return sp.csr_matrix((W.data, W.indices, W.indptr), shape=W.shape, copy=False)
 
     @property
     def mass(self):
@@ -242,6 +246,17 @@ class Laplacian:
             else:
                 values, _ = self._pinv_leading(1, return_vectors=False)
                 value = float(1.0 / values[0]) if values[0] > 0 else -np.inf
+            # Of a W whose null space is larger than the constants, the pinned factor
+            # finds the extra direction as a pivot of the size of its rounding, and
+            # lambda_1 as that: v^T W v / v^T v, at most lambda_1 max(mass), is then
+            # at W's rounding (a bound free of the units of W and of the masses).
+            diagonal = float(self._stiffness.diagonal().max())
+            if 0 < value and value * float(self._mass.max()) <= (
+                    _NULL_RTOL * np.finfo(float).eps * diagonal):
+                raise ValueError(
+                    f"{NOT_PSD} Its smallest nonzero eigenvalue came out {value:.3g}, at "
+                    "the rounding of W: W has another null direction (edge weights that "
+                    "cancel on a part).")
             if not value > 0:
                 ratio = float(self._mass.max() / self._mass.min())
                 raise ValueError(
@@ -443,6 +458,12 @@ class Laplacian:
             f"Laplacian(n_vertices={self.n_vertices}, nnz={self._stiffness.nnz}, "
             f"area={self._mass.sum():.6g})"
         )
+
+
+# A lambda_1 whose quotient v^T W v / v^T v is below this many roundings of W's largest
+# diagonal entry is W's rounding, not an eigenvalue (a path graph of 10 million vertices
+# has about 220 of them).
+_NULL_RTOL = 100.0
 
 
 # Past this ratio of its largest to its smallest nonzero eigenvalue, a dense eigenbasis

@@ -215,6 +215,11 @@ def test_laplacian_is_immutable():
         lap.mass[:2] *= 3
     with pytest.raises(ValueError, match="read-only"):
         lap.stiffness.data[0] = 5.0
+    # Resizing the matrix given out, or rebinding its arrays, leaves the operator's.
+    given = lap.stiffness
+    given.resize(7, 7)
+    given.data = given.data * 2
+    assert lap.stiffness.shape == (5, 5) and (lap.stiffness != W).nnz == 0
     labels = lap.component_labels
     labels[0] = 3  # a copy: writable
     with pytest.raises(ValueError, match="read-only"):
@@ -355,6 +360,30 @@ def test_a_first_eigenvalue_that_rounding_makes_nonpositive_is_refused(monkeypat
     X = np.random.default_rng(0).normal(size=(6, 12))
     with pytest.raises(ValueError, match="numerically degenerate .its masses span a ratio"):
         RegularizedPCA(3, mu=1.0, laplacian=path_laplacian(12)).fit(X)
+
+
+@pytest.mark.parametrize("n", [3, 6, 50, 700, 1500])
+def test_a_stiffness_with_another_null_direction_is_refused(n):
+    # Two chains joined by four edges of signs that cancel on the difference of their
+    # indicators: connected, zero row sums, PSD, and yet W (1_A - 1_B) = 0. Whether the
+    # pinned factorization fails on it is a matter of rounding; lambda_1 then is W's
+    # rounding, and that is refused whatever n. (n = 3: a triangle of weights 1, 1, -1/2.)
+    if n == 3:
+        W = sp.csr_matrix(np.array([[0.5, -1, 0.5], [-1, 2, -1], [0.5, -1, 0.5]]))
+    else:
+        half = n // 2
+        chain = path_laplacian(half).stiffness
+        W = sp.block_diag([chain, chain]).tolil()
+        for i, j, w in [(0, half, 1.0), (0, half + 1, -1.0), (1, half, -1.0),
+                        (1, half + 1, 1.0)]:
+            W[i, j] = W[j, i] = -w
+        W = W.tocsr()
+        assert abs(W @ np.r_[np.ones(half), -np.ones(half)]).max() < 1e-12
+    assert np.linalg.eigvalsh(W.toarray()).min() > -1e-12  # PSD
+    laplacian = Laplacian(W, np.ones(W.shape[0]))
+    assert laplacian.n_connected_components == 1
+    with pytest.raises(ValueError, match="not positive semidefinite with the locally"):
+        laplacian._lambda_1()
 
 
 def test_lambda_1_of_a_finely_graded_mesh_is_exact_to_rounding():
