@@ -90,7 +90,8 @@ def check_stiffness(stiffness):
     sparsity pattern is the graph of the operator.
     """
     if sp.issparse(stiffness):
-        if np.iscomplexobj(stiffness.data if hasattr(stiffness, "data") else stiffness):
+        # The matrix's dtype, not its data's (an object array of rows for LIL).
+        if stiffness.dtype.kind == "c":
             raise TypeError("stiffness must be real, got a complex sparse matrix.")
         matrix = sp.csr_matrix(stiffness, dtype=np.float64, copy=True)
     else:
@@ -149,6 +150,8 @@ def check_mass(mass, n_vertices):
     Accepts a 1-D array, or a diagonal 2-D matrix (sparse or dense, as libigl's
     ``massmatrix`` returns), whose diagonal is taken.
     """
+    if sp.issparse(mass) and mass.dtype.kind == "c":
+        raise TypeError("mass must be real, got a complex sparse matrix.")
     if sp.issparse(mass) or (hasattr(mass, "ndim") and getattr(mass, "ndim", 1) == 2):
         matrix = sp.csr_matrix(mass) if sp.issparse(mass) else sp.csr_matrix(
             _as_float_array(mass, "mass")

@@ -135,6 +135,7 @@ def test_check_stiffness_returns_symmetric_csr_without_explicit_zeros():
         ("abc", TypeError, "stiffness must hold real numbers"),
         (CHAIN.astype(complex), TypeError, "stiffness must be real"),
         (sp.csr_matrix(CHAIN.astype(complex)), TypeError, "stiffness must be real"),
+        (sp.lil_matrix(CHAIN.astype(complex)), TypeError, "stiffness must be real"),
         (np.ones(3), ValueError, r"stiffness must be a 2-D \(n_vertices, n_vertices\) matrix"),
         (np.zeros((2, 3)), ValueError, r"stiffness must be square, got shape \(2, 3\)"),
         (np.zeros((0, 0)), ValueError, "at least one row"),
@@ -165,6 +166,7 @@ def test_check_mass_accepts_a_vector_or_a_diagonal_matrix():
         ([1.0, np.nan, 1.0], ValueError, "mass has NaN or infinite"),
         ([1.0, 0.0, 1.0], ValueError, r"strictly positive .*mass\[1\] = 0"),
         ([1.0, -2.0, 1.0], ValueError, r"mass\[1\] = -2"),
+        (sp.diags([1.0, 1.0 + 1j, 1.0]), TypeError, "mass must be real"),
     ],
 )
 def test_check_mass_rejects(mass, error, match):
