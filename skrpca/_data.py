@@ -305,16 +305,16 @@ def _block_sum(block, k):
 
 def _block_products(block, mean, weights, k, extremes, Q=None):
     """``Y^T Y`` (or ``Y^T Y Q``) and ``sum(Y**2)`` of one block, ``Y`` from
-    :func:`_centered`; with ``extremes``, also the block's extremes, and zeros
-    for the products where its entries need other units."""
+    :func:`_centered`; with ``extremes``, also 1 where the block's entries need
+    other units (its products then zeros; 0 otherwise) and its extremes."""
     if extremes:
         found = _extremes(block)
         if not _in_range(found):  # the pass is made again, in other units
             shape = (block.shape[1],) * 2 if Q is None else Q.shape
-            return np.zeros(shape), 0.0, found
+            return np.zeros(shape), 0.0, 1, found
     Y = _centered(block, mean, weights, k)
     out = Y.T @ (Y if Q is None else Y @ Q), np.einsum("ij,ij->", Y, Y)
-    return out + (found,) if extremes else out
+    return out + (0, found) if extremes else out
 
 
 def _in_range(extremes):
@@ -433,9 +433,11 @@ def reduce_rows(rows, mass, center, n_components, random_state, method=None):
         nonlocal k
         if extremes is not None:
             return rows.reduce(function, mean, weights, k, False, *arguments)
-        *out, found = rows.reduce(function, mean, weights, 0, True, *arguments)
+        *out, skipped, found = rows.reduce(function, mean, weights, 0, True, *arguments)
         _check_entries(found)
-        if not _in_range(found):
+        # Again where any block needed other units, even if all of them together do
+        # not (blocks of entries on both sides of the bound).
+        if skipped or not _in_range(found):
             k = power_of_two(found.largest)
             out = rows.reduce(function, mean, weights, k, False, *arguments)
         return tuple(out)

@@ -312,6 +312,28 @@ def test_a_large_offset_in_one_column_out_of_core(method, monkeypatch):
                                rtol=1e-3)
 
 
+@pytest.mark.parametrize("method", ["range", "gram"])
+def test_blocks_on_both_sides_of_the_safe_range_out_of_core(method, monkeypatch):
+    # center=False: one block of rows in range, the next just past it (its largest entry
+    # below 2**-451), while all of them together are in range. Every block counts: the
+    # fit is that of the same rows 2**450 times larger, in range, scaled back.
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(400, 60)) @ rng.normal(size=(60, 60))
+    X *= 0.75 / np.abs(X).max()
+    X[:200] *= 2.0**-450
+    X[200:] *= 2.0**-451
+    monkeypatch.setattr(_data, "choose_reduction", lambda *shape: method)
+    kwargs = {"n_components": 5, "mu": 0.0, "center": False, "random_state": 0}
+    model = RegularizedPCA(**kwargs).fit(da.from_array(X, chunks=(200, -1)))
+    larger = RegularizedPCA(**kwargs).fit(da.from_array(X * 2.0**450, chunks=(200, -1)))
+    np.testing.assert_allclose(model.explained_variance_,
+                               larger.explained_variance_ * 2.0**-900, rtol=1e-12)
+    if method == "gram":  # exact at any rank: the in-memory fit's
+        np.testing.assert_allclose(model.explained_variance_,
+                                   RegularizedPCA(**kwargs).fit(X).explained_variance_,
+                                   rtol=1e-10)
+
+
 def test_bad_input_is_named():
     model = RegularizedPCA(2)
     bad = da.from_array(np.array([[1.0, np.nan, 3.0], [4.0, 5.0, 6.0], [1.0, 1.0, 1.0]]),
