@@ -15,7 +15,7 @@ from numbers import Real
 
 import numpy as np
 from scipy.sparse.csgraph import breadth_first_order
-from sklearn.utils.validation import check_is_fitted
+from sklearn.utils.validation import check_is_fitted, validate_data
 
 from . import _data
 from ._estimator import RegularizedPCA, _error_norms
@@ -64,6 +64,7 @@ def _final_step(estimator, X):
 
 def _complete_rows(model, X, why=""):
     """``X`` as float64 rows of the model's features, finite, at least one."""
+    original = X
     if np.iscomplexobj(X):
         raise TypeError(f"X must be real, got complex dtype {np.asarray(X).dtype}.")
     X = np.asarray(X, dtype=np.float64)
@@ -74,6 +75,9 @@ def _complete_rows(model, X, why=""):
     if not np.all(np.isfinite(X)):
         raise ValueError(f"X must be complete (finite){why}; it has NaN or infinite "
                          "entries.")
+    if hasattr(original, "columns"):
+        # A data frame's columns named as the model's, in its order, as transform asks.
+        validate_data(model, original, reset=False)
     return X
 
 

@@ -294,6 +294,11 @@ def test_completion_score_of_a_model_fitted_on_a_data_frame_does_not_warn(fitted
         warnings.simplefilter("error")
         score = completion_score(named, pd.DataFrame(X, columns=columns))
     assert score == completion_score(plain, X)
+    # Columns in another order are refused, as transform refuses them.
+    shuffled = pd.DataFrame(X, columns=columns)[columns[::-1]]
+    for scorer in (completion_score, specificity_score):
+        with pytest.raises(ValueError, match="feature names should match"):
+            scorer(named, shuffled)
 
 
 @pytest.mark.parametrize("covariance", ["exact", "truncated"])
