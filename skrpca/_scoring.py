@@ -250,11 +250,15 @@ def specificity_score(estimator, X, y=None, *, n_draws=200, random_state=0):
     X = _complete_rows(model, X)
     draws = model.sample(n_draws, random_state=random_state)
     mass = model.laplacian_.mass
+    # In units of a power of two that brings the largest entry near 1 (exact), where
+    # the squares below stay in range; the distances are scaled back.
+    k = _data.power_of_two(max(float(np.abs(draws).max()), float(np.abs(X).max())))
+    draws, X = np.ldexp(draws, k), np.ldexp(X, k)
     # ||d - x||_A^2 = ||d||_A^2 - 2 d^T A x + ||x||_A^2, for all pairs at once.
     squared = (_weighted_squared_norms(draws, mass)[:, None] - 2 * (draws * mass) @ X.T
                + _weighted_squared_norms(X, mass)[None, :])
     nearest = np.sqrt(np.maximum(squared.min(axis=1), 0.0) / mass.sum())
-    return float(-nearest.mean())
+    return float(-np.ldexp(nearest, -k).mean())
 
 
 def completion_mask(laplacian, n_groups, *, fraction=0.15, random_state=0):

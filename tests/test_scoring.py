@@ -109,6 +109,19 @@ def test_scores_of_rows_whose_squares_leave_the_float64_range(fitted):
             scaled.score_samples(rough * unit) + X.shape[1] * np.log(unit), base, rtol=1e-8)
 
 
+def test_specificity_near_the_top_of_the_float64_range():
+    # A model and rows 2**507 times others: the distances scale with them (their squares
+    # would overflow).
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(40, 8)) @ rng.normal(size=(8, 100)) + 3.0
+    kwargs = {"n_components": 6, "mu": 0.05, "random_state": 0}
+    base = specificity_score(RegularizedPCA(**kwargs).fit(X[:30]), X[30:], n_draws=20)
+    unit = 2.0**507
+    scaled = RegularizedPCA(**kwargs).fit(X[:30] * unit)
+    assert specificity_score(scaled, X[30:] * unit, n_draws=20) / unit == pytest.approx(
+        base, rel=1e-12)
+
+
 def test_specificity_is_the_distance_from_draws_to_the_nearest_row(fitted):
     model, X, mass = fitted
     draws = model.sample(50, random_state=3)
