@@ -88,6 +88,17 @@ def fuzz(build, make_arguments, check, *, count, seed):
     return outcomes
 
 
+def exit_code(process, timeout=60):
+    """The exit code of the started ``process``, or None if it has not finished within
+    ``timeout`` seconds (it is then killed)."""
+    process.join(timeout)
+    code = process.exitcode
+    if code is None:
+        process.kill()
+        process.join()
+    return code
+
+
 def igl_laplacian(V, F):
     """``Laplacian`` from libigl's cotangent matrix (negated) and Voronoi mass."""
     igl = pytest.importorskip("igl")

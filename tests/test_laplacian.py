@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import scipy.linalg
 import scipy.sparse as sp
+from conftest import exit_code
 from sklearn.base import clone
 
 from skrpca import Laplacian, RegularizedPCA, path_laplacian
@@ -194,15 +195,11 @@ def test_a_process_forked_while_a_thread_fills_a_cache_does_not_wait_for_it():
         child = multiprocessing.get_context("fork").Process(
             target=_use_in_a_forked_child, args=(restored, pickled))
         child.start()
-        child.join(60)
-        hung = child.exitcode is None
-        if hung:
-            child.kill()
-            child.join()
+        code = exit_code(child)
     finally:
         release.set()
         thread.join()
-    assert not hung and child.exitcode == 0
+    assert code == 0  # None: the child waited for the lock
 
 
 def test_laplacian_is_immutable():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 import threadpoolctl
-from conftest import igl_laplacian
+from conftest import exit_code, igl_laplacian
 
 from skrpca import Laplacian, RegularizedPCA, path_laplacian
 from skrpca import _operators
@@ -209,15 +209,11 @@ def test_a_process_forked_during_another_threads_fit_restores_the_pools_from_bef
             finally:
                 if lock is not None:
                     lock.release()
-            process.join(60)
-            hung = process.exitcode is None
-            if hung:
-                process.kill()
-                process.join()
+            code = exit_code(process)
         finally:
             release.set()
             thread.join()
-        assert not hung and process.exitcode == 0
+        assert code == 0  # None: the child waited; 1: other pool sizes
         assert sizes() == before
 
 
