@@ -294,8 +294,10 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
     noise)`` and ``noise = noise_variance_``: probabilistic PCA built on the
     fitted basis, exactly Tipping & Bishop's at ``mu = 0``. ``score`` is its
     mean log-likelihood (so that grid searches maximize it with no scorer),
-    ``complete`` its posterior mean given the observed entries, ``sample``
-    draws from it. The reconstruction error is
+    ``complete(..., covariance="truncated")`` its posterior mean given the
+    observed entries, ``sample`` draws from it. By default ``complete``
+    conditions the exact Gaussian of the regularized covariance instead,
+    ``N(mean_, C + t W^+)`` (see :meth:`complete`). The reconstruction error is
     :func:`~skrpca.generalization_score`.
 
     **dtypes.** The eigenproblem is solved in float64; float32 input gives
@@ -969,11 +971,15 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         if covariance not in ("exact", "truncated"):
             raise ValueError(
                 f"covariance must be 'exact' or 'truncated', got {covariance!r}.")
-        if (not isinstance(noise_variance, Real) or isinstance(noise_variance, bool)
-                or not np.isfinite(noise_variance) or noise_variance < 0):
+        noise = np.nan
+        if isinstance(noise_variance, Real) and not isinstance(noise_variance, bool):
+            try:  # a Fraction is a number; an int past float64's range is not finite
+                noise = float(noise_variance)
+            except OverflowError:
+                pass
+        if not np.isfinite(noise) or noise < 0:
             raise ValueError(
                 f"noise_variance must be a finite number >= 0, got {noise_variance!r}.")
-        noise = float(noise_variance)
         if noise > 0 and covariance == "truncated":
             raise ValueError("noise_variance > 0 needs covariance='exact'.")
         if covariance == "exact" and getattr(self, "_data_factor", None) is None:

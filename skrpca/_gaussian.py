@@ -448,7 +448,14 @@ def complete_exact(X, mean, laplacian, data_factor, t, *, return_std=False, n_dr
     # nor overflows whatever the scale of X; the results are scaled back.
     k = power_of_two(float(np.max(np.abs(U), initial=0.0)))
     U = np.ldexp(U, k)
-    t, noise = float(np.ldexp(t, 2 * k)), float(np.ldexp(noise, 2 * k))
+    with np.errstate(over="ignore"):
+        scaled_noise = float(np.ldexp(noise, 2 * k))
+    if not np.isfinite(scaled_noise):  # at t = 0, which _check_noise does not bound
+        raise ValueError(
+            f"noise_variance={noise:.3g} is too large for data of this scale: its ratio "
+            f"to the square of the training rows' scale (about {float(np.ldexp(1.0, -k)):.3g}"
+            ") is not a float64 number.")
+    t, noise = float(np.ldexp(t, 2 * k)), scaled_noise
     n_pieces, labels = laplacian._components()
     # The pieces' indicators as 0 and 1, not A-normalized (1 / sqrt(area)): the
     # bordered systems and the test for directions with no energy are then in the
@@ -519,7 +526,10 @@ def complete_truncated(X, mean, components, variances, noise, mass, *, return_st
     """
     X = X.astype(np.float64, copy=False)
     # w = sqrt(variances - noise) u with u ~ N(0, I): a well-conditioned posterior.
-    PS = components.T * np.sqrt(np.maximum(variances - noise, 0.0))
+    # Components with no variance beyond the noise (past the data's rank at mu = 0)
+    # carry none of u.
+    spread = variances - noise
+    PS = components[spread > 0].T * np.sqrt(spread[spread > 0])
     completed = X.copy()
     std = np.zeros_like(X)
     for pattern, rows in patterns(np.isnan(X)):

@@ -1,6 +1,7 @@
 """RegularizedPCA against independent dense computations."""
 
 import pickle
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -686,9 +687,12 @@ def test_complete_refuses_bad_options(mesh_problem):
     Y[0, :10] = np.nan
     with pytest.raises(ValueError, match="covariance must be"):
         model.complete(Y, covariance="full")
-    for bad in (-1.0, np.nan, "0.1", True):
+    for bad in (-1.0, np.nan, "0.1", True, 10**400):
         with pytest.raises(ValueError, match="noise_variance must be"):
             model.complete(Y, noise_variance=bad)
+    # Any real number: a Fraction is its float.
+    np.testing.assert_array_equal(model.complete(Y, noise_variance=Fraction(1, 10)),
+                                  model.complete(Y, noise_variance=0.1))
     with pytest.raises(ValueError, match="needs covariance='exact'"):
         model.complete(Y, covariance="truncated", noise_variance=0.1)
     with pytest.raises(ValueError, match="n_draws"):

@@ -409,6 +409,21 @@ def test_noisy_observations_at_mu_zero_in_both_limits(two_spheres):
     assert np.all(np.isfinite(std))
 
 
+def test_a_noise_past_float64_in_the_data_units_is_refused_at_mu_zero(small_mesh):
+    # At mu = 0 any noise is resolved (the observations fix the data span), but one
+    # whose ratio to the squared scale of the data is not a float64 number cannot be.
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    model = RegularizedPCA(4, mu=0.0, laplacian=laplacian, solver="dense").fit(
+        1e-6 * poses(V, 26))
+    partial = np.where(patch_around(V, 4, 0.25), np.nan, 1e-6 * poses(V, 27, 1)[0])
+    assert np.all(np.isfinite(model.complete(partial[None], return_std=True,
+                                             noise_variance=1e280)[1]))
+    for call in (model.complete, model.sample_completions):
+        with pytest.raises(ValueError, match="noise_variance=1e.300 is too large for data"):
+            call(partial[None], noise_variance=1e300)
+
+
 @pytest.mark.parametrize("noise, match", [(5e-324, "too small"), (1e12, "too large")])
 def test_a_noise_the_factorization_cannot_resolve_is_refused(small_mesh, noise, match):
     V, F = small_mesh
@@ -577,6 +592,28 @@ def test_complete_truncated_from_few_entries_of_a_model_without_remainder(small_
         # rounding of the prior's)
         prior = np.sqrt(np.diag(model.get_covariance())).max()
         np.testing.assert_allclose(std[0, missing], spread, rtol=1e-8, atol=1e-8 * prior)
+
+
+def test_complete_truncated_past_the_data_rank_is_the_model_at_the_rank(small_mesh):
+    # At mu = 0 the components past the data rank (5) have the noise variance and no
+    # more: the model of 12 components is the Gaussian of the model of 5, and so is
+    # its conditional from 8 observed entries (fewer than 12, more than 5).
+    V, F = small_mesh
+    laplacian = igl_laplacian(V, F)
+    rng = np.random.default_rng(38)
+    X = poses(V, 39, 2) + 0.01 * rng.normal(size=(6, len(V)))
+    at_rank = RegularizedPCA(5, mu=0.0, laplacian=laplacian, solver="dense").fit(X)
+    past = RegularizedPCA(12, mu=0.0, laplacian=laplacian, solver="dense").fit(X)
+    assert past.noise_variance_ == at_rank.noise_variance_
+    x = poses(V, 40, 1)[0]
+    partial = np.full(len(V), np.nan)
+    chosen = rng.choice(len(V), 8, replace=False)
+    partial[chosen] = x[chosen]
+    expected, expected_std = at_rank.complete(partial[None], return_std=True,
+                                              covariance="truncated")
+    completed, std = past.complete(partial[None], return_std=True, covariance="truncated")
+    np.testing.assert_allclose(completed, expected, rtol=0, atol=1e-10 * np.abs(x).max())
+    np.testing.assert_allclose(std, expected_std, rtol=1e-10)
 
 
 @pytest.mark.parametrize("mu, n_components", [(0.0, 3), (0.5, 8)])
