@@ -14,9 +14,9 @@ from sklearn.base import (
 )
 from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import check_cv
-from sklearn.utils import check_random_state
+from sklearn.utils import _safe_indexing, check_random_state
 from sklearn.utils._param_validation import Interval
-from sklearn.utils.validation import check_is_fitted
+from sklearn.utils.validation import check_consistent_length, check_is_fitted
 
 from . import _solvers
 from ._operators import in_sized_pools
@@ -156,6 +156,15 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         its fold and ``mu``, shared by every ``n_components``.
     n_splits_ : int
         Number of folds.
+    multimetric_ : bool
+        Whether the scores are named (a dict of scorers, or a callable that
+        returns a dict), as in ``GridSearchCV``.
+    scorer_ : callable or dict
+        The scorer (:func:`~skrpca.log_likelihood_score` for
+        ``scoring=None``, which scores as :meth:`RegularizedPCA.score`), or
+        the dict of scorers.
+    refit_time_ : float
+        Seconds of the refit on all of ``X`` (if ``refit``).
     solver_ : str
         How the grid was solved: ``"dense"``, ``"krylov"``, ``"lanczos"`` or
         ``"arpack"`` (``"krylov"`` also when another solver took over for
@@ -275,7 +284,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         if mus.size == 0 or not np.all(np.isfinite(mus)) or np.any(mus < 0):
             raise ValueError(
                 f"mus must be a non-empty sequence of finite values >= 0, got {self.mus!r}.")
-        return ns, [float(mu) for mu in mus]
+        # The caller's integers stay integers (in params and best_params_, as in
+        # GridSearchCV); other numbers are their floats.
+        given = np.ravel(np.array(self.mus, dtype=object)).tolist()
+        return ns, [mu if isinstance(mu, Integral) else float(mu) for mu in given]
 
     @_fit_context(prefer_skip_nested_validation=True)
     @in_sized_pools
@@ -286,8 +298,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         ----------
         X : array-like of shape (n_samples, n_features)
             One function on the vertices per row.
-        y : None
-            Ignored.
+        y : array-like of shape (n_samples,), default=None
+            Passed to the splitter ``cv`` (a stratified one needs it) and to
+            the scorers with the held-out rows, as ``GridSearchCV`` does; the
+            model does not use it.
         groups : array-like of shape (n_samples,), default=None
             Group labels for the folds (for example ``pose_groups``).
 
@@ -306,7 +320,9 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         ns, mus = self._check_grid(n_features)
         n_max = max(ns)
         _check_scoring(self.scoring)
-        splits = _check_splits(list(check_cv(self.cv).split(X, None, groups)), n_samples)
+        if y is not None or groups is not None:
+            check_consistent_length(X, y, groups)
+        splits = _check_splits(list(check_cv(self.cv, y).split(X, y, groups)), n_samples)
         if self.laplacian is not None:
             _warn_if_poses_are_split(X, laplacian, splits)
         scorers = _scorers(self.scoring)
@@ -341,8 +357,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
                 columns = slice(i * len(ns), (i + 1) * len(ns))
                 fit_times[k, columns] = elapsed
                 tic = time.perf_counter()
-                for name, values in grid.scores(solution, prepared, X, train, test, mu, ns,
-                                                scorers).items():
+                for name, values in grid.scores(solution, prepared, X, y, train, test, mu,
+                                                ns, scorers).items():
                     scores.setdefault(name, np.full_like(fit_times, np.nan))[k, columns] = values
                 score_times[k, columns] = (time.perf_counter() - tic) / len(ns)
 
@@ -351,17 +367,19 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         self.cv_results_ = _results(candidates, scores, fit_times, score_times)
         self.n_splits_ = len(splits)
         self.solver_ = grid.solver
+        # Named scores (a dict of scorers, or a callable that returns a dict) are
+        # chosen from by name, as in GridSearchCV; a single score is "score".
+        self.multimetric_ = isinstance(self.scoring, dict) or set(scores) != {"score"}
+        self.scorer_ = (dict(self.scoring) if isinstance(self.scoring, dict)
+                        else log_likelihood_score if self.scoring is None else self.scoring)
         chosen = True
         if callable(self.refit):
             # As in GridSearchCV: the callable chooses from cv_results_, and there is no
             # best_score_.
             self.best_index_ = _check_index(self.refit(self.cv_results_), len(candidates))
         else:
-            # Named scores (a dict of scorers, or a callable that returns a dict) are
-            # chosen from by name, as in GridSearchCV; a single score is "score".
-            multimetric = isinstance(self.scoring, dict) or set(scores) != {"score"}
-            key = self.refit if multimetric else "score"
-            if multimetric and not (isinstance(key, str) and key in scores):
+            key = self.refit if self.multimetric_ else "score"
+            if self.multimetric_ and not (isinstance(key, str) and key in scores):
                 _check_refit(self.refit, scores)
                 chosen = False
             if chosen:
@@ -371,7 +389,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         if chosen:
             self.mu_, self.n_components_ = candidates[self.best_index_]
             self.best_params_ = {"mu": self.mu_, "n_components": self.n_components_}
-        if self.refit is not False and chosen:
+        if self.refit and chosen:
+            tic = time.perf_counter()
             best = self._model(self.mu_, self.n_components_, self.verbose)
             prepared = _prepare(X, laplacian, self.center)
             with log.stage(lambda: f"refit, mu = {self.mu_:g}, {self.n_components_} "
@@ -385,6 +404,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             _set_fitted(best, laplacian, values, Q, _variance_ratio(Q, G, total),
                         prepared[0], scale, n_samples, used, total, data=G)
             self.best_estimator_ = best
+            self.refit_time_ = time.perf_counter() - tic
         return self
 
     # --- the refit model's interface ---------------------------------------------------
@@ -643,7 +663,7 @@ class _Grid:
         Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
         return squared, Z
 
-    def scores(self, solution, prepared, X, train, test, mu, ns, scorers):
+    def scores(self, solution, prepared, X, y, train, test, mu, ns, scorers):
         """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``:
         ``{name: [score for n in ns]}`` for each of ``scorers`` (see :func:`_scorers`)."""
         coordinates = []
@@ -672,7 +692,8 @@ class _Grid:
             else:
                 others[name] = scorer
         if others:
-            out.update(self._fitted_scores(solution, prepared, X, train, test, mu, ns, others))
+            out.update(self._fitted_scores(solution, prepared, X, y, train, test, mu, ns,
+                                           others))
         return out
 
     def _residuals(self, solution, mean, X, test, ns):
@@ -710,9 +731,11 @@ class _Grid:
                 squared, Z[:, :n], variances, noise, self.laplacian))))
         return scores
 
-    def _fitted_scores(self, solution, prepared, X, train, test, mu, ns, scorers):
-        """Scores of other scorers, called on a fitted model per ``n``."""
+    def _fitted_scores(self, solution, prepared, X, y, train, test, mu, ns, scorers):
+        """Scores of other scorers, called on a fitted model per ``n`` (with the
+        held-out ``y``, where there is one)."""
         X_train, X_test = X[train], X[test]
+        held_out = () if y is None else (_safe_indexing(y, test),)
         values, Q, used = _dense_parts(solution)
         mean, G, total, scale = prepared
         ratio = _variance_ratio(Q, G, total)
@@ -723,10 +746,11 @@ class _Grid:
             _set_fitted(model, self.laplacian, values[:n], Q[:, :n], ratio[:n], mean, scale,
                         X_train.shape[0], used, total, data=G)
             for name, scorer in scorers.items():
-                result = scorer(model, X_test)
-                # One callable of several metrics gives them their own names.
+                result = scorer(model, X_test, *held_out)
+                # One callable (the whole scoring) of several metrics gives them their
+                # own names; a scorer of a dict gives one number.
                 for key, value in (result.items() if isinstance(result, dict)
-                                   and len(scorers) == 1 else [(name, result)]):
+                                   and callable(self.search.scoring) else [(name, result)]):
                     out.setdefault(key, [0.0] * len(ns))[j] = _number(value, name)
         return out
 
@@ -766,7 +790,7 @@ def _scorers(scoring):
 
 def _check_refit(refit, names):
     """Refuse a ``refit`` that names none of the scores ``names`` (False passes)."""
-    if refit is not False:
+    if not (isinstance(refit, (bool, np.bool_)) and not refit):
         raise ValueError(f"with named scores, refit must be False, a callable or one of "
                          f"{sorted(names)}, got {refit!r}.")
 

@@ -169,6 +169,82 @@ def test_scorers_and_several_metrics():
                            .fit(X), "best_index_")
 
 
+def test_a_scorer_of_a_dict_that_returns_a_dict_is_refused_as_in_grid_search():
+    # Only a callable that is the whole scoring names its metrics; in a dict, each
+    # scorer gives one number (GridSearchCV refuses the dict too).
+    X = np.random.default_rng(3).normal(size=(12, 40))
+
+    def several(estimator, X):
+        return {"a": generalization_score(estimator, X), "b": estimator.score(X)}
+
+    for scoring in ({"multi": several}, {"ll": log_likelihood_score, "multi": several}):
+        with pytest.raises(TypeError, match="scorer 'multi' must return a number"):
+            RegularizedPCACV((2, 3), (0.1,), cv=3, scoring=scoring, refit=False).fit(X)
+        with pytest.raises(ValueError, match="scoring must return a number"):
+            GridSearchCV(RegularizedPCA(), {"mu": [0.1], "n_components": [2, 3]}, cv=3,
+                         scoring=scoring, refit=False, error_score="raise").fit(X)
+
+
+def test_y_goes_to_the_splitter_and_the_scorers_as_in_grid_search():
+    from sklearn.model_selection import StratifiedKFold
+
+    rng = np.random.default_rng(9)
+    X = rng.normal(size=(12, 40)) + np.sin(np.linspace(0, 3, 40))
+    y = np.repeat([0, 1], 6)
+    seen = []
+
+    def scorer(estimator, X, y=None):
+        seen.append(None if y is None else tuple(y))
+        return generalization_score(estimator, X)
+
+    cv = StratifiedKFold(3)
+    fast = RegularizedPCACV((2, 4), (0.1, 1.0), cv=cv, scoring={"gen": scorer},
+                            refit="gen").fit(X, y)
+    fast_seen, seen[:] = list(seen), []
+    slow = GridSearchCV(RegularizedPCA(random_state=0), {"mu": [0.1, 1.0],
+                        "n_components": [2, 4]}, cv=cv, scoring={"gen": scorer},
+                        refit="gen").fit(X, y)
+    assert_same_search(fast, slow, key="gen")
+    held_out = {tuple(y[test]) for _, test in cv.split(X, y)}
+    assert set(fast_seen) == held_out and set(seen) == held_out
+    with pytest.raises(ValueError, match="inconsistent numbers of samples"):
+        RegularizedPCACV((2,), (0.1,), cv=cv).fit(X, y[:-1])
+
+
+def test_integer_mus_stay_integers_as_in_grid_search():
+    X = np.random.default_rng(2).normal(size=(12, 40))
+    fast = RegularizedPCACV((2, 5), [0, 1], cv=3).fit(X)
+    slow = grid_search(None, [0, 1], (2, 5), 3, X)
+    assert fast.cv_results_["param_mu"].dtype == slow.cv_results_["param_mu"].dtype
+    assert fast.cv_results_["params"] == slow.cv_results_["params"]
+    assert [type(p["mu"]) for p in fast.cv_results_["params"]] == [
+        type(p["mu"]) for p in slow.cv_results_["params"]]
+    assert type(fast.best_params_["mu"]) is type(slow.best_params_["mu"])
+
+
+def test_refit_attributes_as_in_grid_search():
+    X = np.random.default_rng(2).normal(size=(12, 40))
+    for scoring, multimetric in ((None, False), (generalization_score, False),
+                                 ({"gen": generalization_score}, True)):
+        refit = "gen" if multimetric else True
+        fast = RegularizedPCACV((2, 5), (0.1,), cv=3, scoring=scoring, refit=refit).fit(X)
+        slow = GridSearchCV(RegularizedPCA(), {"mu": [0.1], "n_components": [2, 5]}, cv=3,
+                            scoring=scoring, refit=refit).fit(X)
+        assert fast.multimetric_ is slow.multimetric_ is multimetric
+        assert fast.refit_time_ > 0 and slow.refit_time_ > 0
+        expected = log_likelihood_score if scoring is None else scoring
+        assert fast.scorer_ == expected
+        if not multimetric:  # scores as GridSearchCV's scorer_
+            assert fast.scorer_(fast.best_estimator_, X) == pytest.approx(
+                slow.scorer_(slow.best_estimator_, X), rel=1e-6)
+    # numpy's False is False: no refit, as in GridSearchCV.
+    fast = RegularizedPCACV((2, 5), (0.1,), cv=3, refit=np.False_).fit(X)
+    assert not hasattr(fast, "best_estimator_") and not hasattr(fast, "refit_time_")
+    fast = RegularizedPCACV((2, 5), (0.1,), cv=3, scoring={"gen": generalization_score},
+                            refit=np.False_).fit(X)
+    assert not hasattr(fast, "best_index_")
+
+
 def test_the_likelihood_and_the_error_in_a_dict_match_grid_search():
     rng = np.random.default_rng(3)
     X = rng.normal(size=(12, 40)) + np.sin(np.linspace(0, 3, 40))
