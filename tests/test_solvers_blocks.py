@@ -46,3 +46,57 @@ def test_cholesky_qr_matches_householder_qr(kind, near_orthogonal, in_place):
     householder = np.linalg.qr(W)[1]
     signs = np.sign(np.diag(householder))[:, None]
     np.testing.assert_allclose(R, signs * householder, rtol=1e-10, atol=1e-14)
+
+
+def _symmetric(values, rng):
+    Q = np.linalg.qr(rng.standard_normal((len(values), len(values))))[0]
+    return (Q * values) @ Q.T
+
+
+@pytest.mark.parametrize("kind", ["random", "triple eigenvalues", "a tenfold top value",
+                                  "two diagonal blocks", "diagonal", "spread 1e12"])
+@pytest.mark.parametrize("k", [3, 40, 200])
+def test_leading_eigh_matches_numpy(kind, k):
+    rng = np.random.default_rng(5)
+    m = 200
+    if kind == "random":
+        A = rng.standard_normal((m, m))
+        H = A + A.T
+    elif kind == "triple eigenvalues":
+        H = _symmetric(np.repeat(np.arange(m // 4, 0, -1), 4)[:m] * 1.0, rng)
+    elif kind == "a tenfold top value":
+        H = _symmetric(np.concatenate([np.ones(10), rng.random(m - 10) * 0.5]), rng)
+    elif kind == "two diagonal blocks":  # the tridiagonal form splits
+        H = np.zeros((m, m))
+        for start, stop in [(0, 120), (120, m)]:
+            A = rng.standard_normal((stop - start, stop - start))
+            H[start:stop, start:stop] = A + A.T
+    elif kind == "diagonal":  # every part of the tridiagonal form is one value
+        H = np.diag(rng.random(m))
+    else:
+        H = _symmetric(np.concatenate([[1e12], rng.random(m - 1)]), rng)
+    values, vectors = _blocks.leading_eigh(H, k)
+    expected, expected_vectors = np.linalg.eigh(H)
+    scale = np.abs(expected).max()
+    np.testing.assert_allclose(values, expected[::-1][:k], rtol=0, atol=1e-13 * scale)
+    np.testing.assert_allclose(vectors.T @ vectors, np.eye(k), atol=1e-13)
+    residual = np.linalg.norm(H @ vectors - vectors * values, axis=0)
+    assert residual.max() <= 1e-13 * scale
+    # The vectors lie in numpy's leading eigenspace (repeated values: any basis of it).
+    inside = expected_vectors[:, expected >= values[-1] - 1e-8 * scale]
+    np.testing.assert_allclose(np.linalg.norm(inside.T @ vectors, axis=0), 1.0, atol=1e-10)
+
+
+@pytest.mark.parametrize("failing", ["dsterf", "dstein"])
+def test_leading_eigh_falls_back_to_bisection_where_lapack_fails(monkeypatch, failing):
+    rng = np.random.default_rng(6)
+    A = rng.standard_normal((120, 120))
+    H = A + A.T
+    real = getattr(_blocks.lapack, failing)
+    # What LAPACK gives back where it fails: info > 0, the values or vectors unfinished.
+    monkeypatch.setattr(_blocks.lapack, failing,
+                        lambda *args: (np.zeros_like(real(*args)[0]), 1))
+    values, vectors = _blocks.leading_eigh(H, 30)
+    np.testing.assert_allclose(values, np.linalg.eigvalsh(H)[::-1][:30], rtol=1e-12)
+    np.testing.assert_allclose(np.abs(vectors.T @ np.linalg.eigh(H)[1][:, ::-1][:, :30]),
+                               np.eye(30), atol=1e-8)

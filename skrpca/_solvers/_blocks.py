@@ -1,10 +1,13 @@
-"""Block linear algebra shared by the two Krylov solvers (:mod:`.lanczos` and
-:mod:`.krylov`): the operator applied to a block into reused buffers,
-orthogonalization against a basis, Cholesky QR, the acceptance rule of a Ritz
-pair's residual bound, and the probe for pairs a Krylov space missed.
+"""Block linear algebra shared by the solvers (:mod:`.lanczos`, :mod:`.krylov`
+and :mod:`.dense`): the operator applied to a block into reused buffers,
+orthogonalization against a basis, Cholesky QR, the leading eigenpairs of a
+dense symmetric matrix, the acceptance rule of a Ritz pair's residual bound,
+and the probe for pairs a Krylov space missed.
 """
 
 import numpy as np
+import scipy.linalg
+from scipy.linalg import lapack
 
 from .._operators import apply_pinv_into, inner, one_blas_pool, project_out, remove_span
 
@@ -218,3 +221,80 @@ def _allowed_residuals(theta, tol):
 # Columns of a new block whose pivoted-QR diagonal falls below this fraction of the
 # block's largest column are dropped; what is dropped enters the residual bound.
 _DROP_RTOL = 1e-10
+
+
+def leading_eigh(H, k):
+    """The ``k`` largest eigenpairs of the symmetric ``H`` (its lower half read).
+
+    What ``scipy.linalg.eigh(H, subset_by_index=[m - k, m - 1])`` returns, in
+    descending order. Where ``k`` is at least a tenth of ``m`` it is found in
+    LAPACK's steps, with every eigenvalue of the tridiagonal form from
+    ``dsterf`` in place of the bisection (``dstebz``) that ``dsyevr`` runs for
+    a subset, and the same inverse iteration (``dstein``) for the vectors:
+    the leading 100 pairs of a 588 x 588 matrix in 25 ms against 31 ms on
+    one thread (``python benchmarks/dense_eigen.py``).
+
+    Parameters
+    ----------
+    H : ndarray of shape (m, m)
+        Symmetric and finite.
+    k : int
+        How many pairs, ``1 <= k <= m``.
+
+    Returns
+    -------
+    values : ndarray of shape (k,), descending
+    vectors : ndarray of shape (m, k), orthonormal columns
+    """
+    m = H.shape[0]
+    if 10 * k < m or m < 2:
+        # Bisection for a few values costs less than all of them
+        # (python benchmarks/dense_eigen.py).
+        return _bisection_eigh(H, k)
+    return _tridiagonal_eigh(H, k)
+
+
+def _tridiagonal_eigh(H, k):
+    """:func:`leading_eigh` from every eigenvalue of the tridiagonal form."""
+    m = H.shape[0]
+    work, info = lapack.dsytrd_lwork(m, lower=1)
+    reduced, d, e, tau, info = lapack.dsytrd(H, lower=1, lwork=int(work))
+    # The tridiagonal splits where dstebz would split it; dstein solves each part.
+    eps = np.finfo(float).eps
+    splits = np.flatnonzero(e**2 <= np.abs(d[:-1] * d[1:]) * eps**2 + np.finfo(float).tiny)
+    ends = np.append(splits + 1, m)
+    values, parts = [], []
+    for part, (start, stop) in enumerate(zip(np.append(0, ends[:-1]), ends), start=1):
+        if stop - start == 1:
+            values.append(d[start:stop])
+        else:
+            part_values, info = lapack.dsterf(d[start:stop], e[start:stop - 1])
+            if info:
+                return _bisection_eigh(H, k)
+            values.append(part_values)
+        parts.append(np.full(stop - start, part, dtype=np.int32))
+    values, parts = np.concatenate(values), np.concatenate(parts)
+    wanted = np.argsort(values, kind="stable")[m - k:]
+    wanted = wanted[np.lexsort((values[wanted], parts[wanted]))]  # by part, ascending
+    split_ends = np.zeros(m, dtype=np.int32)
+    split_ends[:len(ends)] = ends
+    iblock = np.zeros(m, dtype=np.int32)
+    iblock[:k] = parts[wanted]
+    vectors, info = lapack.dstein(d, e, values[wanted], iblock, split_ends)
+    if info:
+        return _bisection_eigh(H, k)
+    # Back to H's frame: H = Q T Q^T with Q the product of dsytrd's reflectors,
+    # stored as a QR's below the subdiagonal (what dormtr does for the lower half).
+    vectors = vectors[:, :k]
+    vectors[1:], _, info = lapack.dormqr("L", "N", reduced[1:, :-1], tau, vectors[1:],
+                                         lwork=max(1, 64 * k))
+    order = np.argsort(-values[wanted], kind="stable")
+    return values[wanted][order], vectors[:, order]
+
+
+def _bisection_eigh(H, k):
+    """:func:`leading_eigh` by LAPACK's subset driver (bisection for the values)."""
+    m = H.shape[0]
+    values, vectors = scipy.linalg.eigh(H, subset_by_index=[m - k, m - 1], driver="evr",
+                                        check_finite=False)
+    return values[::-1], vectors[:, ::-1]

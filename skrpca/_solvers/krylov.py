@@ -13,6 +13,7 @@ from ._blocks import (
     _complement_top,
     _orthogonalize,
     _passes_last,
+    leading_eigh,
 )
 
 
@@ -261,11 +262,9 @@ class KrylovBasis:
         m = H.shape[0]
         if m < n_components + 1:
             return None, None, np.inf
-        # Only the leading pairs: the MRRR driver computes no other vectors.
-        # H is symmetric up to rounding (H_L is built so); eigh reads its lower half.
-        theta, Y = scipy.linalg.eigh(H, subset_by_index=[m - n_components, m - 1],
-                                     driver="evr", check_finite=False)
-        theta, Y = theta[::-1], Y[:, ::-1]
+        # Only the leading pairs. H is symmetric up to rounding (H_L is built so);
+        # its lower half is read.
+        theta, Y = leading_eigh(H, n_components)
         coefficients = Y if Z is None else Z @ Y
         bound = np.linalg.norm(H @ Y - Y * theta, axis=0)
         start, stop = self.blocks[-1]
@@ -315,7 +314,8 @@ class KrylovBasis:
         step = max(1, int(np.ceil(n_components / width / 3)))
         tried = []  # (size, how far the residual bounds were from the tolerance)
         while True:
-            # One BLAS pool: scipy's eigh on one thread beats both pools contending.
+            # One BLAS pool: the dense eigenproblem on one thread beats both pools
+            # contending.
             with one_blas_pool("numpy"):
                 values, coefficients, shortfall = self._ritz_pairs(
                     G, t, n_components, forced, tol)
