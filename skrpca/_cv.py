@@ -95,10 +95,12 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         (to choose ``mu`` from few poses, score with it and
         :func:`~skrpca.generalization_score` in a dict and refit with
         :func:`~skrpca.mu_between_scores`; see the user guide); otherwise a
-        ``callable(estimator, X)`` such as
+        ``callable(estimator, X, y=None)`` such as
         :func:`~skrpca.generalization_score`, or a dict of them, as in
-        :class:`~sklearn.model_selection.GridSearchCV`. The scorers
-        scikit-learn names by strings need targets ``y`` and are refused.
+        :class:`~sklearn.model_selection.GridSearchCV` (``y`` is the held-out
+        part of the ``y`` given to :meth:`fit`, and not passed where there
+        is none). The scorers scikit-learn names by strings compare
+        predictions with targets and are refused.
         :func:`~skrpca.log_likelihood_score` (the default's, to name it in a
         dict) and :func:`~skrpca.generalization_score` are computed from the
         coordinates in the basis; other scorers are called on a fitted
@@ -284,9 +286,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         if mus.size == 0 or not np.all(np.isfinite(mus)) or np.any(mus < 0):
             raise ValueError(
                 f"mus must be a non-empty sequence of finite values >= 0, got {self.mus!r}.")
-        # The caller's integers stay integers (in params and best_params_, as in
-        # GridSearchCV); other numbers are their floats.
-        given = np.ravel(np.array(self.mus, dtype=object)).tolist()
+        # The caller's integers stay integers of their own type (in params and
+        # best_params_, as in GridSearchCV); other numbers are their floats.
+        given = (list(self.mus.ravel()) if isinstance(self.mus, np.ndarray)
+                 else np.ravel(np.array(self.mus, dtype=object)).tolist())
         return ns, [mu if isinstance(mu, Integral) else float(mu) for mu in given]
 
     @_fit_context(prefer_skip_nested_validation=True)
@@ -348,7 +351,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             prepared = _prepare(X[train], laplacian, self.center)
             # The largest mu first: its problem needs the most of the shared basis,
             # which then serves the others at one size.
-            for i in sorted(range(len(mus)), key=lambda i: -mus[i]):
+            for i in sorted(range(len(mus)), key=lambda i: -float(mus[i])):
                 mu = mus[i]
                 tic = time.perf_counter()
                 solution = grid.solve(prepared, train, mu, n_max)
@@ -369,7 +372,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         self.solver_ = grid.solver
         # Named scores (a dict of scorers, or a callable that returns a dict) are
         # chosen from by name, as in GridSearchCV; a single score is "score".
-        self.multimetric_ = isinstance(self.scoring, dict) or set(scores) != {"score"}
+        self.multimetric_ = isinstance(self.scoring, dict) or grid.named_scores
         self.scorer_ = (dict(self.scoring) if isinstance(self.scoring, dict)
                         else log_likelihood_score if self.scoring is None else self.scoring)
         chosen = True
@@ -479,8 +482,9 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         Parameters
         ----------
         X : array-like of shape (n_samples, n_features)
-        y : None
-            Ignored.
+        y : array-like of shape (n_samples,), default=None
+            Passed to the scorer, as ``GridSearchCV.score`` does; the model
+            does not use it.
 
         Returns
         -------
@@ -490,11 +494,12 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         # As fitted, whatever set_params changed since.
         scoring, refit = getattr(self, "_scoring", (self.scoring, self.refit))
         named = isinstance(refit, str)
+        targets = () if y is None else (y,)
         if scoring is None:
             return best.score(X)
         if isinstance(scoring, dict):
-            return scoring[refit](best, X) if named else best.score(X)
-        value = scoring(best, X)
+            return scoring[refit](best, X, *targets) if named else best.score(X)
+        value = scoring(best, X, *targets)
         if not isinstance(value, dict):
             return value
         if named and refit in value:
@@ -618,6 +623,7 @@ class _Grid:
                 capacity=_solvers.krylov_capacity(n_features, n_max), rows=rows,
                 verbose=search.verbose)
         self.selection = None
+        self.named_scores = False  # whether the scoring callable gave a dict of scores
         self.eig = _single_fit_eig(laplacian, None, search.tol, self.rng,
                                    search.keep_constants, verbose=search.verbose)
 
@@ -749,8 +755,9 @@ class _Grid:
                 result = scorer(model, X_test, *held_out)
                 # One callable (the whole scoring) of several metrics gives them their
                 # own names; a scorer of a dict gives one number.
-                for key, value in (result.items() if isinstance(result, dict)
-                                   and callable(self.search.scoring) else [(name, result)]):
+                named = isinstance(result, dict) and callable(self.search.scoring)
+                self.named_scores |= named
+                for key, value in (result.items() if named else [(name, result)]):
                     out.setdefault(key, [0.0] * len(ns))[j] = _number(value, name)
         return out
 
@@ -781,7 +788,8 @@ def _scorers(scoring):
         return {"score": scoring}
     bad = {name: value for name, value in scoring.items() if not callable(value)}
     if bad:
-        raise TypeError(f"every scorer of a scoring dict must be a callable(estimator, X); "
+        raise TypeError(f"every scorer of a scoring dict must be a callable(estimator, X, "
+                        f"y=None); "
                         f"got {bad!r}.")
     if not scoring:
         raise ValueError("scoring is an empty dict; expected at least one scorer.")
@@ -832,7 +840,7 @@ def _check_scoring(scoring):
             isinstance(value, str) for value in scoring):
         raise ValueError(
             f"scoring={scoring!r}: a list of callables has no names for the scores; pass a "
-            "dict of them, {name: callable(estimator, X)}, as GridSearchCV asks.")
+            "dict of them, {name: callable(estimator, X, y=None)}, as GridSearchCV asks.")
     if isinstance(scoring, dict):
         names = [value for value in scoring.values() if isinstance(value, str)]
     elif isinstance(scoring, (str, list, tuple, set)):
@@ -842,9 +850,9 @@ def _check_scoring(scoring):
     if names:
         raise ValueError(
             f"scoring={scoring!r}: the scorers scikit-learn names compare predictions with "
-            "targets y, and RegularizedPCACV has no y. Use scoring=None (the log-likelihood of "
+            "targets y, and a RegularizedPCA makes no predictions. Use scoring=None (the log-likelihood of "
             "RegularizedPCA.score), a scorer of skrpca (generalization_score, "
-            "explained_variance_score, specificity_score), a callable(estimator, X) that "
+            "explained_variance_score, specificity_score), a callable(estimator, X, y=None) that "
             "returns a float or a dict of floats, or a dict of such callables.")
 
 

@@ -190,25 +190,30 @@ def test_y_goes_to_the_splitter_and_the_scorers_as_in_grid_search():
 
     rng = np.random.default_rng(9)
     X = rng.normal(size=(12, 40)) + np.sin(np.linspace(0, 3, 40))
-    y = np.repeat([0, 1], 6)
-    seen = []
-
-    def scorer(estimator, X, y=None):
-        seen.append(None if y is None else tuple(y))
-        return generalization_score(estimator, X)
-
+    # A stratified splitter needs y (it failed on None).
+    labels = np.repeat([0, 1], 6)
     cv = StratifiedKFold(3)
-    fast = RegularizedPCACV((2, 4), (0.1, 1.0), cv=cv, scoring={"gen": scorer},
-                            refit="gen").fit(X, y)
-    fast_seen, seen[:] = list(seen), []
+    fast = RegularizedPCACV((2, 4), (0.1, 1.0), cv=cv).fit(X, labels)
     slow = GridSearchCV(RegularizedPCA(random_state=0), {"mu": [0.1, 1.0],
-                        "n_components": [2, 4]}, cv=cv, scoring={"gen": scorer},
-                        refit="gen").fit(X, y)
-    assert_same_search(fast, slow, key="gen")
-    held_out = {tuple(y[test]) for _, test in cv.split(X, y)}
-    assert set(fast_seen) == held_out and set(seen) == held_out
+                        "n_components": [2, 4]}, cv=cv).fit(X, labels)
+    assert_same_search(fast, slow)
+    # Each scorer call gets the held-out rows' own y: here the rows' indices.
+    y = np.arange(12)
+    matched = []
+
+    def scorer(estimator, X_test, y_test=None):
+        matched.append(np.array_equal(X_test, X[y_test]))
+        return generalization_score(estimator, X_test)
+
+    search = RegularizedPCACV((2, 4), (0.1, 1.0), cv=KFold(3, shuffle=True, random_state=0),
+                              scoring={"gen": scorer}, refit="gen").fit(X, y)
+    assert len(matched) == 3 * 2 * 2 and all(matched)
+    # score(X, y) passes y on too, as GridSearchCV.score does.
+    matched.clear()
+    search.score(X[5:9], y[5:9])
+    assert matched == [True]
     with pytest.raises(ValueError, match="inconsistent numbers of samples"):
-        RegularizedPCACV((2,), (0.1,), cv=cv).fit(X, y[:-1])
+        RegularizedPCACV((2,), (0.1,), cv=cv).fit(X, labels[:-1])
 
 
 def test_integer_mus_stay_integers_as_in_grid_search():
@@ -220,6 +225,12 @@ def test_integer_mus_stay_integers_as_in_grid_search():
     assert [type(p["mu"]) for p in fast.cv_results_["params"]] == [
         type(p["mu"]) for p in slow.cv_results_["params"]]
     assert type(fast.best_params_["mu"]) is type(slow.best_params_["mu"])
+    # numpy's integers keep their own type and dtype.
+    mus = np.array([0, 1], dtype=np.uint8)
+    fast = RegularizedPCACV((2, 5), mus, cv=3).fit(X)
+    slow = grid_search(None, mus, (2, 5), 3, X)
+    assert fast.cv_results_["param_mu"].dtype == slow.cv_results_["param_mu"].dtype == np.uint8
+    assert type(fast.best_params_["mu"]) is type(slow.best_params_["mu"]) is np.uint8
 
 
 def test_refit_attributes_as_in_grid_search():
@@ -237,6 +248,21 @@ def test_refit_attributes_as_in_grid_search():
         if not multimetric:  # scores as GridSearchCV's scorer_
             assert fast.scorer_(fast.best_estimator_, X) == pytest.approx(
                 slow.scorer_(slow.best_estimator_, X), rel=1e-6)
+    # A callable that returns a dict names its scores, even one named "score".
+    for refit in ("score", True):
+        named = (lambda est, X: {"score": generalization_score(est, X)})
+        make = [lambda: RegularizedPCACV((2, 5), (0.1,), cv=3, scoring=named, refit=refit),
+                lambda: GridSearchCV(RegularizedPCA(), {"mu": [0.1], "n_components": [2, 5]},
+                                     cv=3, scoring=named, refit=refit)]
+        if refit is True:
+            with pytest.raises(ValueError, match="refit must be"):
+                make[0]().fit(X)
+            with pytest.raises(ValueError, match="refit must be"):
+                make[1]().fit(X)
+        else:
+            fast, slow = make[0]().fit(X), make[1]().fit(X)
+            assert fast.multimetric_ is slow.multimetric_ is True
+            assert_same_search(fast, slow)
     # numpy's False is False: no refit, as in GridSearchCV.
     fast = RegularizedPCACV((2, 5), (0.1,), cv=3, refit=np.False_).fit(X)
     assert not hasattr(fast, "best_estimator_") and not hasattr(fast, "refit_time_")
@@ -349,8 +375,8 @@ def test_the_chosen_model_transforms_like_regularized_pca():
         # Scored as fitted, whatever set_params changes since.
         before = search.score(X)
         assert search.set_params(scoring=None, refit=True).score(X) == before
-    # A callable's one score under the name "score" is the one chosen by and scored.
-    search = RegularizedPCACV((2, 4), (0.0, 0.5), cv=2,
+    # A callable's one score under the name "score" is a named score, chosen by name.
+    search = RegularizedPCACV((2, 4), (0.0, 0.5), cv=2, refit="score",
                               scoring=lambda est, X: {"score": generalization_score(est, X)})
     search.fit(X)
     assert search.score(X) == generalization_score(search.best_estimator_, X)
@@ -490,7 +516,7 @@ def test_a_mu_whose_prior_weight_overflows_is_refused():
 def test_scorers_of_predictions_are_refused(scoring):
     X = np.random.default_rng(11).normal(size=(9, 30))
     with pytest.raises(ValueError, match=r"targets y.*generalization_score.*"
-                                         r"callable\(estimator, X\)"):
+                                         r"callable\(estimator, X, y=None\)"):
         RegularizedPCACV((2,), (0.1,), cv=3, scoring=scoring, refit=False).fit(X)
     if isinstance(scoring, str):  # GridSearchCV calls it and every score fails (no y)
         with pytest.warns(UserWarning, match="Scoring failed"):

@@ -53,15 +53,18 @@ def _symmetric(values, rng):
     return (Q * values) @ Q.T
 
 
-@pytest.mark.parametrize("kind", ["random", "triple eigenvalues", "a tenfold top value",
+@pytest.mark.filterwarnings("error")  # no overflow or underflow along the way
+@pytest.mark.parametrize("kind", ["random", "random, 1e150", "random, 1e-160",
+                                  "triple eigenvalues", "a tenfold top value",
                                   "two diagonal blocks", "diagonal", "spread 1e12"])
 @pytest.mark.parametrize("k", [3, 40, 200])
 def test_leading_eigh_matches_numpy(kind, k):
     rng = np.random.default_rng(5)
     m = 200
-    if kind == "random":
+    if kind.startswith("random"):
         A = rng.standard_normal((m, m))
-        H = A + A.T
+        # (at these scales the squares of the entries leave float64)
+        H = (A + A.T) * float(kind.split(", ")[1]) if "," in kind else A + A.T
     elif kind == "triple eigenvalues":
         H = _symmetric(np.repeat(np.arange(m // 4, 0, -1), 4)[:m] * 1.0, rng)
     elif kind == "a tenfold top value":

@@ -1,5 +1,5 @@
-"""Block linear algebra shared by the solvers (:mod:`.lanczos`, :mod:`.krylov`
-and :mod:`.dense`): the operator applied to a block into reused buffers,
+"""Block linear algebra shared by the two Krylov solvers (:mod:`.lanczos` and
+:mod:`.krylov`): the operator applied to a block into reused buffers,
 orthogonalization against a basis, Cholesky QR, the leading eigenpairs of a
 dense symmetric matrix, the acceptance rule of a Ritz pair's residual bound,
 and the probe for pairs a Krylov space missed.
@@ -257,6 +257,12 @@ def leading_eigh(H, k):
 def _tridiagonal_eigh(H, k):
     """:func:`leading_eigh` from every eigenvalue of the tridiagonal form."""
     m = H.shape[0]
+    # In units where H's largest entry is near 1 (a power of two: exact), as dsyevr
+    # scales: the split test's squares and dstein's iterations then neither overflow
+    # nor underflow (at 1e145, dstein returned NaN vectors and no error).
+    largest = float(np.max(np.abs(H), initial=0.0))
+    scale = -int(np.frexp(largest)[1]) if largest > 0 else 0
+    H = np.ldexp(H, scale)
     work, info = lapack.dsytrd_lwork(m, lower=1)
     reduced, d, e, tau, info = lapack.dsytrd(H, lower=1, lwork=int(work))
     # The tridiagonal splits where dstebz would split it; dstein solves each part.
@@ -270,7 +276,7 @@ def _tridiagonal_eigh(H, k):
         else:
             part_values, info = lapack.dsterf(d[start:stop], e[start:stop - 1])
             if info:
-                return _bisection_eigh(H, k)
+                return _bisection_eigh(np.ldexp(H, -scale), k)
             values.append(part_values)
         parts.append(np.full(stop - start, part, dtype=np.int32))
     values, parts = np.concatenate(values), np.concatenate(parts)
@@ -281,15 +287,15 @@ def _tridiagonal_eigh(H, k):
     iblock = np.zeros(m, dtype=np.int32)
     iblock[:k] = parts[wanted]
     vectors, info = lapack.dstein(d, e, values[wanted], iblock, split_ends)
-    if info:
-        return _bisection_eigh(H, k)
+    if info or not np.all(np.isfinite(vectors)):
+        return _bisection_eigh(np.ldexp(H, -scale), k)
     # Back to H's frame: H = Q T Q^T with Q the product of dsytrd's reflectors,
     # stored as a QR's below the subdiagonal (what dormtr does for the lower half).
     vectors = vectors[:, :k]
     vectors[1:], _, info = lapack.dormqr("L", "N", reduced[1:, :-1], tau, vectors[1:],
                                          lwork=max(1, 64 * k))
     order = np.argsort(-values[wanted], kind="stable")
-    return values[wanted][order], vectors[:, order]
+    return np.ldexp(values[wanted][order], -scale), vectors[:, order]
 
 
 def _bisection_eigh(H, k):
