@@ -1,5 +1,6 @@
 """RegularizedPCACV: RegularizedPCA with mu and n_components chosen by cross-validation."""
 
+import sys
 import time
 import warnings
 from numbers import Integral, Real
@@ -14,9 +15,9 @@ from sklearn.base import (
 )
 from sklearn.exceptions import NotFittedError
 from sklearn.model_selection import check_cv
-from sklearn.utils import _safe_indexing, check_random_state
+from sklearn.utils import _safe_indexing, check_random_state, indexable
 from sklearn.utils._param_validation import Interval
-from sklearn.utils.validation import check_consistent_length, check_is_fitted
+from sklearn.utils.validation import check_is_fitted
 
 from . import _solvers
 from ._operators import in_sized_pools
@@ -317,6 +318,10 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         # best_estimator_ after refit=False).
         for name in [name for name in self.__dict__ if name.endswith("_")]:
             del self.__dict__[name]
+        # The scorers see the caller's pandas data frame, as GridSearchCV's do (a Dask
+        # one has no row indexing: they see the array its rows are read into).
+        pandas = sys.modules.get("pandas")
+        frame = X if pandas is not None and isinstance(X, pandas.DataFrame) else None
         X = _validate(self, X, reset=True, method="fit")
         n_samples, n_features = X.shape
         laplacian = _check_laplacian(self.laplacian, n_features)
@@ -324,7 +329,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         n_max = max(ns)
         _check_scoring(self.scoring)
         if y is not None or groups is not None:
-            check_consistent_length(X, y, groups)
+            _, y, groups = indexable(X, y, groups)  # sparse y as CSR, lengths checked
         splits = _check_splits(list(check_cv(self.cv, y).split(X, y, groups)), n_samples)
         if self.laplacian is not None:
             _warn_if_poses_are_split(X, laplacian, splits)
@@ -338,7 +343,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         log = _Log(type(self).__name__, self.verbose)
         log.operator(laplacian)
         with log.stage(lambda: f"set-up ({grid.solver})"):
-            grid = _Grid(self, laplacian, X, n_max)
+            grid = _Grid(self, laplacian, X, n_max, frame=frame, y=y)
 
         candidates = [(mu, n) for mu in mus for n in ns]
         scores = {}
@@ -360,8 +365,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
                 columns = slice(i * len(ns), (i + 1) * len(ns))
                 fit_times[k, columns] = elapsed
                 tic = time.perf_counter()
-                for name, values in grid.scores(solution, prepared, X, y, train, test, mu,
-                                                ns, scorers).items():
+                for name, values in grid.scores(solution, prepared, X, train, test, mu, ns,
+                                                scorers).items():
                     scores.setdefault(name, np.full_like(fit_times, np.nan))[k, columns] = values
                 score_times[k, columns] = (time.perf_counter() - tic) / len(ns)
 
@@ -601,8 +606,11 @@ _CANCELLED = 1e-8
 class _Grid:
     """The solver of a grid: every fold and ``mu`` of one ``RegularizedPCACV`` fit."""
 
-    def __init__(self, search, laplacian, X, n_max):
+    def __init__(self, search, laplacian, X, n_max, *, frame=None, y=None):
         self.search = search
+        # What scorers other than the two computed here are given: the held-out rows
+        # of the caller's data frame (if X was one) and of y.
+        self.frame, self.y = frame, y
         self.laplacian = laplacian
         self.rng = check_random_state(search.random_state)
         n_features = X.shape[1]
@@ -669,7 +677,7 @@ class _Grid:
         Z = np.vstack(blocks).T if blocks else np.zeros((Y.shape[1], 0))
         return squared, Z
 
-    def scores(self, solution, prepared, X, y, train, test, mu, ns, scorers):
+    def scores(self, solution, prepared, X, train, test, mu, ns, scorers):
         """Held-out scores of the leading ``n`` components, for each ``n`` in ``ns``:
         ``{name: [score for n in ns]}`` for each of ``scorers`` (see :func:`_scorers`)."""
         coordinates = []
@@ -698,8 +706,7 @@ class _Grid:
             else:
                 others[name] = scorer
         if others:
-            out.update(self._fitted_scores(solution, prepared, X, y, train, test, mu, ns,
-                                           others))
+            out.update(self._fitted_scores(solution, prepared, X, train, test, mu, ns, others))
         return out
 
     def _residuals(self, solution, mean, X, test, ns):
@@ -737,20 +744,22 @@ class _Grid:
                 squared, Z[:, :n], variances, noise, self.laplacian))))
         return scores
 
-    def _fitted_scores(self, solution, prepared, X, y, train, test, mu, ns, scorers):
+    def _fitted_scores(self, solution, prepared, X, train, test, mu, ns, scorers):
         """Scores of other scorers, called on a fitted model per ``n`` (with the
         held-out ``y``, where there is one)."""
-        X_train, X_test = X[train], X[test]
-        held_out = () if y is None else (_safe_indexing(y, test),)
+        X_test = X[test] if self.frame is None else _safe_indexing(self.frame, test)
+        held_out = () if self.y is None else (_safe_indexing(self.y, test),)
         values, Q, used = _dense_parts(solution)
         mean, G, total, scale = prepared
         ratio = _variance_ratio(Q, G, total)
         out = {}
         for j, n in enumerate(ns):
             model = self.search._model(mu, n)
-            model.n_features_in_ = X_test.shape[1]
+            model.n_features_in_ = X.shape[1]
+            if hasattr(self.search, "feature_names_in_"):
+                model.feature_names_in_ = self.search.feature_names_in_
             _set_fitted(model, self.laplacian, values[:n], Q[:, :n], ratio[:n], mean, scale,
-                        X_train.shape[0], used, total, data=G)
+                        len(train), used, total, data=G)
             for name, scorer in scorers.items():
                 result = scorer(model, X_test, *held_out)
                 # One callable (the whole scoring) of several metrics gives them their

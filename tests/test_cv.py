@@ -216,6 +216,51 @@ def test_y_goes_to_the_splitter_and_the_scorers_as_in_grid_search():
         RegularizedPCACV((2,), (0.1,), cv=cv).fit(X, labels[:-1])
 
 
+def test_scorers_see_a_data_frame_and_a_sparse_y_as_in_grid_search():
+    pd = pytest.importorskip("pandas")
+    import scipy.sparse
+
+    rng = np.random.default_rng(10)
+    frame = pd.DataFrame(rng.normal(size=(12, 40)), columns=[f"v{i}" for i in range(40)])
+    seen = []
+
+    def scorer(estimator, X, y=None):
+        seen.append((type(X).__name__, list(X.columns) == list(frame.columns),
+                     list(estimator.feature_names_in_) == list(frame.columns)))
+        return generalization_score(estimator, X)
+
+    grid = {"mu": [0.1, 1.0], "n_components": [2, 4]}
+    RegularizedPCACV((2, 4), (0.1, 1.0), cv=3, scoring=scorer).fit(frame)
+    fast, seen[:] = list(seen), []
+    GridSearchCV(RegularizedPCA(), grid, cv=3, scoring=scorer).fit(frame)
+    assert set(fast) == set(seen) == {("DataFrame", True, True)}
+    # A y in a sparse format without row indexing is read as CSR, as GridSearchCV does.
+    y = scipy.sparse.coo_matrix(np.arange(12.0)[:, None])
+
+    def with_y(estimator, X, y):
+        return generalization_score(estimator, X) + 0.01 * float(y.sum())
+
+    fast = RegularizedPCACV((2, 4), (0.1, 1.0), cv=3, scoring=with_y).fit(frame, y)
+    slow = GridSearchCV(RegularizedPCA(random_state=0), grid, cv=3, scoring=with_y).fit(frame, y)
+    assert_same_search(fast, slow)
+
+
+def test_scorers_of_a_dask_data_frame_see_its_rows():
+    pd = pytest.importorskip("pandas")
+    dd = pytest.importorskip("dask.dataframe")
+    frame = pd.DataFrame(np.random.default_rng(10).normal(size=(12, 40)),
+                         columns=[f"v{i}" for i in range(40)])
+
+    def scorer(estimator, X, y=None):
+        return generalization_score(estimator, X)
+
+    fast = RegularizedPCACV((2, 4), (0.1, 1.0), cv=3, scoring=scorer).fit(
+        dd.from_pandas(frame, npartitions=2))
+    slow = RegularizedPCACV((2, 4), (0.1, 1.0), cv=3, scoring=scorer).fit(frame)
+    np.testing.assert_array_equal(fast.cv_results_["mean_test_score"],
+                                  slow.cv_results_["mean_test_score"])
+
+
 def test_integer_mus_stay_integers_as_in_grid_search():
     X = np.random.default_rng(2).normal(size=(12, 40))
     fast = RegularizedPCACV((2, 5), [0, 1], cv=3).fit(X)
