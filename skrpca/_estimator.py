@@ -216,11 +216,11 @@ class RegularizedPCA(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEsti
         samples with ``center=False``) ``sigma_1`` is taken as 1, so the
         prior alone shapes the basis. Identical samples count as such when
         ``sigma_1`` is no more than the rounding of their mean can leave,
-        ``((64 + n_samples) eps max|X|)^2 mass.sum() n_samples / (n_samples -
-        1)``, and any samples when it is no more than ``(64 eps max|X|)^2
-        mass.sum() n_samples / (n_samples - 1)``. When
-        ``W`` is zero (every vertex its own component) ``lambda_1`` is taken
-        as 1 and the prior is zero.
+        ``((64 + n_samples) eps)^2 sum_j mass_j m_j^2 n_samples / (n_samples -
+        1)`` with ``m_j = max_i |X_ij|`` the largest entry of column ``j``, and
+        any samples when it is no more than ``(64 eps)^2 sum_j mass_j m_j^2
+        n_samples / (n_samples - 1)``. When ``W`` is zero (every vertex its
+        own component) ``prior_scale_`` is 0 and the prior vanishes.
 
     noise_variance_ : float
         Variance of the isotropic remainder of the Gaussian model (see

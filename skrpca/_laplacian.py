@@ -47,8 +47,11 @@ class Laplacian:
     ``A``-orthonormal. The null space of ``W`` must be the locally constant
     functions: one constant per connected component of the sparsity graph.
 
-    The object is validated once, at construction, and is immutable: its
-    arrays are read-only copies of the input. It is *shared*, never copied,
+    The constructor checks that ``W`` is square and symmetric with a
+    nonnegative diagonal and zero row sums, and that the masses are
+    positive; that ``W`` is semidefinite with no null direction beside the
+    constants is checked where it is first factored (a ``ValueError``). The
+    object is immutable: its arrays are read-only copies of the input. It is *shared*, never copied,
     by :func:`sklearn.base.clone`, so that what depends only on the operator
     (the connected components, a sparse factorization, the smallest nonzero
     eigenvalue, the leading eigenpairs of :meth:`eigenbasis`) is computed
@@ -62,7 +65,7 @@ class Laplacian:
     Parameters
     ----------
     stiffness : {sparse matrix, ndarray} of shape (n_vertices, n_vertices)
-        Symmetric positive semidefinite stiffness ``W`` with a positive
+        Symmetric positive semidefinite stiffness ``W`` with a nonnegative
         diagonal (the opposite sign of libigl's ``cotmatrix``) and zero row
         sums. Stored as float64 CSR.
     mass : array-like of shape (n_vertices,) or diagonal matrix
