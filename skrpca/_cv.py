@@ -797,9 +797,8 @@ def _scorers(scoring):
         return {"score": scoring}
     bad = {name: value for name, value in scoring.items() if not callable(value)}
     if bad:
-        raise TypeError(f"every scorer of a scoring dict must be a callable(estimator, X, "
-                        f"y=None); "
-                        f"got {bad!r}.")
+        raise TypeError("every scorer of a scoring dict must be a callable(estimator, X, "
+                        f"y=None); got {bad!r}.")
     if not scoring:
         raise ValueError("scoring is an empty dict; expected at least one scorer.")
     return dict(scoring)
@@ -859,10 +858,11 @@ def _check_scoring(scoring):
     if names:
         raise ValueError(
             f"scoring={scoring!r}: the scorers scikit-learn names compare predictions with "
-            "targets y, and a RegularizedPCA makes no predictions. Use scoring=None (the log-likelihood of "
-            "RegularizedPCA.score), a scorer of skrpca (generalization_score, "
-            "explained_variance_score, specificity_score), a callable(estimator, X, y=None) that "
-            "returns a float or a dict of floats, or a dict of such callables.")
+            "targets y, and a RegularizedPCA makes no predictions. Use scoring=None (the "
+            "log-likelihood of RegularizedPCA.score), a scorer of skrpca "
+            "(generalization_score, explained_variance_score, specificity_score), a "
+            "callable(estimator, X, y=None) that returns a float or a dict of floats, or a "
+            "dict of such callables.")
 
 
 def _check_splits(splits, n_samples):

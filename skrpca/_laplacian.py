@@ -51,11 +51,12 @@ class Laplacian:
     nonnegative diagonal and zero row sums, and that the masses are
     positive; that ``W`` is semidefinite with no null direction beside the
     constants is checked where it is first factored (a ``ValueError``). The
-    object is immutable: its arrays are read-only copies of the input. It is *shared*, never copied,
-    by :func:`sklearn.base.clone`, so that what depends only on the operator
-    (the connected components, a sparse factorization, the smallest nonzero
-    eigenvalue, the leading eigenpairs of :meth:`eigenbasis`) is computed
-    once and reused by every estimator that holds it, across a grid search.
+    object is immutable: its arrays are read-only copies of the input. It
+    is *shared*, never copied, by :func:`sklearn.base.clone`, so that what
+    depends only on the operator (the connected components, a sparse
+    factorization, the smallest nonzero eigenvalue, the leading eigenpairs of
+    :meth:`eigenbasis`) is computed once and reused by every estimator that
+    holds it, across a grid search.
     Nothing that depends on data is kept on it: a fit is a function of its
     parameters and data alone. ``nbytes`` tells what the cache holds and
     :meth:`clear_cache` drops it. Pickling keeps the matrices and drops the
