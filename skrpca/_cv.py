@@ -134,8 +134,8 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
 
     Attributes
     ----------
-    mu_ : float
-        The chosen ``mu``.
+    mu_ : float or int
+        The chosen ``mu`` (an integer of ``mus`` stays one, of its own type).
     n_components_ : int
         The chosen number of components.
     best_score_ : float
@@ -260,11 +260,26 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             keep_constants=self.keep_constants, whiten=self.whiten, solver=self.solver,
             tol=self.tol, random_state=self.random_state, verbose=verbose)
 
+    def _fitted(self, mu, n_components, laplacian, values, Q, ratio, prepared, n_rows, used,
+                verbose=0):
+        """The :class:`RegularizedPCA` at ``mu`` of the solution ``values, Q``, as its
+        fit on ``n_rows`` rows (``prepared`` by ``_prepare``) leaves it."""
+        model = self._model(mu, n_components, verbose)
+        model.n_features_in_ = laplacian.n_vertices
+        if hasattr(self, "feature_names_in_"):
+            model.feature_names_in_ = self.feature_names_in_
+        mean, G, total, scale = prepared
+        _set_fitted(model, laplacian, values, Q, ratio, mean, scale, n_rows, used, total,
+                    data=G)
+        return model
+
     def _check_grid(self, n_features):
+        items = {}
         for name in ("n_components", "mus"):
             value = getattr(self, name)
+            items[name] = np.ravel(np.array(value, dtype=object))
             if np.ndim(value) > 1 or any(isinstance(item, (bool, np.bool_))
-                                         for item in np.ravel(np.array(value, dtype=object))):
+                                         for item in items[name]):
                 raise TypeError(
                     f"{name} must be a number or a 1-D sequence of numbers (not booleans), "
                     f"got {value!r}.")
@@ -290,7 +305,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         # The caller's integers stay integers of their own type (in params and
         # best_params_, as in GridSearchCV); other numbers are their floats.
         given = (list(self.mus.ravel()) if isinstance(self.mus, np.ndarray)
-                 else np.ravel(np.array(self.mus, dtype=object)).tolist())
+                 else items["mus"].tolist())
         return ns, [mu if isinstance(mu, Integral) else float(mu) for mu in given]
 
     @_fit_context(prefer_skip_nested_validation=True)
@@ -378,8 +393,7 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
         # Named scores (a dict of scorers, or a callable that returns a dict) are
         # chosen from by name, as in GridSearchCV; a single score is "score".
         self.multimetric_ = isinstance(self.scoring, dict) or grid.named_scores
-        self.scorer_ = (dict(self.scoring) if isinstance(self.scoring, dict)
-                        else log_likelihood_score if self.scoring is None else self.scoring)
+        self.scorer_ = log_likelihood_score if self.scoring is None else self._scoring[0]
         chosen = True
         if callable(self.refit):
             # As in GridSearchCV: the callable chooses from cv_results_, and there is no
@@ -399,19 +413,15 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             self.best_params_ = {"mu": self.mu_, "n_components": self.n_components_}
         if self.refit and chosen:
             tic = time.perf_counter()
-            best = self._model(self.mu_, self.n_components_, self.verbose)
             prepared = _prepare(X, laplacian, self.center)
             with log.stage(lambda: f"refit, mu = {self.mu_:g}, {self.n_components_} "
                                    f"components ({used})"):
                 values, Q, used = _dense_parts(
                     grid.solve(prepared, np.arange(n_samples), self.mu_, self.n_components_))
-            _, G, total, scale = prepared
-            best.n_features_in_ = n_features
-            if hasattr(self, "feature_names_in_"):
-                best.feature_names_in_ = self.feature_names_in_
-            _set_fitted(best, laplacian, values, Q, _variance_ratio(Q, G, total),
-                        prepared[0], scale, n_samples, used, total, data=G)
-            self.best_estimator_ = best
+            _, G, total, _ = prepared
+            self.best_estimator_ = self._fitted(
+                self.mu_, self.n_components_, laplacian, values, Q,
+                _variance_ratio(Q, G, total), prepared, n_samples, used, self.verbose)
             self.refit_time_ = time.perf_counter() - tic
         return self
 
@@ -509,8 +519,6 @@ class RegularizedPCACV(ClassNamePrefixFeaturesOutMixin, TransformerMixin, BaseEs
             return value
         if named and refit in value:
             return value[refit]
-        if set(value) == {"score"}:  # one score, as fit took it
-            return value["score"]
         return best.score(X)
 
     def complete(self, X, *, return_std=False, covariance="exact", noise_variance=0.0):
@@ -750,16 +758,12 @@ class _Grid:
         X_test = X[test] if self.frame is None else _safe_indexing(self.frame, test)
         held_out = () if self.y is None else (_safe_indexing(self.y, test),)
         values, Q, used = _dense_parts(solution)
-        mean, G, total, scale = prepared
+        _, G, total, _ = prepared
         ratio = _variance_ratio(Q, G, total)
         out = {}
         for j, n in enumerate(ns):
-            model = self.search._model(mu, n)
-            model.n_features_in_ = X.shape[1]
-            if hasattr(self.search, "feature_names_in_"):
-                model.feature_names_in_ = self.search.feature_names_in_
-            _set_fitted(model, self.laplacian, values[:n], Q[:, :n], ratio[:n], mean, scale,
-                        len(train), used, total, data=G)
+            model = self.search._fitted(mu, n, self.laplacian, values[:n], Q[:, :n],
+                                        ratio[:n], prepared, len(train), used)
             for name, scorer in scorers.items():
                 result = scorer(model, X_test, *held_out)
                 # One callable (the whole scoring) of several metrics gives them their

@@ -308,6 +308,13 @@ def test_refit_attributes_as_in_grid_search():
             fast, slow = make[0]().fit(X), make[1]().fit(X)
             assert fast.multimetric_ is slow.multimetric_ is True
             assert_same_search(fast, slow)
+    # Chosen by a callable among named scores, the score is the model's own, whatever
+    # the names (GridSearchCV's score has no named score to give there).
+    for names in (("score",), ("a", "b")):
+        search = RegularizedPCACV((2, 5), (0.1,), cv=3, refit=lambda results: 0, scoring=(
+            lambda est, X, names=names: {k: generalization_score(est, X) for k in names}))
+        search.fit(X)
+        assert search.score(X) == search.best_estimator_.score(X)
     # numpy's False is False: no refit, as in GridSearchCV.
     fast = RegularizedPCACV((2, 5), (0.1,), cv=3, refit=np.False_).fit(X)
     assert not hasattr(fast, "best_estimator_") and not hasattr(fast, "refit_time_")
