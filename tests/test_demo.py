@@ -118,9 +118,22 @@ def test_files_written(run, shape):
     meshes = sorted((folder / "meshes").glob("*.ply"))
     assert [p.name for p in meshes] == sorted(
         f"{name}-{method}.ply" for name in result.test_names for method in ["LBO", "PCA", "hybrid"])
-    vertices, faces = read_mesh(folder / "meshes" / "pose-2-hybrid.ply")
-    np.testing.assert_array_equal(faces, shape.faces)
-    assert vertices.shape == shape.vertices[0].shape
+    # The reconstructions of the first test pose, worked out by hand as above.
+    V = shape.vertices
+    laplacian = cotangent_laplacian((V[0], shape.faces))
+    mass = laplacian.mass
+    X_train, X_test = poses_to_samples(V[:2]), poses_to_samples(V[2:3])
+    _, lbo = scipy.linalg.eigh(laplacian.stiffness.toarray(), np.diag(mass),
+                               subset_by_index=[0, N_COMPONENTS - 1])
+    P = RegularizedPCA(N_COMPONENTS, mu=result.mu, laplacian=laplacian,
+                       center=False).fit(X_train).components_
+    expected = {"LBO": project(lbo.T, mass, X_test), "PCA": project(X_train, mass, X_test),
+                "hybrid": (X_test * mass) @ P.T @ P}
+    for method, reconstruction in expected.items():
+        vertices, faces = read_mesh(folder / "meshes" / f"{result.test_names[0]}-{method}.ply")
+        np.testing.assert_array_equal(faces, shape.faces)
+        np.testing.assert_allclose(vertices, poses_of(reconstruction)[0], rtol=0,
+                                   atol=1e-6 * np.abs(V[2]).max())
     with open(folder / "errors.csv") as stream:
         rows = list(csv.reader(stream))
     assert rows[0] == ["pose", "LBO error", "PCA error", "hybrid error"]
@@ -313,7 +326,14 @@ def test_cli_on_mesh_files(shape, tmp_path, capsys):
     assert "train on pose-1, rest" in out and "choosing mu" in out
     table = out[out.index("pose     "):].splitlines()
     assert [line.split()[0] for line in table[1:4]] == ["pose-2", "pose-3", "mean"]
-    assert (tmp_path / "out" / "errors.csv").is_file()
+    # The options reached the run: its errors are those of the same run called directly.
+    direct = _demo.run_demo(meshes=files, train=["pose-1", "rest"], n_components=10,
+                            mu_grid=[0.1, 1], output=None, figures=False, verbose=False)
+    with open(tmp_path / "out" / "errors.csv") as stream:
+        rows = list(csv.reader(stream))[1:-1]
+    for column, method in enumerate(["LBO", "PCA", "hybrid"], start=1):
+        np.testing.assert_allclose([float(row[column]) for row in rows],
+                                   direct.errors[method], rtol=1e-5)
 
 
 def test_cli_reports_bad_input(shape, tmp_path, capsys):
@@ -357,7 +377,8 @@ def test_completion_errors_match_a_dense_conditional(run, shape):
     X_train = poses_to_samples(V[:2])
     models = {"PCA": RegularizedPCA(6, mu=0.0, laplacian=laplacian, center=False),
               "hybrid": RegularizedPCA(N_COMPONENTS, mu=result.mu, laplacian=laplacian,
-                                       center=False)}
+                                       center=False),
+              "LBO": RegularizedPCA(N_COMPONENTS, mu=1e4, laplacian=laplacian, center=False)}
     centers = np.random.default_rng(0).integers(0, V.shape[1], size=3)
     for method, model in models.items():
         cov = model.fit(X_train).get_covariance()

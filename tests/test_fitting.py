@@ -115,7 +115,12 @@ def test_model_variances_are_floored():
 
 def test_a_laplacian_of_another_size_is_refused(weighted_path):
     assert _check_laplacian(weighted_path, 30) is weighted_path
-    assert _check_laplacian(None, 12).n_vertices == 12
+    default = _check_laplacian(None, 12)
+    assert (default.stiffness != path_laplacian(12).stiffness).nnz == 0
+    np.testing.assert_array_equal(default.mass, np.ones(12))
+    # The path's known spectrum: 4 sin^2(pi k / 24), k = 0 .. 11.
+    np.testing.assert_allclose(np.linalg.eigvalsh(default.stiffness.toarray()),
+                               4 * np.sin(np.pi * np.arange(12) / 24) ** 2, atol=1e-12)
     with pytest.raises(ValueError, match="n_features=31 columns but the laplacian has 30"):
         _check_laplacian(weighted_path, 31)
 

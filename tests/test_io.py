@@ -61,10 +61,12 @@ def test_colours_in_ply_and_obj(sphere, tmp_path):
     V, F = sphere
     colours = np.linspace(0, 1, 3 * len(V)).reshape(-1, 3)
     _, vertices, _ = read_binary_ply(write_mesh(tmp_path / "c.ply", V, F, colors=colours))
-    np.testing.assert_array_equal(vertices["red"], np.round(colours[:, 0] * 255))
+    channels = ["red", "green", "blue"]
+    np.testing.assert_array_equal(np.column_stack([vertices[c] for c in channels]),
+                                  np.round(colours * 255))
     rgb = (np.arange(3 * len(V)) % 256).reshape(-1, 3)
     _, vertices, _ = read_binary_ply(write_mesh(tmp_path / "i.ply", V, F, colors=rgb))
-    np.testing.assert_array_equal(vertices["blue"], rgb[:, 2])
+    np.testing.assert_array_equal(np.column_stack([vertices[c] for c in channels]), rgb)
     path = write_mesh(tmp_path / "c.obj", V, F, colors=colours)
     rows = [line.split()[1:] for line in path.read_text().splitlines() if line.startswith("v ")]
     np.testing.assert_allclose(np.array(rows, dtype=float)[:, 3:],

@@ -182,12 +182,16 @@ def test_files_meshes_and_planar_points_give_the_matrices_of_their_vertices(tmp_
     path = tmp_path / "scan.ply"
     write_mesh(path, P)
     sources = [path, str(path)]
-    o3d = pytest.importorskip("open3d")
-    sources.append(o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(P),
-                                             o3d.utility.Vector3iVector(np.zeros((0, 3)))))
-    tensor_mesh = o3d.t.geometry.TriangleMesh()
-    tensor_mesh.vertex.positions = o3d.core.Tensor(P)
-    sources.append(tensor_mesh)
+    try:
+        import open3d as o3d
+    except ImportError:  # the files and the planar points below are checked without it
+        pass
+    else:
+        sources.append(o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(P),
+                                                 o3d.utility.Vector3iVector(np.zeros((0, 3)))))
+        tensor_mesh = o3d.t.geometry.TriangleMesh()
+        tensor_mesh.vertex.positions = o3d.core.Tensor(P)
+        sources.append(tensor_mesh)
     try:
         import trimesh
     except ImportError:

@@ -133,8 +133,17 @@ def test_procrustes_recovers_a_known_rigid_motion(poses):
 
 def test_procrustes_never_reflects(poses):
     mirrored = poses[0] * np.array([-1.0, 1.0, 1.0])
-    _, rotations, _ = procrustes_align(np.stack([poses[0], mirrored]), return_transforms=True)
+    aligned, rotations, _ = procrustes_align(np.stack([poses[0], mirrored]),
+                                             return_transforms=True)
     np.testing.assert_allclose(np.linalg.det(rotations), 1.0)
+    # And it is the best rotation: scipy's optimum over proper rotations of the
+    # centred mirror image.
+    reference = poses[0] - poses[0].mean(axis=0)
+    moving = mirrored - mirrored.mean(axis=0)
+    best, _ = Rotation.align_vectors(reference, moving)
+    optimum = np.sum((best.apply(moving) - reference) ** 2)
+    error = np.sum((aligned[1] - aligned[1].mean(axis=0) - reference) ** 2)
+    assert error == pytest.approx(optimum, rel=1e-10)
 
 
 def test_procrustes_minimizes_the_weighted_error(poses):
