@@ -261,6 +261,23 @@ def test_mollified_collinear_triangle_by_hand():
     assert scipy.linalg.eigvalsh(W)[0] > -1e-12 * np.abs(W).max()
 
 
+def test_mollified_thin_triangle_by_hand():
+    # Corners (0, 0), (2, 0), (1, 0.01): a margin of 1e-4 in the triangle inequality,
+    # below 1e-3 x the mean length, so every length grows by that less the margin.
+    V = np.array([[0.0, 0, 0], [2, 0, 0], [1, 0.01, 0]])
+    lengths = np.array([np.hypot(1, 0.01), np.hypot(1, 0.01), 2.0])  # opposite 0, 1, 2
+    margin = lengths.sum() - 2 * lengths.max()
+    assert 0 < margin < 1e-3 * lengths.mean()
+    lengths = lengths + 1e-3 * lengths.mean() - margin
+    with pytest.warns(UserWarning, match="1 triangles are degenerate"):
+        W = cotangent_laplacian((V, np.array([[0, 1, 2]])), mollify=1e-3).stiffness.toarray()
+    cot = []
+    for c in range(3):
+        a, b, opposite = lengths[(c + 1) % 3], lengths[(c + 2) % 3], lengths[c]
+        cot.append(1 / np.tan(np.arccos((a * a + b * b - opposite * opposite) / (2 * a * b))))
+    np.testing.assert_allclose([W[1, 2], W[0, 2], W[0, 1]], -np.array(cot) / 2, rtol=1e-9)
+
+
 def test_mollification_changes_nothing_on_clean_meshes(small_mesh):
     for V, F in (noisy_sphere(), small_mesh, icosphere(3)):
         with warnings.catch_warnings():
@@ -613,7 +630,11 @@ def test_intrinsic_delaunay_flips_a_non_delaunay_diagonal_by_hand():
     a, b = V[2] - V[3], V[0] - V[3]
     angle = np.arccos(a @ b / np.linalg.norm(a) / np.linalg.norm(b))
     np.testing.assert_allclose(W[0, 2], -0.5 / np.tan(angle), rtol=1e-12)
-    np.testing.assert_allclose(lap.mass.sum(), 0.4, rtol=1e-12)
+    # The masses are the Voronoi areas of the flipped triangles (k, i, l) and (l, j, k),
+    # acute, of area 0.2: cot 0.2 at k and l, 1 / tan(2 atan 0.2) = 2.4 at i and j,
+    # |ik|^2 = 1.04 and |kl|^2 = 0.16. At i, (1.04 x 0.2 + 1.04 x 0.2) / 8 = 0.052; at k,
+    # twice (1.04 x 0.2 + 0.16 x 2.4) / 8 = 0.148.
+    np.testing.assert_allclose(lap.mass, [0.052, 0.052, 0.148, 0.148], rtol=1e-12)
 
 
 @pytest.mark.parametrize("mesh_name", ["noisy_sphere", "jittered_sphere", "small_mesh"])
@@ -633,6 +654,10 @@ def test_intrinsic_delaunay_agrees_with_libigl(mesh_name, request):
     if mesh_name != "small_mesh":  # closed: every edge is interior, so every weight >= 0
         assert W.max() <= 1e-12 * abs(W).max()
     np.testing.assert_allclose(lap.mass.sum(), triangle_area(V, F).sum(), rtol=1e-12)
+    # Vertex by vertex: libigl's Voronoi masses of its intrinsic triangulation.
+    _, lengths, faces = igl.intrinsic_delaunay_cotmatrix(V, F)
+    masses = igl.massmatrix_intrinsic(lengths, faces, igl.MASSMATRIX_TYPE_VORONOI).diagonal()
+    np.testing.assert_allclose(lap.mass, masses, rtol=1e-10)
 
 
 def test_intrinsic_delaunay_changes_nothing_on_a_delaunay_mesh():

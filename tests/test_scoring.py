@@ -143,8 +143,10 @@ def test_scorers_accept_a_pipeline_and_drive_a_grid_search(fitted):
                                    "spec": specificity_score}, refit="gen")
     search.fit(data, groups=groups)
     fitted_pipe = search.best_estimator_
-    direct = generalization_score(fitted_pipe[-1], 2.0 * data)
-    assert generalization_score(fitted_pipe, data) == pytest.approx(direct)
+    # Each scorer scores the pipeline as its last step on the transformed data.
+    for scorer in (generalization_score, explained_variance_score, specificity_score):
+        direct = scorer(fitted_pipe[-1], 2.0 * data)
+        assert scorer(fitted_pipe, data) == pytest.approx(direct, rel=1e-12)
     assert set(search.cv_results_) >= {"mean_test_gen", "mean_test_ev", "mean_test_spec"}
 
 
