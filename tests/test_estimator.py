@@ -6,6 +6,7 @@ from fractions import Fraction
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.stats
 from conftest import igl_laplacian
 from sklearn.base import clone
 from sklearn.decomposition import PCA
@@ -176,7 +177,9 @@ def test_mu_zero_past_the_data_rank_is_the_prior_on_the_complement(mesh_problem)
     P = model.components_.T
     np.testing.assert_allclose(P.T @ (mass[:, None] * P), np.eye(n_components), atol=1e-10)
     rank = np.linalg.matrix_rank(X - X.mean(0))
-    assert np.all(model.explained_variance_[:rank] > 0)
+    # Inside the data span, the A-weighted PCA: sklearn's of the rows times sqrt(mass).
+    weighted = PCA(rank).fit(X * np.sqrt(mass)).explained_variance_
+    np.testing.assert_allclose(model.explained_variance_[:rank], weighted, rtol=1e-8)
     np.testing.assert_allclose(model.explained_variance_[rank:], 0.0)
     # The completion: leading eigenvectors of W^+ restricted to the A-complement of
     # the data span (and of nothing else, since keep_constants=False).
@@ -216,9 +219,15 @@ def test_a_mu_whose_prior_weight_overflows_is_refused(mesh_problem):
     assert scale > 2  # mu * scale overflows
     with pytest.raises(ValueError, match="mu=.* is too large for the scale of X"):
         RegularizedPCA(3, mu=mu, laplacian=laplacian).fit(100 * X)
-    # Below it, the fit is the Laplacian's eigenbasis, with finite variances.
+    # Below it, the fit is the Laplacian's eigenbasis, with finite variances: those of
+    # the prior alone, mu * prior_scale_ / lambda_k (the constant first, of variance 0).
     model = RegularizedPCA(3, mu=1e-3 * mu / scale, laplacian=laplacian).fit(100 * X)
     assert np.all(np.isfinite(model.explained_variance_))
+    values, Phi = scipy.linalg.eigh(laplacian.stiffness.toarray(), np.diag(laplacian.mass))
+    overlap = Phi[:, :3].T @ (laplacian.mass[:, None] * model.components_.T)
+    assert np.linalg.svd(overlap, compute_uv=False).min() > 1 - 1e-6
+    prior = model.mu * model.prior_scale_ / values[1:3]
+    np.testing.assert_allclose(model.explained_variance_[1:], prior, rtol=1e-6)
 
 
 def test_transform_and_inverse_follow_the_formulas(mesh_problem):
@@ -447,8 +456,12 @@ def test_pipeline_with_preprocessing_and_a_regressor(mesh_problem):
     expected = RegularizedPCA(8, mu=0.1, laplacian=laplacian).fit(-X - (-X).mean(0))
     np.testing.assert_allclose(model.explained_variance_, expected.explained_variance_,
                                rtol=1e-10)
+    # The coordinates the regressor is given follow the transform's formula.
     Z = pipe[:3].transform(X)
-    np.testing.assert_allclose(pipe.predict(X), pipe[-1].predict(Z))
+    mass = laplacian.mass
+    np.testing.assert_allclose(
+        Z, (-X - (-X).mean(0) - model.mean_) @ (mass[:, None] * model.components_.T),
+        atol=1e-12 * np.abs(X).max())
 
 
 def test_grid_search_over_mu_and_n_components_with_pose_groups(mesh_problem):
@@ -464,6 +477,15 @@ def test_grid_search_over_mu_and_n_components_with_pose_groups(mesh_problem):
         direct = cross_val_score(RegularizedPCA(laplacian=fresh, center=False, **params), X,
                                  groups=groups, cv=GroupKFold(3))
         assert score == pytest.approx(direct.mean(), rel=1e-8)
+    # One candidate's fold scores by hand: the mean Gaussian log-density of each held-out
+    # fold under the model fitted on the others.
+    best = search.cv_results_["params"][search.best_index_]
+    by_hand = []
+    for train, test in GroupKFold(3).split(X, groups=groups):
+        fold = RegularizedPCA(laplacian=laplacian, center=False, **best).fit(X[train])
+        density = scipy.stats.multivariate_normal(fold.mean_, fold.get_covariance())
+        by_hand.append(density.logpdf(X[test]).mean())
+    assert search.best_score_ == pytest.approx(np.mean(by_hand), rel=1e-8)
     # More components never represent held-out poses worse at the same mu.
     scores = search.cv_results_["mean_test_score"].reshape(3, 2)
     assert np.all(scores[:, 1] >= scores[:, 0] - 1e-12)
@@ -656,7 +678,8 @@ def test_sample_has_the_model_covariance():
     cov = model.get_covariance()
     error = np.linalg.norm(np.cov(draws, rowvar=False) - cov) / np.linalg.norm(cov)
     assert error < 0.05
-    np.testing.assert_allclose(draws.mean(axis=0), model.mean_, atol=0.05)
+    # The mean within 5 standard errors of each entry's mean over the draws.
+    assert np.all(np.abs(draws.mean(axis=0) - model.mean_) < 5 * np.sqrt(np.diag(cov) / 20000))
     np.testing.assert_array_equal(model.sample(3, random_state=1),
                                   model.sample(3, random_state=1))
     with pytest.raises(ValueError, match="n_samples"):
