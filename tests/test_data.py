@@ -122,8 +122,8 @@ def test_transform_of_a_dask_array_is_lazy_and_equal_to_numpy():
                                rtol=1e-12)
     Zf = model.fit_transform(da.from_array(X, chunks=(400, -1)))
     assert isinstance(Zf, da.Array)
-    np.testing.assert_allclose(np.abs(Zf.compute()), np.abs(model.transform(X)), rtol=1e-6,
-                               atol=1e-8)
+    # The model fitted by fit_transform transforms as its own transform does.
+    np.testing.assert_allclose(Zf.compute(), model.transform(X), rtol=1e-12, atol=1e-12)
 
 
 def test_lazy_outputs_are_those_of_the_model_when_they_were_asked_for():

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.sparse
 from sklearn.model_selection import GroupKFold
 from conftest import igl_laplacian
@@ -383,6 +384,22 @@ def test_noisy_observations_at_mu_zero(surface):
     assert error < 0.05
 
 
+def data_span_std(X, indicators, observed, noise):
+    """At mu = 0 with noisy observations: the standard deviation of each entry of
+    ``mean + U a + N c`` (``a ~ N(0, I)``, ``c`` flat) given the observed entries with
+    independent noise of variance ``noise``, from the posterior precision of ``(a, c)``."""
+    Q, values, _ = np.linalg.svd((X - X.mean(axis=0)).T / np.sqrt(len(X) - 1),
+                                 full_matrices=False)
+    keep = values > 1e-10 * values[0]  # U a has the law of U_r b, U_r of U's rank
+    U = Q[:, keep] * values[keep]
+    basis = np.hstack([U, indicators])
+    prior = np.r_[np.ones(U.shape[1]), np.zeros(indicators.shape[1])]
+    precision = basis[observed].T @ basis[observed] / noise + np.diag(prior)
+    # std_i = ||L^-1 b_i|| for precision = L L^T: no cancellation.
+    root = np.linalg.cholesky(precision)
+    return np.linalg.norm(scipy.linalg.solve_triangular(root, basis.T, lower=True), axis=0)
+
+
 def test_noisy_observations_at_mu_zero_in_both_limits(two_spheres):
     # At mu = 0 a row is mean_ + U a + a constant on each piece. Far below the data's
     # variance the noise leaves the least-squares fit of [U_o, N_o] to the observed
@@ -402,11 +419,11 @@ def test_noisy_observations_at_mu_zero_in_both_limits(two_spheres):
     fit = basis @ np.linalg.lstsq(basis[o], r, rcond=None)[0]
     completed, std = model.complete(partial[None], return_std=True, noise_variance=1e-20)
     np.testing.assert_allclose(completed[0], mean + fit, rtol=0, atol=1e-8)
-    assert np.all(np.isfinite(std))
+    np.testing.assert_allclose(std[0], data_span_std(X, N, o, 1e-20), rtol=1e-6)
     level = N @ ((N[o].T @ r) / N[o].sum(axis=0))
     completed, std = model.complete(partial[None], return_std=True, noise_variance=1e17)
     np.testing.assert_allclose(completed[0], mean + level, rtol=0, atol=1e-8)
-    assert np.all(np.isfinite(std))
+    np.testing.assert_allclose(std[0], data_span_std(X, N, o, 1e17), rtol=1e-6)
 
 
 def test_a_noise_past_float64_in_the_data_units_is_refused_at_mu_zero(small_mesh):
@@ -417,8 +434,10 @@ def test_a_noise_past_float64_in_the_data_units_is_refused_at_mu_zero(small_mesh
     model = RegularizedPCA(4, mu=0.0, laplacian=laplacian, solver="dense").fit(
         1e-6 * poses(V, 26))
     partial = np.where(patch_around(V, 4, 0.25), np.nan, 1e-6 * poses(V, 27, 1)[0])
-    assert np.all(np.isfinite(model.complete(partial[None], return_std=True,
-                                             noise_variance=1e280)[1]))
+    std = model.complete(partial[None], return_std=True, noise_variance=1e280)[1]
+    _, _, _, N = dense_model(laplacian, 1e-6 * poses(V, 26), True)
+    np.testing.assert_allclose(
+        std[0], data_span_std(1e-6 * poses(V, 26), N, ~np.isnan(partial), 1e280), rtol=1e-6)
     for call in (model.complete, model.sample_completions):
         with pytest.raises(ValueError, match="noise_variance=1e.300 is too large for data"):
             call(partial[None], noise_variance=1e300)
