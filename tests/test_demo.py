@@ -57,30 +57,32 @@ def test_split_and_shapes(run):
     np.testing.assert_array_equal(result.mu_grid, MU_GRID)
 
 
-def test_errors_match_an_independent_computation(run, shape):
-    result, _ = run
-    V, F = shape.vertices, shape.faces
-    laplacian = cotangent_laplacian((V[0], F))
+def reconstructions_by_hand(shape, mu):
+    """The test poses (2 on) reconstructed in each basis, worked out by hand, as rows."""
+    V = shape.vertices
+    laplacian = cotangent_laplacian((V[0], shape.faces))
     mass = laplacian.mass
     X_train, X_test = poses_to_samples(V[:2]), poses_to_samples(V[2:])
-    truth = list(V[2:])
-
-    # (a) the first eigenfunctions of W v = lambda A v, densely.
+    # (a) the first eigenfunctions of W v = lambda A v, densely;
     _, vectors = scipy.linalg.eigh(
         laplacian.stiffness.toarray(), np.diag(mass), subset_by_index=[0, N_COMPONENTS - 1]
     )
-    lbo = [rms(t, r, mass) for t, r in zip(truth, poses_of(project(vectors.T, mass, X_test)))]
-    np.testing.assert_allclose(result.errors["LBO"], lbo, rtol=1e-8)
+    # (b) PCA of two poses spans exactly their six coordinate functions;
+    # (c) the hybrid at mu, projected by hand.
+    P = RegularizedPCA(N_COMPONENTS, mu=mu, laplacian=laplacian,
+                       center=False).fit(X_train).components_
+    return mass, {"LBO": project(vectors.T, mass, X_test),
+                  "PCA": project(X_train, mass, X_test),
+                  "hybrid": (X_test * mass) @ P.T @ P}
 
-    # (b) PCA of two poses spans exactly their six coordinate functions.
-    pca = [rms(t, r, mass) for t, r in zip(truth, poses_of(project(X_train, mass, X_test)))]
-    np.testing.assert_allclose(result.errors["PCA"], pca, rtol=1e-6)
 
-    # (c) the hybrid at the chosen mu, projected by hand.
-    model = RegularizedPCA(N_COMPONENTS, mu=result.mu, laplacian=laplacian, center=False)
-    P = model.fit(X_train).components_
-    hybrid = [rms(t, r, mass) for t, r in zip(truth, poses_of((X_test * mass) @ P.T @ P))]
-    np.testing.assert_allclose(result.errors["hybrid"], hybrid, rtol=1e-8)
+def test_errors_match_an_independent_computation(run, shape):
+    result, _ = run
+    mass, reconstructions = reconstructions_by_hand(shape, result.mu)
+    for method, rtol in (("LBO", 1e-8), ("PCA", 1e-6), ("hybrid", 1e-8)):
+        errors = [rms(t, r, mass)
+                  for t, r in zip(shape.vertices[2:], poses_of(reconstructions[method]))]
+        np.testing.assert_allclose(result.errors[method], errors, rtol=rtol)
 
 
 def test_mu_is_chosen_on_the_training_poses_only(run, shape):
@@ -118,22 +120,13 @@ def test_files_written(run, shape):
     meshes = sorted((folder / "meshes").glob("*.ply"))
     assert [p.name for p in meshes] == sorted(
         f"{name}-{method}.ply" for name in result.test_names for method in ["LBO", "PCA", "hybrid"])
-    # The reconstructions of the first test pose, worked out by hand as above.
-    V = shape.vertices
-    laplacian = cotangent_laplacian((V[0], shape.faces))
-    mass = laplacian.mass
-    X_train, X_test = poses_to_samples(V[:2]), poses_to_samples(V[2:3])
-    _, lbo = scipy.linalg.eigh(laplacian.stiffness.toarray(), np.diag(mass),
-                               subset_by_index=[0, N_COMPONENTS - 1])
-    P = RegularizedPCA(N_COMPONENTS, mu=result.mu, laplacian=laplacian,
-                       center=False).fit(X_train).components_
-    expected = {"LBO": project(lbo.T, mass, X_test), "PCA": project(X_train, mass, X_test),
-                "hybrid": (X_test * mass) @ P.T @ P}
-    for method, reconstruction in expected.items():
+    # The reconstruction of the first test pose in each basis, worked out by hand.
+    _, reconstructions = reconstructions_by_hand(shape, result.mu)
+    for method, reconstruction in reconstructions.items():
         vertices, faces = read_mesh(folder / "meshes" / f"{result.test_names[0]}-{method}.ply")
         np.testing.assert_array_equal(faces, shape.faces)
         np.testing.assert_allclose(vertices, poses_of(reconstruction)[0], rtol=0,
-                                   atol=1e-6 * np.abs(V[2]).max())
+                                   atol=1e-6 * np.abs(shape.vertices[2]).max())
     with open(folder / "errors.csv") as stream:
         rows = list(csv.reader(stream))
     assert rows[0] == ["pose", "LBO error", "PCA error", "hybrid error"]
