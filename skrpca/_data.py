@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._operators import power_of_two
 from ._solvers.krylov import KRYLOV_MAX_BYTES
 
 __all__ = [
@@ -58,17 +59,6 @@ ROUNDING = 64 * np.finfo(float).eps
 # Products of entries stay inside the range of float64 numbers, with their precision, for
 # entries up to 2**SAFE_EXPONENT in size and down to 2**-SAFE_EXPONENT.
 SAFE_EXPONENT = 450
-
-
-def power_of_two(largest):
-    """The ``k`` that brings ``2**k * largest`` (``max |X|``) into ``[0.5, 1)`` (0 for
-    0).
-
-    Multiplying by a power of two is exact, so a fit in these units gives the
-    same basis bit for bit, and products of entries neither underflow nor
-    overflow.
-    """
-    return -int(np.frexp(largest)[1]) if largest > 0 else 0
 
 
 def row_exponents(rows):

@@ -33,7 +33,7 @@ def _prepare_scaled(X, laplacian, center):
     units that keep the products of entries in range.
 
     ``G``, the total variance and the prior scale are those of ``X * 2**k``
-    (see :func:`skrpca._data.power_of_two`); multiply the variances by
+    (see :func:`skrpca._operators.power_of_two`); multiply the variances by
     ``2**(-2 k)`` for ``X``'s units. The mean is in ``X``'s units. A largest
     variance that is only the rounding of the mean (identical rows, see
     :func:`skrpca._data.is_rounding`) counts as none: ``G`` is then zero,

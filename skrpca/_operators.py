@@ -430,6 +430,17 @@ def in_sized_pools(method):
 SIGN_TIE_RTOL = 1e-6
 
 
+def power_of_two(largest):
+    """The ``k`` that brings ``2**k * largest`` (``max |X|``) into ``[0.5, 1)`` (0 for
+    0).
+
+    Multiplying by a power of two is exact, so a fit in these units gives the
+    same basis bit for bit, and products of entries neither underflow nor
+    overflow.
+    """
+    return -int(np.frexp(largest)[1]) if largest > 0 else 0
+
+
 def flip_signs(rows):
     """Flip each row of ``rows`` (in place) so that its leading entry is positive.
 

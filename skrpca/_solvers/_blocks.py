@@ -9,7 +9,14 @@ import numpy as np
 import scipy.linalg
 from scipy.linalg import lapack
 
-from .._operators import apply_pinv_into, inner, one_blas_pool, project_out, remove_span
+from .._operators import (
+    apply_pinv_into,
+    inner,
+    one_blas_pool,
+    power_of_two,
+    project_out,
+    remove_span,
+)
 
 
 # The block width of "lanczos": a CHOLMOD solve with 4 right-hand sides costs about 0.4
@@ -260,11 +267,10 @@ def _tridiagonal_eigh(H, k):
     # In units where H's largest entry is near 1 (a power of two: exact), as dsyevr
     # scales: the split test's squares and dstein's iterations then neither overflow
     # nor underflow (at 1e145, dstein returned NaN vectors and no error).
-    largest = float(np.max(np.abs(H), initial=0.0))
-    scale = -int(np.frexp(largest)[1]) if largest > 0 else 0
-    H = np.ldexp(H, scale)
+    scale = power_of_two(float(np.max(np.abs(H), initial=0.0)))
+    scaled = np.ldexp(H, scale)
     work, info = lapack.dsytrd_lwork(m, lower=1)
-    reduced, d, e, tau, info = lapack.dsytrd(H, lower=1, lwork=int(work))
+    reduced, d, e, tau, info = lapack.dsytrd(scaled, lower=1, lwork=int(work))
     # The tridiagonal splits where dstebz would split it; dstein solves each part.
     eps = np.finfo(float).eps
     splits = np.flatnonzero(e**2 <= np.abs(d[:-1] * d[1:]) * eps**2 + np.finfo(float).tiny)
@@ -276,7 +282,7 @@ def _tridiagonal_eigh(H, k):
         else:
             part_values, info = lapack.dsterf(d[start:stop], e[start:stop - 1])
             if info:
-                return _bisection_eigh(np.ldexp(H, -scale), k)
+                return _bisection_eigh(H, k)
             values.append(part_values)
         parts.append(np.full(stop - start, part, dtype=np.int32))
     values, parts = np.concatenate(values), np.concatenate(parts)
@@ -288,7 +294,7 @@ def _tridiagonal_eigh(H, k):
     iblock[:k] = parts[wanted]
     vectors, info = lapack.dstein(d, e, values[wanted], iblock, split_ends)
     if info or not np.all(np.isfinite(vectors)):
-        return _bisection_eigh(np.ldexp(H, -scale), k)
+        return _bisection_eigh(H, k)
     # Back to H's frame: H = Q T Q^T with Q the product of dsytrd's reflectors,
     # stored as a QR's below the subdiagonal (what dormtr does for the lower half).
     vectors = vectors[:, :k]
